@@ -1,0 +1,410 @@
+"""NumPy reference backend: the physics contract of DESIGN.md section 1, vectorised over pairs.
+
+State (sorted by the Hilbert key of each particle's cell, ties by id, at every pair-list rebuild):
+  x (positions at t), v (velocities at t - dt/2), a_prev (accelerations at t - dt), and, with
+  rotation, w / alpha_prev the same for angular velocity.
+Step (leapfrog, DESIGN.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
+  order; "half_step" uses v itself), F = F(x, v_est), a = F/m + g, v += dt a, x += dt v.
+Pairs are held once (smaller id first) with the tangential history xi from the first particle's side;
+the other side's xi is exactly -xi (every term of the law flips sign bit-exactly), so exported
+contact rows give each particle its own copy, as the GPU layout does.
+The same public methods exist on the CUDA backend (`cuda_backend.py`).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import InstabilityError
+from ..model import Model
+from ..neighbors import CellGrid, build_pairs, wrap_periodic
+
+EMPTY = np.iinfo(np.int64).min
+
+
+class NumpyBackend:
+    name = "numpy"
+
+    def __init__(self, model: Model, arrays: dict):
+        self.model = model
+        f = model.features
+        self.dtype = np.float32 if model.precision == "float32" else np.float64
+        self.fdtype = np.float32 if model.precision in ("float32", "mixed") else np.float64
+        order = np.argsort(arrays["id"], kind="stable")
+        take = lambda k, dt: np.ascontiguousarray(np.asarray(arrays[k])[order], dtype=dt)
+        self.id = take("id", np.int64)
+        self.x = take("position", self.dtype)
+        self.v = take("velocity", self.dtype)
+        self.r = take("radius", self.dtype)
+        self.m = take("mass", self.dtype)
+        self.mat = take("material", np.int32)
+        self.a_prev = np.zeros_like(self.x)
+        self.inv_m = (1.0 / self.m).astype(self.dtype)
+        if f.rotation:
+            self.w = take("angular_velocity", self.dtype)
+            self.alpha_prev = np.zeros_like(self.w)
+            self.inv_I = (1.0 / (0.4 * self.m * self.r * self.r)).astype(self.dtype)
+        else:
+            self.w = None
+        self.g = model.gravity.astype(self.dtype)
+        self.length = model.hi - model.lo
+        self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
+        self.n_rebuilds = 0
+        nw = f.walls
+        self.wall_xi = np.zeros((len(self.x), nw, 3), self.fdtype) if (f.friction and nw) else None
+        self.wall_contact = np.zeros((len(self.x), nw), bool)
+        self._rebuild(history=None)
+
+    # ---- pair list ------------------------------------------------------------------------------
+    def _rebuild(self, history, x_ref=None):
+        """Sort by (cell key, id), rebuild pairs, and carry history rows over by partner id."""
+        if history is None and hasattr(self, "pi"):
+            history = self.history_rows()
+        if x_ref is None:
+            wrap_periodic(self.x, self.model.lo, self.length, self.model.periodic)
+            self._check_inside()
+            x_ref = self.x.copy()
+        cell = self.grid.cell_coords(x_ref.astype(np.float64))
+        keys = self.grid.keys(cell)
+        order = np.lexsort((self.id, keys))
+        self._permute(order)
+        x_ref = x_ref[order]
+        self.x_ref = x_ref
+        self.pi, self.pj, shift = build_pairs(self.grid, x_ref.astype(np.float64), self.r.astype(np.float64),
+                                              self.id, keys[order], cell[order], self.model.skin)
+        self.shift = shift.astype(self.dtype) if np.any(self.model.periodic) else None
+        self.pair_contact = np.zeros(len(self.pi), bool)
+        self.pair_xi = np.zeros((len(self.pi), 3), self.fdtype) if self.model.features.friction else None
+        self.n_rebuilds += 1
+        if history is not None:
+            self._import_history(history)
+
+    def _permute(self, order):
+        for name in ("id", "x", "v", "r", "m", "mat", "a_prev", "inv_m", "w", "alpha_prev", "inv_I",
+                     "wall_xi", "wall_contact"):
+            val = getattr(self, name, None)
+            if val is not None:
+                setattr(self, name, val[order])
+
+    def _needs_rebuild(self) -> bool:
+        d = self.x - self.x_ref
+        return float(np.max(np.einsum("ij,ij->i", d, d))) > (0.5 * self.model.skin) ** 2
+
+    def _check_inside(self):
+        m = self.model
+        for ax in range(3):
+            if m.periodic[ax]:
+                continue
+            bad = np.flatnonzero((self.x[:, ax] < m.lo[ax]) | (self.x[:, ax] > m.hi[ax]))
+            if len(bad):
+                raise InstabilityError(self.step, self.id[bad], f"left the domain on axis {'xyz'[ax]}")
+
+    # ---- history rows (partner ids, survive re-sorting, migration and restart) -------------------
+    def history_rows(self) -> dict:
+        """Directed contact rows: each particle's own copy of each contact (walls: partner -1-w)."""
+        c = np.flatnonzero(self.pair_contact)
+        ids_a, ids_b = self.id[self.pi[c]], self.id[self.pj[c]]
+        wi, ww = np.nonzero(self.wall_contact)
+        rows_id = np.concatenate([ids_a, ids_b, self.id[wi]])
+        rows_partner = np.concatenate([ids_b, ids_a, -1 - ww.astype(np.int64)])
+        if self.pair_xi is not None:
+            xi_pairs = self.pair_xi[c]
+            xi_w = self.wall_xi[wi, ww] if self.wall_xi is not None else np.zeros((len(wi), 3), self.fdtype)
+            xi = np.concatenate([xi_pairs, -xi_pairs, xi_w]).astype(np.float64)
+        else:
+            xi = np.zeros((len(rows_id), 3))
+        order = np.lexsort((rows_partner, rows_id))
+        return dict(id=rows_id[order], partner=rows_partner[order], xi=xi[order])
+
+    def _import_history(self, rows):
+        rid, rpart, rxi = rows["id"], rows["partner"], rows["xi"]
+        local = np.argsort(self.id)
+        sorted_ids = self.id[local]
+        have = np.isin(rid, sorted_ids)
+        rid, rpart, rxi = rid[have], rpart[have], rxi[have]
+        idx_a = local[np.searchsorted(sorted_ids, rid)]
+        wall = rpart < 0
+        if np.any(wall):
+            wa, ww = idx_a[wall], (-1 - rpart[wall]).astype(np.int64)
+            self.wall_contact[wa, ww] = True
+            if self.wall_xi is not None:
+                self.wall_xi[wa, ww] = rxi[wall]
+        pair = ~wall & (rid < rpart)           # the row kept from the smaller id's side
+        if not np.any(pair) or len(self.pi) == 0:
+            return
+        n = len(self.id)
+        rank = lambda idx: np.searchsorted(sorted_ids, self.id[idx])
+        pair_keys = rank(self.pi) * n + rank(self.pj)
+        okp = np.isin(rpart[pair], sorted_ids)
+        ra = np.searchsorted(sorted_ids, rid[pair][okp])
+        rb = np.searchsorted(sorted_ids, rpart[pair][okp])
+        row_keys = ra * n + rb
+        korder = np.argsort(pair_keys)
+        pos = np.searchsorted(pair_keys[korder], row_keys)
+        pos = np.minimum(pos, len(korder) - 1)
+        hit = pair_keys[korder][pos] == row_keys
+        target = korder[pos[hit]]
+        self.pair_contact[target] = True
+        if self.pair_xi is not None:
+            self.pair_xi[target] = rxi[pair][okp][hit]
+
+    # ---- forces ---------------------------------------------------------------------------------
+    def _law(self, mi, mj):
+        t, f = self.model.tables, self.model.features
+        if f.materials == 1:
+            return tuple(float(a.flat[0]) for a in (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
+        return tuple(a[mi, mj].astype(self.fdtype) for a in (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
+
+    def _forces(self, v, w, commit: bool):
+        """Force and torque on every particle at the current positions, with velocities v, w."""
+        f = self.model.features
+        dt = self.model.dt
+        fd = self.fdtype
+        n = len(self.x)
+        pi, pj = self.pi, self.pj
+        d = self.x[pj] - self.x[pi]
+        if self.shift is not None:
+            d += self.shift
+        d = d.astype(fd, copy=False)
+        dist2 = np.einsum("ij,ij->i", d, d)
+        rsum = (self.r[pi] + self.r[pj]).astype(fd)
+        touch = dist2 < rsum * rsum
+        c = np.flatnonzero(touch)
+        ci, cj = pi[c], pj[c]
+        d, rsum = d[c], rsum[c]
+        dist = np.sqrt(dist2[c])
+        nrm = d / dist[:, None]
+        delta = rsum - dist
+        self._check_overlap(delta, ci, cj)
+        dv = (v[ci] - v[cj]).astype(fd)
+        ddot = np.einsum("ij,ij->i", dv, nrm)
+        k, gamma, beta, kt, gamma_t, mu = self._law(self.mat[ci], self.mat[cj])
+        m_eff = None
+        if f.damping:
+            mi, mj = self.m[ci], self.m[cj]
+            m_eff = (mi * mj / (mi + mj)).astype(fd)
+            gam = gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma
+            fn = k * delta + gam * ddot
+        else:
+            fn = k * delta
+        fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
+        fpair = -nrm * fn_push[:, None]                         # force on i
+        torque_i = torque_j = None
+        if f.friction:
+            ri, rj = self.r[ci].astype(fd), self.r[cj].astype(fd)
+            vc = dv
+            if f.rotation:
+                vc = dv + np.cross(ri[:, None] * w[ci].astype(fd) + rj[:, None] * w[cj].astype(fd), nrm)
+            vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
+            xi = self.pair_xi[c]
+            xi = xi - np.einsum("ij,ij->i", xi, nrm)[:, None] * nrm + vt * fd(dt)
+            ft, xi = _coulomb(xi, vt, kt, gamma_t, mu, np.maximum(fn, 0))
+            fpair = fpair + ft
+            if f.rotation:
+                nxf = np.cross(nrm, ft)
+                torque_i, torque_j = ri[:, None] * nxf, rj[:, None] * nxf
+            if commit:
+                self.pair_xi[:] = 0
+                self.pair_xi[c] = xi
+        if commit:
+            self.pair_contact[:] = touch
+        idx = np.concatenate([ci, cj])
+        F = np.empty((n, 3), self.dtype)
+        for ax in range(3):
+            F[:, ax] = np.bincount(idx, np.concatenate([fpair[:, ax], -fpair[:, ax]]), minlength=n)
+        T = None
+        if f.rotation:
+            T = np.zeros((n, 3), self.dtype)
+            if torque_i is not None:
+                for ax in range(3):
+                    T[:, ax] = np.bincount(idx, np.concatenate([torque_i[:, ax], torque_j[:, ax]]), minlength=n)
+        if f.walls:
+            self._wall_forces(v, w, F, T, commit)
+        return F, T
+
+    def _wall_forces(self, v, w, F, T, commit):
+        m, f, fd = self.model, self.model.features, self.fdtype
+        t = m.tables
+        for iw in range(f.walls):
+            nrm_w = m.walls_normal[iw]
+            dist = (self.x - m.walls_point[iw]) @ nrm_w
+            delta_all = self.r - dist
+            touch = delta_all > 0
+            c = np.flatnonzero(touch)
+            if commit:
+                self.wall_contact[:, iw] = touch
+            if len(c) == 0:
+                if commit and self.wall_xi is not None:
+                    self.wall_xi[:, iw] = 0
+                continue
+            delta = delta_all[c].astype(fd)
+            self._check_overlap(delta, c, None)
+            nrm = np.broadcast_to((-nrm_w).astype(fd), (len(c), 3))   # N points from particle to wall
+            vi = v[c].astype(fd)
+            ddot = vi @ (-nrm_w).astype(fd)
+            wm = m.walls_material[iw]
+            pm = self.mat[c]
+            k, gamma, beta, kt, gamma_t, mu = (a[wm, pm].astype(fd) for a in
+                                               (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
+            if f.damping:
+                gam = gamma + 2.0 * beta * np.sqrt(self.m[c].astype(fd) * k)
+                fn = k * delta + gam * ddot
+            else:
+                fn = k * delta
+            fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
+            fw = -nrm * fn_push[:, None]
+            if f.friction:
+                ri = self.r[c].astype(fd)
+                vc = vi
+                if f.rotation:
+                    vc = vi + np.cross(ri[:, None] * w[c].astype(fd), nrm)
+                vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
+                xi = self.wall_xi[c, iw]
+                xi = xi - np.einsum("ij,ij->i", xi, nrm)[:, None] * nrm + vt * fd(m.dt)
+                ft, xi = _coulomb(xi, vt, kt, gamma_t, mu, np.maximum(fn, 0))
+                fw = fw + ft
+                if f.rotation:
+                    T[c] += ri[:, None] * np.cross(nrm, ft)
+                if commit:
+                    self.wall_xi[:, iw] = 0
+                    self.wall_xi[c, iw] = xi
+            F[c] += fw
+
+    def _check_overlap(self, delta, ci, cj):
+        rmin = self.r[ci] if cj is None else np.minimum(self.r[ci], self.r[cj])
+        bad = delta > self.model.max_overlap * rmin
+        if np.any(bad):
+            ids = self.id[ci[bad]] if cj is None else np.stack([self.id[ci[bad]], self.id[cj[bad]]], 1).ravel()
+            raise InstabilityError(self.step, ids, f"overlap beyond {self.model.max_overlap} of the smaller radius")
+
+    # ---- stepping -------------------------------------------------------------------------------
+    step = 0
+
+    def prime(self):
+        """Turn v(0) into v(-dt/2) with a(0), so the first step's velocity estimate is v(0)."""
+        F, T = self._forces(self.v, self.w, commit=False)
+        a = F * self.inv_m[:, None] + self.g
+        self.a_prev = a
+        self.v = self.v - 0.5 * self.model.dt * a
+        if self.w is not None:
+            alpha = T * self.inv_I[:, None]
+            self.alpha_prev = alpha
+            self.w = self.w - 0.5 * self.model.dt * alpha
+
+    def advance(self, nsteps: int, step0: int):
+        m = self.model
+        dt = self.dtype(m.dt)
+        half = self.dtype(0.5 * m.dt)
+        extrap = m.features.extrapolate_velocity
+        for s in range(nsteps):
+            self.step = step0 + s
+            if self._needs_rebuild():
+                self._rebuild(history=None)
+            v_est = self.v + half * self.a_prev if extrap else self.v
+            w_est = None
+            if self.w is not None:
+                w_est = self.w + half * self.alpha_prev if extrap else self.w
+            F, T = self._forces(v_est, w_est, commit=True)
+            a = F * self.inv_m[:, None] + self.g
+            self.v += dt * a
+            self.x += dt * self.v
+            self.a_prev = a
+            if self.w is not None:
+                alpha = T * self.inv_I[:, None]
+                self.w += dt * alpha
+                self.alpha_prev = alpha
+            if (s + 1) % m.check_every == 0 or s == nsteps - 1:
+                self._check_finite(self.step + 1)
+        self.step = step0 + nsteps
+
+    def _check_finite(self, step):
+        ok = np.isfinite(self.x).all(1) & np.isfinite(self.v).all(1)
+        if self.w is not None:
+            ok &= np.isfinite(self.w).all(1)
+        if not ok.all():
+            raise InstabilityError(step, self.id[~ok], "non-finite position or velocity")
+        m = self.model
+        for ax in range(3):
+            if not m.periodic[ax]:
+                bad = (self.x[:, ax] < m.lo[ax]) | (self.x[:, ax] > m.hi[ax])
+                if bad.any():
+                    raise InstabilityError(step, self.id[bad], f"left the domain on axis {'xyz'[ax]}")
+
+    # ---- reading the state back -----------------------------------------------------------------
+    def state(self) -> dict:
+        """Host arrays ordered by id; velocities are the second-order estimate at time t."""
+        o = np.argsort(self.id)
+        half = 0.5 * self.model.dt
+        out = dict(id=self.id[o], position=self.x[o].astype(np.float64),
+                   velocity=(self.v + half * self.a_prev)[o].astype(np.float64),
+                   radius=self.r[o].astype(np.float64), mass=self.m[o].astype(np.float64),
+                   material=self.mat[o])
+        if self.w is not None:
+            out["angular_velocity"] = (self.w + half * self.alpha_prev)[o].astype(np.float64)
+        else:
+            out["angular_velocity"] = np.zeros_like(out["position"])
+        return out
+
+    def contacts(self) -> dict:
+        """Particle pairs in contact (i < j by id) and wall contacts, with overlap and xi (i's side)."""
+        c = np.flatnonzero(self.pair_contact)
+        pi, pj = self.pi[c], self.pj[c]
+        d = (self.x[pj] - self.x[pi]).astype(np.float64)
+        if self.shift is not None:
+            d += self.shift[c]
+        ov = (self.r[pi] + self.r[pj]).astype(np.float64) - np.linalg.norm(d, axis=1)
+        xi = self.pair_xi[c].astype(np.float64) if self.pair_xi is not None else np.zeros((len(c), 3))
+        wi, ww = np.nonzero(self.wall_contact)
+        wov = np.array([self.r[i] - (self.x[i] - self.model.walls_point[w]) @ self.model.walls_normal[w]
+                        for i, w in zip(wi, ww)], dtype=np.float64).reshape(-1)
+        wxi = self.wall_xi[wi, ww].astype(np.float64) if self.wall_xi is not None else np.zeros((len(wi), 3))
+        o = np.lexsort((self.id[pj], self.id[pi]))
+        ow = np.lexsort((ww, self.id[wi]))
+        return dict(i=self.id[pi][o], j=self.id[pj][o], overlap=ov[o], xi=xi[o],
+                    wall_particle=self.id[wi][ow], wall=ww[ow].astype(np.int64), wall_overlap=wov[ow], wall_xi=wxi[ow])
+
+    # ---- checkpoint / restore (exact continuation) -----------------------------------------------
+    def raw_state(self) -> dict:
+        o = np.argsort(self.id)
+        out = dict(id=self.id[o], x=self.x[o], v_half=self.v[o], a_prev=self.a_prev[o], x_ref=self.x_ref[o],
+                   radius=self.r[o], mass=self.m[o], material=self.mat[o])
+        if self.w is not None:
+            out.update(w_half=self.w[o], alpha_prev=self.alpha_prev[o])
+        hist = self.history_rows()
+        out.update({f"history_{k}": v for k, v in hist.items()})
+        return out
+
+    def load_raw_state(self, raw: dict):
+        """Continue exactly: same arrays, same pair list (rebuilt from x_ref), same history."""
+        o = np.argsort(raw["id"])
+        self.id = np.asarray(raw["id"])[o]
+        for name, key in (("x", "x"), ("v", "v_half"), ("a_prev", "a_prev"), ("r", "radius"), ("m", "mass")):
+            setattr(self, name, np.asarray(raw[key], self.dtype)[o].copy())
+        self.mat = np.asarray(raw["material"], np.int32)[o]
+        self.inv_m = (1.0 / self.m).astype(self.dtype)
+        if self.w is not None:
+            self.w = np.asarray(raw["w_half"], self.dtype)[o].copy()
+            self.alpha_prev = np.asarray(raw["alpha_prev"], self.dtype)[o].copy()
+            self.inv_I = (1.0 / (0.4 * self.m * self.r * self.r)).astype(self.dtype)
+        n, nw = len(self.id), self.model.features.walls
+        self.wall_contact = np.zeros((n, nw), bool)
+        if self.wall_xi is not None:
+            self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
+        del self.pi
+        hist = {k[len("history_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("history_")}
+        self._rebuild(history=hist, x_ref=np.asarray(raw["x_ref"], self.dtype)[o])
+
+
+def _coulomb(xi, vt, kt, gamma_t, mu, fn_limit):
+    """Tangential spring-dashpot with the Coulomb limit; returns (F_t on i, updated xi)."""
+    ft = -kt * xi - gamma_t * vt if np.ndim(kt) == 0 else -kt[:, None] * xi - gamma_t[:, None] * vt
+    mag = np.sqrt(np.einsum("ij,ij->i", ft, ft))
+    cap = mu * fn_limit
+    slip = mag > cap
+    if np.any(slip):
+        scale = np.where(slip, cap / np.where(mag > 0, mag, 1), 1)
+        ft = ft * scale[:, None]
+        ktv = np.where(np.asarray(kt) > 0, kt, np.inf)      # kt = 0 (no friction here): xi = 0
+        ktv = ktv if np.ndim(ktv) == 0 else ktv[:, None]
+        gtv = gamma_t if np.ndim(gamma_t) == 0 else gamma_t[:, None]
+        xi = np.where(slip[:, None], -(ft + gtv * vt) / ktv, xi).astype(xi.dtype)
+    return ft, xi

@@ -1,0 +1,273 @@
+"""The model a run is made from: frozen dataclasses, validated when built.
+
+The TOML scene file (`scene_file.py`) and the Python API build the same `Scene`; `validate_scene`
+is the one place that checks it. Units are SI throughout (m, kg, s, N).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from .errors import ConfigError
+
+PRECISIONS = ("float64", "float32", "mixed")
+BACKENDS = ("numpy", "cuda")
+VELOCITY_ESTIMATES = ("extrapolated", "half_step")
+MIXING_RULES = ("mean", "harmonic")
+
+
+@dataclass(frozen=True)
+class Material:
+    """Contact material. Damping is `gamma` [kg/s] or `restitution` e in (0, 1] (not both)."""
+    name: str = "default"
+    density: float = 2500.0          # kg/m^3
+    k: float = 1000.0                # normal stiffness [N/m]
+    gamma: float | None = None       # normal damping [kg/s]
+    restitution: float | None = None # coefficient of restitution e (gamma from e per contact)
+    kt: float = 0.0                  # tangential stiffness [N/m]
+    gamma_t: float = 0.0             # tangential damping [kg/s]
+    mu: float = 0.0                  # Coulomb friction coefficient
+
+
+@dataclass(frozen=True)
+class PairParams:
+    """Explicit parameters for the contact between materials a and b (overrides mixing)."""
+    a: int
+    b: int
+    k: float
+    gamma: float | None = None
+    restitution: float | None = None
+    kt: float = 0.0
+    gamma_t: float = 0.0
+    mu: float = 0.0
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A plane through `point` with unit `normal` pointing into the domain."""
+    point: tuple = (0.0, 0.0, 0.0)
+    normal: tuple = (0.0, 0.0, 1.0)
+    material: int = 0
+
+
+@dataclass(frozen=True)
+class Domain:
+    """The box particles live in [m]. Periodic axes wrap; leaving through a closed axis is an error."""
+    lo: tuple = (0.0, 0.0, 0.0)
+    hi: tuple = (1.0, 1.0, 1.0)
+    periodic: tuple = (False, False, False)
+
+
+@dataclass(frozen=True, eq=False)
+class Particles:
+    """Explicit particle arrays; `mass` defaults to density * 4/3 pi r^3 of the particle's material."""
+    position: np.ndarray
+    radius: np.ndarray
+    velocity: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
+    material: np.ndarray | None = None
+    id: np.ndarray | None = None
+    mass: np.ndarray | None = None
+
+    def __post_init__(self):
+        pos = np.asarray(self.position, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3:
+            raise ConfigError("particles.position", pos.shape, "must be an array of shape (N, 3)")
+        n = len(pos)
+        set_ = lambda name, val: object.__setattr__(self, name, val)
+        set_("position", pos)
+        set_("radius", _per_particle("particles.radius", self.radius, n, np.float64))
+        for name in ("velocity", "angular_velocity"):
+            val = getattr(self, name)
+            arr = np.zeros((n, 3)) if val is None else np.array(val, dtype=np.float64)
+            if arr.shape == (3,):
+                arr = np.tile(arr, (n, 1))
+            if arr.shape != (n, 3):
+                raise ConfigError(f"particles.{name}", arr.shape, f"must have shape ({n}, 3)")
+            set_(name, arr)
+        set_("material", _per_particle("particles.material", 0 if self.material is None else self.material, n, np.int32))
+        ids = np.arange(n, dtype=np.int64) if self.id is None else _per_particle("particles.id", self.id, n, np.int64)
+        set_("id", ids)
+        if self.mass is not None:
+            set_("mass", _per_particle("particles.mass", self.mass, n, np.float64))
+
+    def __len__(self):
+        return len(self.position)
+
+
+@dataclass(frozen=True)
+class Options:
+    """How to run: backend, precision and numerical knobs."""
+    backend: str = "numpy"
+    precision: str = "float64"
+    skin: float = 0.1                     # neighbour skin as a fraction of the largest diameter
+    velocity_estimate: str = "extrapolated"  # v(t) used by damping/friction inside leapfrog
+    clamp_normal: bool = False            # clamp F_n >= 0 (no tensile dashpot tail)
+    rotation: bool | None = None          # None: on when any friction is set
+    overlap_tolerance: float = 0.02       # allowed initial overlap / smaller radius
+    max_overlap: float = 0.5              # overlap / smaller radius that stops the run
+    check_every: int = 1                  # steps between stability checks (numpy backend)
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    particles: Particles
+    materials: tuple = (Material(),)
+    walls: tuple = ()
+    domain: Domain = field(default_factory=Domain)
+    gravity: tuple = (0.0, 0.0, 0.0)
+    dt: float | None = None               # None: t_c / dt_factor of the stiffest, lightest contact
+    dt_factor: float = 50.0
+    allow_large_dt: bool = False          # override the dt <= t_c/5 guard
+    pairs: tuple = ()                     # explicit PairParams overriding the mixing rule
+    mixing: str = "mean"
+    options: Options = field(default_factory=Options)
+    name: str = "scene"
+
+    def __post_init__(self):
+        object.__setattr__(self, "materials", tuple(self.materials))
+        object.__setattr__(self, "walls", tuple(self.walls))
+        object.__setattr__(self, "pairs", tuple(self.pairs))
+        validate_scene(self)
+        if self.dt is None:
+            from .physics import contact_tables, min_contact_time
+            object.__setattr__(self, "dt", min_contact_time(self, contact_tables(self)) / self.dt_factor)
+        from .physics import check_time_step
+        check_time_step(self)
+
+
+def _per_particle(fieldname, value, n, dtype):
+    arr = np.asarray(value, dtype=dtype)
+    if arr.ndim == 0:
+        arr = np.full(n, arr, dtype=dtype)
+    if arr.shape != (n,):
+        raise ConfigError(fieldname, arr.shape, f"must be a scalar or have shape ({n},)")
+    return arr
+
+
+def _finite_positive(fieldname, value, allow_zero=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        raise ConfigError(fieldname, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
+
+
+def _check_contact_law(prefix, p):
+    _finite_positive(f"{prefix}.k", p.k)
+    if (p.gamma is None) == (p.restitution is None):
+        raise ConfigError(f"{prefix}.gamma", p.gamma, "give exactly one of gamma [kg/s] or restitution")
+    if p.gamma is not None:
+        _finite_positive(f"{prefix}.gamma", p.gamma, allow_zero=True)
+    else:
+        e = p.restitution
+        if not isinstance(e, (int, float)) or not (0.0 < e <= 1.0):
+            raise ConfigError(f"{prefix}.restitution", e, "must be in (0, 1]")
+    _finite_positive(f"{prefix}.kt", p.kt, allow_zero=True)
+    _finite_positive(f"{prefix}.gamma_t", p.gamma_t, allow_zero=True)
+    _finite_positive(f"{prefix}.mu", p.mu, allow_zero=True)
+    if p.mu > 0 and p.kt <= 0:
+        raise ConfigError(f"{prefix}.kt", p.kt, "friction (mu > 0) needs a tangential stiffness kt > 0")
+
+
+def validate_scene(scene: Scene) -> None:
+    """Check every field; raise ConfigError naming the first bad one."""
+    opt = scene.options
+    if opt.backend not in BACKENDS:
+        raise ConfigError("run.backend", opt.backend, f"must be one of {BACKENDS}")
+    if opt.precision not in PRECISIONS:
+        raise ConfigError("run.precision", opt.precision, f"must be one of {PRECISIONS}")
+    if opt.velocity_estimate not in VELOCITY_ESTIMATES:
+        raise ConfigError("run.velocity_estimate", opt.velocity_estimate, f"must be one of {VELOCITY_ESTIMATES}")
+    if not (isinstance(opt.skin, (int, float)) and 0 < opt.skin <= 2):
+        raise ConfigError("run.skin", opt.skin, "must be in (0, 2] (fraction of the largest diameter)")
+    _finite_positive("run.overlap_tolerance", opt.overlap_tolerance, allow_zero=True)
+    _finite_positive("run.max_overlap", opt.max_overlap)
+    if scene.mixing not in MIXING_RULES:
+        raise ConfigError("mixing", scene.mixing, f"must be one of {MIXING_RULES}")
+    if not scene.materials:
+        raise ConfigError("materials", [], "at least one material is needed")
+    for i, m in enumerate(scene.materials):
+        _finite_positive(f"materials[{i}].density", m.density)
+        _check_contact_law(f"materials[{i}]", m)
+    nmat = len(scene.materials)
+    for i, p in enumerate(scene.pairs):
+        for side in ("a", "b"):
+            v = getattr(p, side)
+            if not (isinstance(v, (int, np.integer)) and 0 <= v < nmat):
+                raise ConfigError(f"pairs[{i}].{side}", v, f"must be a material index in [0, {nmat})")
+        _check_contact_law(f"pairs[{i}]", p)
+
+    d = scene.domain
+    lo, hi = np.asarray(d.lo, float), np.asarray(d.hi, float)
+    if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)):
+        raise ConfigError("domain.lo/hi", (d.lo, d.hi), "must be three finite numbers each")
+    if np.any(hi <= lo):
+        raise ConfigError("domain.hi", d.hi, f"must exceed domain.lo = {d.lo} on every axis")
+    if len(d.periodic) != 3 or not all(isinstance(b, (bool, np.bool_)) for b in d.periodic):
+        raise ConfigError("domain.periodic", d.periodic, "must be three booleans")
+    g = np.asarray(scene.gravity, float)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ConfigError("gravity", scene.gravity, "must be three finite numbers [m/s^2]")
+
+    for i, w in enumerate(scene.walls):
+        n = np.asarray(w.normal, float)
+        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
+            raise ConfigError(f"walls[{i}].normal", w.normal, "must be a non-zero 3-vector")
+        if np.asarray(w.point, float).shape != (3,):
+            raise ConfigError(f"walls[{i}].point", w.point, "must be a 3-vector")
+        if not (0 <= w.material < nmat):
+            raise ConfigError(f"walls[{i}].material", w.material, f"must be a material index in [0, {nmat})")
+
+    p = scene.particles
+    n = len(p)
+    if n == 0:
+        raise ConfigError("particles", 0, "at least one particle is needed")
+    if not np.all(np.isfinite(p.position)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(p.position), axis=1))[0])
+        raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(), "must be finite")
+    if np.any(~np.isfinite(p.radius) | (p.radius <= 0)):
+        bad = int(np.flatnonzero(~(p.radius > 0))[0])
+        raise ConfigError(f"particles.radius[{bad}]", float(p.radius[bad]), "must be > 0")
+    for name in ("velocity", "angular_velocity"):
+        if not np.all(np.isfinite(getattr(p, name))):
+            raise ConfigError(f"particles.{name}", "non-finite", "must be finite")
+    if np.any((p.material < 0) | (p.material >= nmat)):
+        bad = int(np.flatnonzero((p.material < 0) | (p.material >= nmat))[0])
+        raise ConfigError(f"particles.material[{bad}]", int(p.material[bad]), f"must be in [0, {nmat})")
+    if p.mass is not None and np.any(~(p.mass > 0) | ~np.isfinite(p.mass)):
+        bad = int(np.flatnonzero(~(p.mass > 0))[0])
+        raise ConfigError(f"particles.mass[{bad}]", float(p.mass[bad]), "must be > 0")
+    if len(np.unique(p.id)) != n:
+        raise ConfigError("particles.id", "duplicates", "particle ids must be unique")
+
+    for ax in range(3):
+        x = p.position[:, ax]
+        if d.periodic[ax]:
+            continue
+        out = np.flatnonzero((x < lo[ax]) | (x > hi[ax]))
+        if len(out):
+            raise ConfigError(f"particles.position[{out[0]}]", p.position[out[0]].tolist(),
+                              f"must lie inside the domain [{lo[ax]}, {hi[ax]}] on axis {'xyz'[ax]}")
+    tol = opt.overlap_tolerance
+    for i, w in enumerate(scene.walls):
+        nrm = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
+        dist = (p.position - np.asarray(w.point, float)) @ nrm
+        if np.any(dist < 0):
+            bad = int(np.argmin(dist))
+            raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
+                              f"is outside wall {i} (centre behind the plane)")
+        over = (p.radius - dist) / p.radius
+        if np.any(over > tol):
+            bad = int(np.argmax(over))
+            raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
+                              f"overlaps wall {i} by {over[bad]:.3g} of its radius (rule: at most "
+                              f"overlap_tolerance = {tol})")
+    from .neighbors import max_initial_overlap
+    frac, i, j = max_initial_overlap(p.position, p.radius, lo, hi, d.periodic)
+    if frac > tol:
+        raise ConfigError("particles.position", f"ids {int(p.id[i])} and {int(p.id[j])}",
+                          f"initial overlap {frac:.3g} of the smaller radius exceeds overlap_tolerance = {tol}")
+    if scene.dt is not None:
+        _finite_positive("time.dt", scene.dt)
+    _finite_positive("time.dt_factor", scene.dt_factor)

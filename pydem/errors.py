@@ -1,0 +1,27 @@
+"""Errors a user can act on. The CLI prints these as one line and exits with status 2 (or 3)."""
+
+
+class ConfigError(ValueError):
+    """Bad input: names the field, the value and the rule it breaks."""
+
+    def __init__(self, field: str, value, rule: str):
+        self.field, self.value, self.rule = field, value, rule
+        super().__init__(f"{field} = {_short(value)}: {rule}")
+
+
+class InstabilityError(RuntimeError):
+    """The run went unstable; names the step, the particle ids and the reason."""
+
+    def __init__(self, step: int, ids, reason: str):
+        self.step, self.ids, self.reason = int(step), [int(i) for i in list(ids)[:10]], reason
+        more = "" if len(list(ids)) <= 10 else f" (+{len(list(ids)) - 10} more)"
+        super().__init__(f"unstable at step {self.step}: {reason}; particle ids {self.ids}{more}")
+
+
+class CapacityError(RuntimeError):
+    """A fixed-capacity buffer would overflow and cannot grow (never a silent truncation)."""
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."

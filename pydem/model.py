@@ -1,0 +1,93 @@
+"""What a backend needs from a scene: the physics switches and the numbers, derived once.
+
+`Features` is the set of things a scene uses; the NumPy backend branches on it and the CUDA backend
+turns it into -D flags, so a frictionless monodisperse scene carries no friction, rotation or
+radius work on either.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, asdict
+
+import numpy as np
+
+from .physics import ContactTables, contact_tables, particle_masses
+
+
+@dataclass(frozen=True)
+class Features:
+    friction: bool
+    rotation: bool
+    polydisperse: bool
+    walls: int             # number of walls
+    periodic: tuple        # three bools
+    gravity: bool
+    damping: bool
+    materials: int         # 1: constants, >1: table lookup
+    clamp_normal: bool
+    extrapolate_velocity: bool
+
+    def as_dict(self):
+        return asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    features: Features
+    tables: ContactTables
+    dt: float
+    gravity: np.ndarray
+    walls_point: np.ndarray    # (W, 3)
+    walls_normal: np.ndarray   # (W, 3) unit
+    walls_material: np.ndarray # (W,)
+    lo: np.ndarray
+    hi: np.ndarray
+    periodic: np.ndarray
+    skin: float                # absolute [m]
+    cutoff: float              # cell width floor = 2 r_max + skin
+    r_max: float
+    max_overlap: float
+    check_every: int
+    precision: str
+
+    @classmethod
+    def from_scene(cls, scene) -> "Model":
+        opt = scene.options
+        tables = contact_tables(scene)
+        p = scene.particles
+        r_max = float(p.radius.max())
+        rotation = tables.friction if opt.rotation is None else bool(opt.rotation)
+        feats = Features(
+            friction=tables.friction,
+            rotation=rotation,
+            polydisperse=bool(np.any(p.radius != p.radius[0])) or (p.mass is not None and bool(np.any(p.mass != p.mass[0])))
+            or len(np.unique(p.material)) > 1,
+            walls=len(scene.walls),
+            periodic=tuple(bool(b) for b in scene.domain.periodic),
+            gravity=bool(np.any(np.asarray(scene.gravity) != 0)),
+            damping=tables.damping,
+            materials=len(scene.materials) if not tables.uniform() else 1,
+            clamp_normal=bool(opt.clamp_normal),
+            extrapolate_velocity=opt.velocity_estimate == "extrapolated",
+        )
+        if scene.walls:
+            pts = np.array([w.point for w in scene.walls], float)
+            nrm = np.array([w.normal for w in scene.walls], float)
+            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+            wm = np.array([w.material for w in scene.walls], np.int32)
+        else:
+            pts = nrm = np.zeros((0, 3))
+            wm = np.zeros(0, np.int32)
+        skin = opt.skin * 2 * r_max
+        return cls(feats, tables, float(scene.dt), np.asarray(scene.gravity, float), pts, nrm, wm,
+                   np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
+                   np.asarray(scene.domain.periodic, bool), skin, 2 * r_max + skin, r_max,
+                   float(opt.max_overlap), int(opt.check_every), opt.precision)
+
+
+def initial_arrays(scene):
+    """Host arrays of the initial state, in the scene's particle order."""
+    p = scene.particles
+    mass = particle_masses(scene)
+    return dict(id=p.id.copy(), position=p.position.copy(), velocity=p.velocity.copy(),
+                angular_velocity=p.angular_velocity.copy(), radius=p.radius.copy(), mass=mass,
+                material=p.material.copy())

@@ -1,0 +1,164 @@
+"""Physics parameters: pair tables from materials, damping from restitution, contact time, dt guard.
+
+Damping per contact is gamma_ij + 2 beta_ij sqrt(m_eff k_ij): a pair that gives gamma has beta = 0,
+one that gives a restitution e has gamma = 0 and beta = -ln e / sqrt(pi^2 + ln^2 e), so the unclamped
+linear law restores exactly e for an isolated binary collision (DESIGN.md section 1).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+import math
+import warnings
+
+import numpy as np
+
+from .errors import ConfigError
+
+
+def beta_from_restitution(e: float) -> float:
+    if e >= 1.0:
+        return 0.0
+    le = math.log(e)
+    return -le / math.sqrt(math.pi ** 2 + le ** 2)
+
+
+def restitution_from_gamma(k: float, gamma: float, m_eff: float) -> float:
+    """Unclamped linear spring-dashpot: e = exp(-gamma/(2 m) * t_c)."""
+    w0sq = k / m_eff
+    damp = gamma / (2 * m_eff)
+    if damp ** 2 >= w0sq:
+        return 0.0
+    return math.exp(-damp * math.pi / math.sqrt(w0sq - damp ** 2))
+
+
+def contact_time(k: float, gamma: float, m_eff: float) -> float:
+    """t_c = pi / sqrt(k/m_eff - (gamma / 2 m_eff)^2); inf when overdamped."""
+    arg = k / m_eff - (gamma / (2 * m_eff)) ** 2
+    return math.pi / math.sqrt(arg) if arg > 0 else math.inf
+
+
+def clamped_restitution(e_unclamped: float) -> float:
+    """Restitution of the linear law with F_n >= 0 (Schwager & Poeschel 2007), from the unclamped e.
+
+    zeta = gamma / (2 sqrt(m_eff k)) is the damping ratio, which equals beta_from_restitution(e).
+    """
+    if e_unclamped >= 1.0:
+        return 1.0
+    zeta = beta_from_restitution(e_unclamped)
+    if zeta > 1.0:
+        s = math.sqrt(zeta * zeta - 1)
+        return math.exp(-zeta / s * math.log((zeta + s) / (zeta - s)))
+    if zeta == 1.0:
+        return math.exp(-2.0)
+    w = math.sqrt(1 - zeta * zeta)
+    if zeta * zeta < 0.5:
+        return math.exp(-zeta / w * (math.pi - math.atan(2 * zeta * w / (1 - 2 * zeta * zeta))))
+    if zeta * zeta == 0.5:
+        return math.exp(-zeta / w * math.pi / 2)
+    return math.exp(-zeta / w * math.atan(2 * zeta * w / (2 * zeta * zeta - 1)))
+
+
+@dataclass(frozen=True)
+class ContactTables:
+    """M x M tables indexed by (material_i, material_j); walls use (wall material, particle material)."""
+    k: np.ndarray
+    gamma: np.ndarray
+    beta: np.ndarray
+    kt: np.ndarray
+    gamma_t: np.ndarray
+    mu: np.ndarray
+
+    @property
+    def friction(self) -> bool:
+        return bool(np.any(self.mu > 0))
+
+    @property
+    def damping(self) -> bool:
+        return bool(np.any(self.gamma > 0) or np.any(self.beta > 0) or np.any(self.gamma_t > 0))
+
+    def uniform(self) -> bool:
+        """One parameter set for every pair (the kernels can then use constants)."""
+        return all(np.all(t == t.flat[0]) for t in (self.k, self.gamma, self.beta, self.kt, self.gamma_t, self.mu))
+
+
+def _law(p):
+    beta = 0.0 if p.restitution is None else beta_from_restitution(p.restitution)
+    gamma = 0.0 if p.gamma is None else float(p.gamma)
+    return float(p.k), gamma, beta, float(p.kt), float(p.gamma_t), float(p.mu)
+
+
+def contact_tables(scene) -> ContactTables:
+    mats = scene.materials
+    m = len(mats)
+    t = np.zeros((6, m, m))
+    for a in range(m):
+        for b in range(m):
+            la, lb = _law(mats[a]), _law(mats[b])
+            if a != b and (mats[a].restitution is None) != (mats[b].restitution is None):
+                raise ConfigError(f"materials[{b}]", mats[b].name, f"mixing with materials[{a}] needs both to give "
+                                  "damping the same way (gamma or restitution); add a [[pairs]] entry")
+            mean = [(x + y) / 2 for x, y in zip(la, lb)]
+            if scene.mixing == "harmonic":
+                for q in (0, 3):
+                    mean[q] = 0.0 if la[q] + lb[q] == 0 else 2 * la[q] * lb[q] / (la[q] + lb[q])
+            if a != b and mats[a].restitution is not None:
+                ea, eb = mats[a].restitution, mats[b].restitution
+                mean[2] = beta_from_restitution(math.sqrt(ea * eb))   # e mixes geometrically
+            t[:, a, b] = mean
+    for p in scene.pairs:
+        law = _law(p)
+        t[:, p.a, p.b] = law
+        t[:, p.b, p.a] = law
+    return ContactTables(*t)
+
+
+def particle_masses(scene) -> np.ndarray:
+    p = scene.particles
+    if p.mass is not None:
+        return p.mass
+    dens = np.array([mat.density for mat in scene.materials])[p.material]
+    return dens * (4.0 / 3.0) * math.pi * p.radius ** 3
+
+
+def _lightest_contacts(scene):
+    """(material a, material b, m_eff) of the lightest contact each material pair can form."""
+    p = scene.particles
+    mass = particle_masses(scene)
+    present = np.unique(p.material)
+    mmin = {int(a): float(mass[p.material == a].min()) for a in present}
+    out = []
+    for a in present:
+        for b in present:
+            if a <= b:
+                ma, mb = mmin[int(a)], mmin[int(b)]
+                if len(p) > 1 or a != b:
+                    out.append((int(a), int(b), ma * mb / (ma + mb)))
+    for w in scene.walls:
+        for a in present:
+            out.append((int(w.material), int(a), mmin[int(a)]))
+    return out
+
+
+def min_contact_time(scene, tables: ContactTables) -> float:
+    """Contact time of the stiffest, lightest contact the scene can form."""
+    best = math.inf
+    for a, b, m_eff in _lightest_contacts(scene):
+        k = tables.k[a, b]
+        gamma = tables.gamma[a, b] + 2 * tables.beta[a, b] * math.sqrt(m_eff * k)
+        tc = contact_time(k, gamma, m_eff)
+        if not math.isfinite(tc):          # overdamped: use the undamped time, which is shorter
+            tc = math.pi * math.sqrt(m_eff / k)
+        best = min(best, tc)
+    return best
+
+
+def check_time_step(scene) -> None:
+    """dt > t_c/5 is refused (unless allow_large_dt); dt > t_c/20 draws a warning."""
+    tc = min_contact_time(scene, contact_tables(scene))
+    dt = scene.dt
+    if dt > tc / 5 and not scene.allow_large_dt:
+        raise ConfigError("time.dt", dt, f"must be <= t_c/5 = {tc / 5:.4g} s of the stiffest, lightest contact "
+                          f"(t_c = {tc:.4g} s); set time.allow_large_dt = true to override")
+    if dt > tc / 20:
+        warnings.warn(f"time.dt = {dt:.4g} s exceeds t_c/20 = {tc / 20:.4g} s; DEM practice is about t_c/50",
+                      stacklevel=3)
