@@ -1,0 +1,227 @@
+"""TOML scene files (read with tomllib) -> the same `Scene` the Python API builds, plus a `RunSpec`.
+
+Every key is checked: unknown keys, wrong types and bad values stop with a ConfigError naming the
+field, the value and the rule. See README.md ("Scene files") for the full list of keys.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+import tomllib
+
+import numpy as np
+
+from . import generators
+from .config import Domain, Material, Options, PairParams, Particles, Scene, Wall
+from .errors import ConfigError
+
+_NUM = (int, float)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What `pydem run` does with a scene: how long, and what it writes."""
+    steps: int | None = None
+    duration: float | None = None
+    output_dir: str = "runs/out"
+    snapshot_every: int | None = None       # steps between snapshots
+    snapshot_interval: float | None = None  # or simulated seconds between snapshots
+    contacts: bool = False                  # include contacts in snapshots
+    checkpoint_every: int | None = None     # steps between checkpoints
+
+
+_SCHEMA = {
+    "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
+         "walls": list, "particles": list, "time": dict, "output": dict, "run": dict},
+    "domain": {"lo": list, "hi": list, "periodic": list, "box_walls": bool, "wall_material": (int, str)},
+    "materials": {"name": str, "density": _NUM, "k": _NUM, "gamma": _NUM, "restitution": _NUM, "kt": _NUM,
+                  "gamma_t": _NUM, "mu": _NUM},
+    "pairs": {"a": (int, str), "b": (int, str), "k": _NUM, "gamma": _NUM, "restitution": _NUM, "kt": _NUM,
+              "gamma_t": _NUM, "mu": _NUM},
+    "walls": {"point": list, "normal": list, "material": (int, str)},
+    "particles": {"generator": str, "material": (int, str), "radius": (int, float, dict), "velocity": list,
+                  "angular_velocity": list, "seed": int, "counts": list, "spacing": _NUM, "origin": list,
+                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str, "density": _NUM},
+    "time": {"dt": _NUM, "dt_factor": _NUM, "duration": _NUM, "steps": int, "allow_large_dt": bool},
+    "output": {"dir": str, "every": int, "interval": _NUM, "contacts": bool, "checkpoint_every": int},
+    "run": {"backend": str, "precision": str, "skin": _NUM, "velocity_estimate": str, "clamp_normal": bool,
+            "rotation": bool, "overlap_tolerance": _NUM, "max_overlap": _NUM, "check_every": int},
+}
+
+
+def _check_table(where: str, section: str, table: dict) -> None:
+    allowed = _SCHEMA[section]
+    for key, val in table.items():
+        name = f"{where}.{key}" if where else key
+        if key not in allowed:
+            raise ConfigError(name, val, f"unknown key; allowed here: {', '.join(sorted(allowed))}")
+        typ = allowed[key]
+        if isinstance(val, bool) and typ is not bool and (typ is _NUM or typ in (int, float) or
+                                                          (isinstance(typ, tuple) and bool not in typ)):
+            raise ConfigError(name, val, f"must be {_typename(typ)}, not a boolean")
+        if not isinstance(val, typ):
+            raise ConfigError(name, val, f"must be {_typename(typ)}")
+
+
+def _typename(typ) -> str:
+    names = {int: "an integer", float: "a number", str: "a string", bool: "true or false", list: "an array",
+             dict: "a table"}
+    if isinstance(typ, tuple):
+        return " or ".join(dict.fromkeys(names[t] for t in typ))
+    return names[typ]
+
+
+def _vec3(name, val, kind=float):
+    if not (isinstance(val, list) and len(val) == 3 and all(isinstance(v, (int, float, bool)) for v in val)):
+        raise ConfigError(name, val, "must be an array of three numbers" if kind is float else "must be three booleans")
+    return tuple(kind(v) for v in val)
+
+
+def _material_index(name, val, materials) -> int:
+    if isinstance(val, str):
+        names = [m.name for m in materials]
+        if val not in names:
+            raise ConfigError(name, val, f"no material of that name; materials are {names}")
+        return names.index(val)
+    return int(val)
+
+
+def load_scene_file(path: str | Path) -> tuple[Scene, RunSpec]:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError("scene", str(path), f"cannot be read ({exc.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("scene", str(path), f"is not valid TOML ({exc})") from None
+    return scene_from_dict(data, base=path.parent)
+
+
+def builtin_scene_names() -> list[str]:
+    return sorted(p.name[:-5] for p in resources.files("pydem.scenes").iterdir() if p.name.endswith(".toml"))
+
+
+def load_builtin(name: str) -> tuple[Scene, RunSpec]:
+    ref = resources.files("pydem.scenes") / f"{name}.toml"
+    if not ref.is_file():
+        raise ConfigError("scene", name, f"no built-in scene of that name; built-ins are {builtin_scene_names()}")
+    with resources.as_file(ref) as p:
+        return load_scene_file(p)
+
+
+def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]:
+    _check_table("", "", data)
+    for sec in ("domain", "time", "output", "run"):
+        _check_table(sec, sec, data.get(sec, {}))
+    for sec in ("materials", "pairs", "walls", "particles"):
+        for i, t in enumerate(data.get(sec, [])):
+            if not isinstance(t, dict):
+                raise ConfigError(f"{sec}[{i}]", t, "must be a table ([[...]] in TOML)")
+            _check_table(f"{sec}[{i}]", sec, t)
+
+    materials = [Material(**{k: (float(v) if k != "name" else v) for k, v in t.items()})
+                 for t in data.get("materials", [{}])] or [Material()]
+    pairs = []
+    for i, t in enumerate(data.get("pairs", [])):
+        kw = {k: float(v) for k, v in t.items() if k not in ("a", "b")}
+        if "k" not in kw:
+            raise ConfigError(f"pairs[{i}].k", None, "a pair entry needs k")
+        pairs.append(PairParams(a=_material_index(f"pairs[{i}].a", t.get("a", 0), materials),
+                                b=_material_index(f"pairs[{i}].b", t.get("b", 0), materials), **kw))
+
+    dom = data.get("domain", {})
+    if "lo" not in dom or "hi" not in dom:
+        raise ConfigError("domain", dom, "needs lo and hi (three numbers each, metres)")
+    lo, hi = _vec3("domain.lo", dom["lo"]), _vec3("domain.hi", dom["hi"])
+    periodic = _vec3("domain.periodic", dom.get("periodic", [False] * 3), bool)
+    domain = Domain(lo, hi, periodic)
+
+    walls = []
+    for i, t in enumerate(data.get("walls", [])):
+        walls.append(Wall(_vec3(f"walls[{i}].point", t.get("point")), _vec3(f"walls[{i}].normal", t.get("normal")),
+                          _material_index(f"walls[{i}].material", t.get("material", 0), materials)))
+    if dom.get("box_walls", False):
+        wm = _material_index("domain.wall_material", dom.get("wall_material", 0), materials)
+        for ax in range(3):
+            if not periodic[ax]:
+                n = [0.0, 0.0, 0.0]
+                n[ax] = 1.0
+                walls.append(Wall(tuple(lo), tuple(n), wm))
+                n = [0.0, 0.0, 0.0]
+                n[ax] = -1.0
+                walls.append(Wall(tuple(hi), tuple(n), wm))
+
+    groups = data.get("particles", [])
+    if not groups:
+        raise ConfigError("particles", [], "at least one [[particles]] group is needed")
+    parts = [_particle_group(f"particles[{i}]", t, materials, base) for i, t in enumerate(groups)]
+    cat = lambda k: np.concatenate([p[k] for p in parts])
+    n_total = sum(len(p["position"]) for p in parts)
+    ids = cat("id") if all("id" in p for p in parts) else np.arange(n_total, dtype=np.int64)
+    particles = Particles(position=cat("position"), radius=cat("radius"), velocity=cat("velocity"),
+                          angular_velocity=cat("angular_velocity"), material=cat("material"), id=ids)
+
+    tm = data.get("time", {})
+    ro = data.get("run", {})
+    options = Options(**{k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                             and k not in ("check_every",) else v) for k, v in ro.items()})
+    scene = Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
+                  gravity=_vec3("gravity", data.get("gravity", [0, 0, 0])),
+                  dt=float(tm["dt"]) if "dt" in tm else None, dt_factor=float(tm.get("dt_factor", 50.0)),
+                  allow_large_dt=bool(tm.get("allow_large_dt", False)), pairs=tuple(pairs),
+                  mixing=data.get("mixing", "mean"), options=options, name=data.get("name", "scene"))
+
+    out = data.get("output", {})
+    if "steps" in tm and "duration" in tm:
+        raise ConfigError("time.steps", tm["steps"], "give time.steps or time.duration, not both")
+    for key in ("steps", "duration"):
+        if key in tm and not tm[key] > 0:
+            raise ConfigError(f"time.{key}", tm[key], "must be > 0")
+    for key in ("every", "checkpoint_every"):
+        if key in out and out[key] < 1:
+            raise ConfigError(f"output.{key}", out[key], "must be >= 1 step")
+    if "interval" in out and not out["interval"] > 0:
+        raise ConfigError("output.interval", out["interval"], "must be > 0 s")
+    spec = RunSpec(steps=tm.get("steps"), duration=tm.get("duration"), output_dir=out.get("dir", f"runs/{scene.name}"),
+                   snapshot_every=out.get("every"), snapshot_interval=out.get("interval"),
+                   contacts=out.get("contacts", False), checkpoint_every=out.get("checkpoint_every"))
+    if spec.steps is None and spec.duration is None:
+        spec = RunSpec(**{**spec.__dict__, "steps": 1000})
+    return scene, spec
+
+
+def _particle_group(where, t, materials, base: Path) -> dict:
+    gen = t.get("generator")
+    rng = np.random.default_rng(t.get("seed", 1))
+    mat = _material_index(f"{where}.material", t.get("material", 0), materials)
+    needs = {"lattice": ("counts", "spacing"), "random": ("count", "lo", "hi"), "file": ("file",)}
+    if gen not in needs:
+        raise ConfigError(f"{where}.generator", gen, "must be 'lattice', 'random' or 'file'")
+    for key in needs[gen]:
+        if key not in t:
+            raise ConfigError(f"{where}.{key}", None, f"generator '{gen}' needs {', '.join(needs[gen])}")
+    out: dict = {}
+    if gen == "file":
+        out = generators.from_file(base / t["file"])
+        n = len(out["position"])
+    else:
+        if "radius" not in t:
+            raise ConfigError(f"{where}.radius", None, "a number [m] or a distribution table is needed")
+        if gen == "lattice":
+            pos = generators.lattice(t["counts"], float(t["spacing"]), _vec3(f"{where}.origin", t.get("origin", [0, 0, 0])),
+                                     float(t.get("jitter", 0.0)), rng)
+            rad = generators.radii(t["radius"], len(pos), rng, f"{where}.radius")
+        else:
+            if t["count"] < 1:
+                raise ConfigError(f"{where}.count", t["count"], "must be >= 1")
+            rad = generators.radii(t["radius"], int(t["count"]), rng, f"{where}.radius")
+            pos = generators.random_fill(_vec3(f"{where}.lo", t["lo"]), _vec3(f"{where}.hi", t["hi"]), rad, rng)
+        n = len(pos)
+        out = dict(position=pos, radius=rad)
+    out.setdefault("velocity", np.tile(_vec3(f"{where}.velocity", t.get("velocity", [0, 0, 0])), (n, 1)))
+    out.setdefault("angular_velocity", np.tile(_vec3(f"{where}.angular_velocity", t.get("angular_velocity", [0, 0, 0])), (n, 1)))
+    out.setdefault("material", np.full(n, mat, np.int32))
+    return out

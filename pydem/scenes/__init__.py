@@ -1,0 +1,1 @@
+"""Built-in scenes (TOML). `pydem run` with no scene runs `settle`."""
