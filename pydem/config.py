@@ -14,7 +14,7 @@ from .errors import ConfigError
 
 PRECISIONS = ("float64", "float32", "mixed")
 BACKENDS = ("numpy", "cuda")
-VELOCITY_ESTIMATES = ("extrapolated", "half_step")
+VELOCITY_ESTIMATES = ("extrapolated", "half_step", "extrapolated2")
 MIXING_RULES = ("mean", "harmonic")
 
 
@@ -114,7 +114,7 @@ class Options:
 @dataclass(frozen=True, eq=False)
 class Scene:
     particles: Particles
-    materials: tuple = (Material(),)
+    materials: tuple = (Material(restitution=0.5),)
     walls: tuple = ()
     domain: Domain = field(default_factory=Domain)
     gravity: tuple = (0.0, 0.0, 0.0)

@@ -123,7 +123,7 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
             _check_table(f"{sec}[{i}]", sec, t)
 
     materials = [Material(**{k: (float(v) if k != "name" else v) for k, v in t.items()})
-                 for t in data.get("materials", [{}])] or [Material()]
+                 for t in data.get("materials", [])] or [Material(restitution=0.5)]
     pairs = []
     for i, t in enumerate(data.get("pairs", [])):
         kw = {k: float(v) for k, v in t.items() if k not in ("a", "b")}

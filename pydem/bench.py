@@ -1,0 +1,80 @@
+"""`pydem bench`: particle-steps per second on the benchmark scenes (DESIGN.md section 6).
+
+Timing rule (the same for pydem and the peers): 200 warm-up steps, then 2,000 timed steps with
+re-sorts and re-binning included; particle-steps/s = N x steps / wall time. Results go to stdout as a
+table and to OUT/bench.json. `--work-precision` runs the run-time-against-error study instead.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+from .errors import ConfigError
+
+SCENES = ("sc-dense", "pour")
+
+
+def add_arguments(p):
+    p.add_argument("--scene", choices=SCENES, default="sc-dense")
+    p.add_argument("--n", type=int, nargs="+", default=[30], help="lattice edge(s) n: N = n^3")
+    p.add_argument("--backend", choices=("numpy", "cuda"), default="numpy")
+    p.add_argument("--precision", choices=("float32", "float64", "mixed"), default="float32")
+    p.add_argument("--frictionless", action="store_true", help="mu = 0, no rotation (specialised build)")
+    p.add_argument("--all-features", action="store_true",
+                   help="CUDA: also time the frictionless scene through the all-features build")
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--warmup", type=int, default=200)
+    p.add_argument("--after", type=int, default=0, help="run this many steps before the warm-up (pour: 20000)")
+    p.add_argument("--out", default="bench-out")
+    p.add_argument("--work-precision", action="store_true", help="run time against error study (issue 4)")
+    p.add_argument("--quick", action="store_true", help="work-precision: a reduced sweep")
+
+
+def bench_numpy(scene_name: str, n_side: int, precision: str, friction: bool, steps: int, warmup: int,
+                after: int = 0) -> dict:
+    from . import bench_scenes
+    from .simulation import Simulation
+    build = bench_scenes.sc_dense if scene_name == "sc-dense" else bench_scenes.pour
+    scene = build(n_side, friction=friction, precision=precision, backend="numpy")
+    sim = Simulation(scene)
+    if after:
+        sim.run(steps=after, chunk=max(after, 1))
+    sim.run(steps=warmup, chunk=max(warmup, 1))
+    r0 = sim.backend.n_rebuilds
+    t0 = time.perf_counter()
+    sim.run(steps=steps, chunk=steps)
+    wall = time.perf_counter() - t0
+    n = len(scene.particles)
+    return dict(backend="numpy", scene=scene_name, n=n, friction=friction, precision=precision, steps=steps,
+                wall_s=wall, particle_steps_per_s=n * steps / wall, rebuilds=sim.backend.n_rebuilds - r0,
+                machine=f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.work_precision:
+        from .workprecision import run_work_precision
+        backends = ("numpy",) if args.backend == "numpy" else ("numpy", "cuda")
+        run_work_precision(str(out), backends=backends, quick=args.quick)
+        return 0
+    results = []
+    for n_side in args.n:
+        if n_side < 2:
+            raise ConfigError("--n", n_side, "must be >= 2")
+        if args.backend == "numpy":
+            res = bench_numpy(args.scene, n_side, args.precision, not args.frictionless, args.steps, args.warmup,
+                              args.after)
+        else:
+            from .bench_gpu import run_gpu_bench
+            res = run_gpu_bench(args.scene, n_side, args.precision, not args.frictionless, args.steps,
+                                args.warmup, str(out), all_features=args.all_features, after=args.after)
+        results.append(res)
+        print(f"{res['backend']:6s} {res['scene']:9s} N={res['n']:<10d} {'friction' if res['friction'] else 'frictionless':12s}"
+              f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)",
+              flush=True)
+    (out / "bench.json").write_text(json.dumps(results, indent=2))
+    return 0

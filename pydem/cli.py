@@ -1,0 +1,128 @@
+"""Command line: `pydem run`, `pydem bench`, `pydem analyze`, `pydem scenes`.
+
+User errors (bad scene, bad option) print one line and exit with status 2; an unstable run exits 3;
+a run stopped by SIGTERM/SIGUSR1 after writing its checkpoint exits with the status run_loop documents.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import warnings
+
+from .errors import ConfigError
+
+
+def _load(scene_arg: str | None):
+    from .scene_file import load_builtin, load_scene_file
+    from pathlib import Path
+    if scene_arg is None:
+        return load_builtin("settle")
+    if scene_arg.endswith(".toml") or Path(scene_arg).exists():
+        return load_scene_file(scene_arg)
+    return load_builtin(scene_arg)
+
+
+def _with_overrides(scene, spec, args):
+    opt = {}
+    if args.backend:
+        opt["backend"] = args.backend
+    if args.precision:
+        opt["precision"] = args.precision
+    if opt:
+        from .config import Scene
+        fields = {f.name: getattr(scene, f.name) for f in dataclasses.fields(scene)}
+        fields["options"] = dataclasses.replace(scene.options, **opt)
+        scene = Scene(**fields)
+    upd = {}
+    if args.steps is not None:
+        upd.update(steps=args.steps, duration=None)
+    if args.duration is not None:
+        upd.update(duration=args.duration, steps=None)
+    if args.out:
+        upd["output_dir"] = args.out
+    if args.every:
+        upd.update(snapshot_every=args.every, snapshot_interval=None)
+    if upd:
+        spec = dataclasses.replace(spec, **upd)
+    return scene, spec
+
+
+def cmd_run(args) -> int:
+    if args.restart:
+        from .run_loop import execute
+        return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend)
+    scene, spec = _with_overrides(*_load(args.scene), args)
+    from .run_loop import execute
+    return execute(scene, spec, progress=not args.quiet)
+
+
+def cmd_scenes(args) -> int:
+    from .scene_file import builtin_scene_names, load_builtin
+    for name in builtin_scene_names():
+        scene, spec = load_builtin(name)
+        print(f"{name:12s} N={len(scene.particles):<7d} dt={scene.dt:.3g} s  "
+              f"{'steps=' + str(spec.steps) if spec.steps else 'duration=' + str(spec.duration) + ' s'}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+    return bench_main(args)
+
+
+def cmd_analyze(args) -> int:
+    from .analysis.cli import main as analyze_main
+    return analyze_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pydem", description="Discrete Element Method for granular materials")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a scene (default: the built-in 'settle' scene)")
+    r.add_argument("scene", nargs="?", help="a scene file (TOML) or a built-in scene name (see `pydem scenes`)")
+    r.add_argument("--backend", choices=("numpy", "cuda"))
+    r.add_argument("--precision", choices=("float64", "float32", "mixed"))
+    r.add_argument("--steps", type=int, help="number of steps (overrides the scene's duration)")
+    r.add_argument("--duration", type=float, help="simulated seconds")
+    r.add_argument("--out", help="output folder (snapshots, checkpoints)")
+    r.add_argument("--every", type=int, help="steps between snapshots")
+    r.add_argument("--restart", metavar="CHECKPOINT", help="continue exactly from a checkpoint file")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(fn=cmd_run)
+
+    s = sub.add_parser("scenes", help="list the built-in scenes")
+    s.set_defaults(fn=cmd_scenes)
+
+    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (DESIGN.md section 6)")
+    from .bench import add_arguments as bench_args
+    bench_args(b)
+    b.set_defaults(fn=cmd_bench)
+
+    a = sub.add_parser("analyze", help="analyse a run's HDF5 snapshots")
+    try:
+        from .analysis.cli import add_arguments as analyze_args
+        analyze_args(a)
+    except ImportError:
+        a.add_argument("run")
+    a.set_defaults(fn=cmd_analyze)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    warnings.simplefilter("default")
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"pydem: warning: {msg}\n"
+    try:
+        return int(args.fn(args) or 0)
+    except ConfigError as exc:
+        print(f"pydem: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("pydem: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

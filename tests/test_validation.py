@@ -1,0 +1,129 @@
+"""Every validation rule: one clear line naming field, value and rule; exit status 2, no traceback."""
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from pydem import ConfigError, Domain, Material, Particles, Scene, Wall
+from pydem.scene_file import scene_from_dict
+
+BASE = """
+[domain]
+lo = [0.0, 0.0, 0.0]
+hi = [0.01, 0.01, 0.01]
+[[materials]]
+density = 2500.0
+k = 1000.0
+restitution = 0.5
+[[particles]]
+generator = "lattice"
+counts = [2, 2, 2]
+spacing = 0.002
+origin = [0.001, 0.001, 0.001]
+radius = 0.0005
+"""
+
+
+def load(text):
+    import tomllib
+    return scene_from_dict(tomllib.loads(text))
+
+
+def test_base_scene_is_valid():
+    scene, spec = load(BASE)
+    assert len(scene.particles) == 8 and spec.steps == 1000
+
+
+@pytest.mark.parametrize("patch,field,rule", [
+    ("[run]\nbakend = 'numpy'", "run.bakend", "unknown key"),
+    ("colour = 3", "colour", "unknown key"),
+    ("[time]\ndt = 'fast'", "time.dt", "must be"),
+    ("[run]\nprecision = 'half'", "run.precision", "must be one of"),
+    ("[time]\ndt = 1e-3", "time.dt", "t_c/5"),
+    ("[time]\nsteps = -5", "time.steps", "> 0"),
+])
+def test_scene_file_errors(patch, field, rule):
+    with pytest.raises(ConfigError) as err:
+        load(patch + "\n" + BASE)
+    assert err.value.field == field and rule in str(err.value)
+
+
+@pytest.mark.parametrize("old,new,field,rule", [
+    ("radius = 0.0005", "radius = -0.0005", "particles.radius[0]", "> 0"),
+    ("density = 2500.0", "density = 0.0", "materials[0].density", "> 0"),
+    ("restitution = 0.5", "restitution = 0.5\nmu = 0.4", "materials[0].kt", "tangential stiffness"),
+    ("restitution = 0.5", "restitution = 1.5", "materials[0].restitution", "(0, 1]"),
+    ("restitution = 0.5", "restitution = 0.5\ngamma = 0.01", "materials[0].gamma", "exactly one"),
+    ("spacing = 0.002", "spacing = 0.00098", "particles.position", "overlap"),
+    ('generator = "lattice"', 'generator = "grid"', "particles[0].generator", "must be"),
+    ("counts = [2, 2, 2]", "counts = [2, 2, 20]", "particles.position[", "inside the domain"),
+])
+def test_field_errors(old, new, field, rule):
+    with pytest.raises(ConfigError) as err:
+        load(BASE.replace(old, new))
+    assert err.value.field.startswith(field) and rule in str(err.value)
+
+
+def _one(x=0.005, z=0.005, r=5e-4, **kw):
+    return Particles(position=[[x, 0.005, z]], radius=r, **kw)
+
+
+def test_particle_outside_wall():
+    with pytest.raises(ConfigError, match="outside wall 0"):
+        Scene(particles=_one(z=0.005), walls=[Wall((0, 0, 0.006), (0, 0, 1))], domain=Domain((0,) * 3, (0.01,) * 3))
+
+
+def test_wall_overlap_beyond_tolerance():
+    with pytest.raises(ConfigError, match="overlaps wall 0"):
+        Scene(particles=_one(z=0.00045), walls=[Wall((0, 0, 0), (0, 0, 1))], domain=Domain((0,) * 3, (0.01,) * 3))
+    # the tolerance is configurable
+    from pydem import Options
+    Scene(particles=_one(z=0.00045), walls=[Wall((0, 0, 0), (0, 0, 1))], domain=Domain((0,) * 3, (0.01,) * 3),
+          options=Options(overlap_tolerance=0.2))
+
+
+def test_initial_overlap_two_percent_rule():
+    dom = Domain((0,) * 3, (0.01,) * 3)
+    ok = Particles(position=[[0.004, 0.005, 0.005], [0.004 + 2 * 5e-4 - 0.019 * 5e-4, 0.005, 0.005]], radius=5e-4)
+    Scene(particles=ok, domain=dom)
+    bad = Particles(position=[[0.004, 0.005, 0.005], [0.004 + 2 * 5e-4 - 0.021 * 5e-4, 0.005, 0.005]], radius=5e-4)
+    with pytest.raises(ConfigError, match="initial overlap"):
+        Scene(particles=bad, domain=dom)
+
+
+def test_zero_mass_and_guard_override():
+    dom = Domain((0,) * 3, (0.01,) * 3)
+    with pytest.raises(ConfigError, match="particles.mass"):
+        Scene(particles=_one(mass=[0.0]), domain=dom, walls=[Wall((0, 0, 0), (0, 0, 1))])
+    with pytest.raises(ConfigError, match="t_c/5"):
+        Scene(particles=_one(), domain=dom, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4)
+    with pytest.warns(UserWarning, match="t_c/20"):
+        Scene(particles=_one(), domain=dom, walls=[Wall((0, 0, 0), (0, 0, 1))], dt=1e-4, allow_large_dt=True)
+
+
+def test_guard_uses_lightest_contact():
+    """Mass ratio 1000: the heavy pair alone would allow dt, the light one refuses it."""
+    dom = Domain((0,) * 3, (0.02,) * 3)
+    heavy = dict(position=[[0.005, 0.005, 0.005]], radius=[1e-3])
+    both = Particles(position=[[0.005, 0.005, 0.005], [0.012, 0.012, 0.012]], radius=[1e-3, 1e-4])
+    m_light = 2500 * 4 / 3 * np.pi * 1e-12
+    tc_light = np.pi * np.sqrt(m_light / 2 / 1000.0)
+    dt = tc_light                                         # fine for the heavy pair, 5x too big for the light
+    mat = Material(k=1000.0, gamma=0.0)
+    Scene(particles=Particles(**heavy), materials=[mat], domain=dom, dt=dt / 10 * 10 / 10)
+    with pytest.raises(ConfigError, match="t_c/5"):
+        Scene(particles=both, materials=[mat], domain=dom, dt=dt)
+
+
+def test_cli_error_is_one_line_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("radius = 0.0005", "radius = -0.0005"))
+    res = subprocess.run([sys.executable, "-m", "pydem", "run", str(bad), "--quiet"], capture_output=True, text=True)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "particles.radius[0]" in lines[0] and "> 0" in lines[0]
+    assert "Traceback" not in res.stderr
+    res = subprocess.run([sys.executable, "-m", "pydem", "run", str(tmp_path / "missing.toml")], capture_output=True, text=True)
+    assert res.returncode == 2 and "Traceback" not in res.stderr
