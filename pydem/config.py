@@ -133,7 +133,11 @@ class Scene:
         validate_scene(self)
         if self.dt is None:
             from .physics import contact_tables, min_contact_time
-            object.__setattr__(self, "dt", min_contact_time(self, contact_tables(self)) / self.dt_factor)
+            tc = min_contact_time(self, contact_tables(self))
+            if not math.isfinite(tc):
+                raise ConfigError("time.dt", None, "cannot be derived from a contact time: this scene can form "
+                                  "no contact (one particle, no walls); give time.dt")
+            object.__setattr__(self, "dt", tc / self.dt_factor)
         from .physics import check_time_step
         check_time_step(self)
 
