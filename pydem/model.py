@@ -25,6 +25,7 @@ class Features:
     materials: int         # 1: constants, >1: table lookup
     clamp_normal: bool
     extrapolate_velocity: bool
+    extrapolate_linear: bool = False   # velocity_estimate "extrapolated2": v + dt/2 (2 a(t-dt) - a(t-2dt))
 
     def as_dict(self):
         return asdict(self)
@@ -68,6 +69,7 @@ class Model:
             materials=len(scene.materials) if not tables.uniform() else 1,
             clamp_normal=bool(opt.clamp_normal),
             extrapolate_velocity=opt.velocity_estimate == "extrapolated",
+            extrapolate_linear=opt.velocity_estimate == "extrapolated2",
         )
         if scene.walls:
             pts = np.array([w.point for w in scene.walls], float)

@@ -4,7 +4,9 @@ State (sorted by the Hilbert key of each particle's cell, ties by id, at every p
   x (positions at t), v (velocities at t - dt/2), a_prev (accelerations at t - dt), and, with
   rotation, w / alpha_prev the same for angular velocity.
 Step (leapfrog, DESIGN.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
-  order; "half_step" uses v itself), F = F(x, v_est), a = F/m + g, v += dt a, x += dt v.
+  order; "half_step" uses v itself; "extrapolated2" extrapolates a linearly to t from the last two
+  steps, v_est = v + dt/2 (2 a_prev - a_prev2), which keeps a_prev2 = a(t - 2 dt) too),
+  F = F(x, v_est), a = F/m + g, v += dt a, x += dt v.
 Pairs are held once (smaller id first) with the tangential history xi from the first particle's side;
 the other side's xi is exactly -xi (every term of the law flips sign bit-exactly), so exported
 contact rows give each particle its own copy, as the GPU layout does.
@@ -72,6 +74,9 @@ class NumpyBackend:
         self.pi, self.pj, shift = build_pairs(self.grid, x_ref.astype(np.float64), self.r.astype(np.float64),
                                               self.id, keys[order], cell[order], self.model.skin)
         self.shift = shift.astype(self.dtype) if np.any(self.model.periodic) else None
+        # walls: only particles within r + skin of a wall at the rebuild can touch it before the next one
+        self.wall_cand = [np.flatnonzero(self.r - (x_ref - m_p) @ m_n > -self.model.skin)
+                          for m_p, m_n in zip(self.model.walls_point, self.model.walls_normal)]
         self.pair_contact = np.zeros(len(self.pi), bool)
         self.pair_xi = np.zeros((len(self.pi), 3), self.fdtype) if self.model.features.friction else None
         self.n_rebuilds += 1
@@ -79,8 +84,8 @@ class NumpyBackend:
             self._import_history(history)
 
     def _permute(self, order):
-        for name in ("id", "x", "v", "r", "m", "mat", "a_prev", "inv_m", "w", "alpha_prev", "inv_I",
-                     "wall_xi", "wall_contact"):
+        for name in ("id", "x", "v", "r", "m", "mat", "a_prev", "a_prev2", "inv_m", "w", "alpha_prev",
+                     "alpha_prev2", "inv_I", "wall_xi", "wall_contact"):
             val = getattr(self, name, None)
             if val is not None:
                 setattr(self, name, val[order])
@@ -226,17 +231,17 @@ class NumpyBackend:
         t = m.tables
         for iw in range(f.walls):
             nrm_w = m.walls_normal[iw]
-            dist = (self.x - m.walls_point[iw]) @ nrm_w
-            delta_all = self.r - dist
+            cand = self.wall_cand[iw]
+            delta_all = self.r[cand] - (self.x[cand] - m.walls_point[iw]) @ nrm_w
             touch = delta_all > 0
-            c = np.flatnonzero(touch)
+            c = cand[touch]
             if commit:
-                self.wall_contact[:, iw] = touch
+                self.wall_contact[cand, iw] = touch
             if len(c) == 0:
                 if commit and self.wall_xi is not None:
-                    self.wall_xi[:, iw] = 0
+                    self.wall_xi[cand, iw] = 0
                 continue
-            delta = delta_all[c].astype(fd)
+            delta = delta_all[touch].astype(fd)
             self._check_overlap(delta, c, None)
             nrm = np.broadcast_to((-nrm_w).astype(fd), (len(c), 3))   # N points from particle to wall
             vi = v[c].astype(fd)
@@ -265,7 +270,7 @@ class NumpyBackend:
                 if f.rotation:
                     T[c] += ri[:, None] * np.cross(nrm, ft)
                 if commit:
-                    self.wall_xi[:, iw] = 0
+                    self.wall_xi[cand, iw] = 0
                     self.wall_xi[c, iw] = xi
             F[c] += fw
 
@@ -284,10 +289,14 @@ class NumpyBackend:
         F, T = self._forces(self.v, self.w, commit=False)
         a = F * self.inv_m[:, None] + self.g
         self.a_prev = a
+        if self.model.features.extrapolate_linear:
+            self.a_prev2 = a.copy()             # a(-dt) := a(0): the first v_est is v(0) exactly
         self.v = self.v - 0.5 * self.model.dt * a
         if self.w is not None:
             alpha = T * self.inv_I[:, None]
             self.alpha_prev = alpha
+            if self.model.features.extrapolate_linear:
+                self.alpha_prev2 = alpha.copy()
             self.w = self.w - 0.5 * self.model.dt * alpha
 
     def advance(self, nsteps: int, step0: int):
@@ -295,14 +304,23 @@ class NumpyBackend:
         dt = self.dtype(m.dt)
         half = self.dtype(0.5 * m.dt)
         extrap = m.features.extrapolate_velocity
+        linear = m.features.extrapolate_linear
         for s in range(nsteps):
             self.step = step0 + s
             if self._needs_rebuild():
                 self._rebuild(history=None)
-            v_est = self.v + half * self.a_prev if extrap else self.v
+            if linear:                       # v + dt/2 (2 a_prev - a_prev2)
+                v_est = self.v + dt * self.a_prev - half * self.a_prev2
+                self.a_prev2 = self.a_prev
+            else:
+                v_est = self.v + half * self.a_prev if extrap else self.v
             w_est = None
             if self.w is not None:
-                w_est = self.w + half * self.alpha_prev if extrap else self.w
+                if linear:
+                    w_est = self.w + dt * self.alpha_prev - half * self.alpha_prev2
+                    self.alpha_prev2 = self.alpha_prev
+                else:
+                    w_est = self.w + half * self.alpha_prev if extrap else self.w
             F, T = self._forces(v_est, w_est, commit=True)
             a = F * self.inv_m[:, None] + self.g
             self.v += dt * a
@@ -369,6 +387,10 @@ class NumpyBackend:
                    radius=self.r[o], mass=self.m[o], material=self.mat[o])
         if self.w is not None:
             out.update(w_half=self.w[o], alpha_prev=self.alpha_prev[o])
+        if self.model.features.extrapolate_linear:
+            out["a_prev2"] = self.a_prev2[o]
+            if self.w is not None:
+                out["alpha_prev2"] = self.alpha_prev2[o]
         hist = self.history_rows()
         out.update({f"history_{k}": v for k, v in hist.items()})
         return out
@@ -385,6 +407,10 @@ class NumpyBackend:
             self.w = np.asarray(raw["w_half"], self.dtype)[o].copy()
             self.alpha_prev = np.asarray(raw["alpha_prev"], self.dtype)[o].copy()
             self.inv_I = (1.0 / (0.4 * self.m * self.r * self.r)).astype(self.dtype)
+        if self.model.features.extrapolate_linear:    # older checkpoints: fall back to a_prev2 = a_prev
+            self.a_prev2 = np.asarray(raw.get("a_prev2", raw["a_prev"]), self.dtype)[o].copy()
+            if self.w is not None:
+                self.alpha_prev2 = np.asarray(raw.get("alpha_prev2", raw["alpha_prev"]), self.dtype)[o].copy()
         n, nw = len(self.id), self.model.features.walls
         self.wall_contact = np.zeros((n, nw), bool)
         if self.wall_xi is not None:
