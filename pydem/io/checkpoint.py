@@ -1,0 +1,133 @@
+"""Checkpoints: one HDF5 file that alone continues a run bit-identically.
+
+    (the H5MD snapshot layout of pydem/io/h5md.py, so a checkpoint also opens as a snapshot)
+    /checkpoint                attrs: step, backend, precision, format_version, rng_state (JSON or
+                               "none": the NumPy backend draws no random numbers), spec (JSON RunSpec)
+    /checkpoint/raw/<name>     the backend's raw_state() arrays, dtypes exactly as the backend holds
+                               them: positions, v(t-dt/2), a(t-dt), the pair-list reference positions
+                               x_ref, and the tangential history as directed rows
+                               history_{id, partner, xi} (partner < 0: wall -1-w)
+    /scene                     attrs json (the Scene without particles, dt resolved); datasets: the
+                               initial particle arrays (position, radius, velocity, ...)
+    /decomposition             attrs nranks, partitioner, layout: a single-rank run writes nranks=1;
+                               multi-rank runs add per-rank key ranges here (DESIGN.md section 3)
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .atomic import atomic_path
+from .h5md import SnapshotError, _read, open_h5, write_h5md
+from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
+
+CHECKPOINT_FORMAT = 1
+
+
+def snapshot_meta(sim, kind="snapshot") -> dict:
+    sc = sim.scene
+    return dict(kind=kind, backend=sim.backend_name, precision=sc.options.precision, dt=sim.dt,
+                scene=scene_json(sc), scene_name=sc.name, features=sim.model.features.as_dict(),
+                lo=sc.domain.lo, hi=sc.domain.hi, periodic=sc.domain.periodic)
+
+
+def rng_state(sim) -> str:
+    rng = getattr(sim, "rng", None) or getattr(sim.backend, "rng", None)
+    if rng is None:
+        return "none"
+    return json.dumps(rng.bit_generator.state, default=int)
+
+
+def capture_checkpoint(sim, spec=None) -> dict:
+    """Copies of everything a checkpoint holds, taken at the current step (cheap; no file I/O), so the
+    file can be written in the background while the simulation steps on."""
+    state = sim.state()
+    state["step"], state["time"] = sim.step, sim.time
+    return dict(raw={k: np.array(v) for k, v in sim.raw_state().items()}, state=state,
+                meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
+                precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
+                scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
+
+
+def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync: bool = True) -> Path:
+    path = Path(path)
+    gz = dict(compression="gzip", compression_opts=1, shuffle=True)
+    with atomic_path(path, fsync) as tmp:
+        with h5py.File(tmp, "w") as f:
+            write_h5md(f, data["state"], {**data["meta"], "write_contacts": contacts is not None}, contacts,
+                       compress=True)
+            c = f.create_group("checkpoint")
+            c.attrs["step"] = data["step"]
+            c.attrs["backend"] = data["backend"]
+            c.attrs["precision"] = data["precision"]
+            c.attrs["format_version"] = CHECKPOINT_FORMAT
+            c.attrs["rng_state"] = data["rng_state"]
+            c.attrs["spec"] = data["spec"]
+            r = c.create_group("raw")
+            for k, v in data["raw"].items():
+                v = np.asarray(v)
+                r.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
+            s = f.create_group("scene")
+            s.attrs["json"] = data["scene_json"]
+            for k, v in data["scene_arrays"].items():
+                s.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
+            d = f.create_group("decomposition")
+            d.attrs["nranks"] = 1
+            d.attrs["partitioner"] = "none"
+            d.attrs["layout"] = "all particles in one file, id order"
+    return path
+
+
+def write_checkpoint(path, sim, spec=None, contacts: dict | None = None, fsync: bool = True) -> Path:
+    """Everything needed to continue `sim` exactly: raw state, history, step, scene, spec."""
+    return write_checkpoint_data(path, capture_checkpoint(sim, spec), contacts, fsync)
+
+
+def read_checkpoint(path) -> dict:
+    """-> dict(scene, spec, raw, step, backend, precision, rng_state, decomposition). Raises SnapshotError."""
+    path = Path(path)
+    with open_h5(path) as f:
+        if "checkpoint" not in f:
+            what = "a pydem snapshot, not a checkpoint" if "h5md" in f else "foreign HDF5 file"
+            raise SnapshotError(path, f"{what}: no /checkpoint group, cannot restart from it")
+        c = f["checkpoint"]
+        for a in ("step", "backend", "precision", "spec"):
+            if a not in c.attrs:
+                raise SnapshotError(path, f"/checkpoint lacks the attribute '{a}'")
+        if "raw" not in c:
+            raise SnapshotError(path, "missing /checkpoint/raw (the backend state)")
+        raw = {k: _read(f, path, f"checkpoint/raw/{k}") for k in c["raw"]}
+        for k in ("id", "x", "history_id", "history_partner", "history_xi"):
+            if k not in raw:
+                raise SnapshotError(path, f"missing /checkpoint/raw/{k}")
+        if "scene" not in f or "json" not in f["scene"].attrs:
+            raise SnapshotError(path, "missing /scene (the scene the run was made from)")
+        arrays = {k: _read(f, path, f"scene/{k}") for k in f["scene"]}
+        for k in ("position", "radius"):
+            if k not in arrays:
+                raise SnapshotError(path, f"missing /scene/{k}")
+        meta_json = f["scene"].attrs["json"]
+        out = dict(step=int(c.attrs["step"]), backend=str(c.attrs["backend"]), precision=str(c.attrs["precision"]),
+                   rng_state=str(c.attrs.get("rng_state", "none")), spec=spec_from_json(str(c.attrs["spec"])),
+                   raw=raw, decomposition=dict(f["decomposition"].attrs) if "decomposition" in f else {})
+    try:
+        out["scene"] = scene_from_parts(meta_json, arrays)
+    except (KeyError, TypeError, json.JSONDecodeError) as exc:
+        raise SnapshotError(path, f"/scene cannot be turned back into a Scene ({exc})") from None
+    out["path"] = str(path)
+    return out
+
+
+def simulation_from_checkpoint(path, backend: str | None = None):
+    """(Simulation continued exactly from the checkpoint, the checkpoint dict)."""
+    from ..simulation import Simulation
+    ck = read_checkpoint(path)
+    sim = Simulation(ck["scene"], backend=backend or ck["backend"], _raw=ck["raw"], _step=ck["step"])
+    if ck["rng_state"] != "none":
+        rng = getattr(sim, "rng", None) or getattr(sim.backend, "rng", None)
+        if rng is not None:
+            rng.bit_generator.state = json.loads(ck["rng_state"])
+    return sim, ck

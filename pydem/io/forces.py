@@ -1,0 +1,143 @@
+"""Contact quantities of a snapshot: pairs, overlap, normal and tangential force, xi, branch vector,
+and the force on every wall, evaluated from a backend's public output (state, contacts, raw_state).
+
+They are evaluated at the snapshot's step exactly as the backend's next force evaluation does
+(DESIGN.md section 1): contacts are the touching pairs at the current positions, v(t) is the same
+velocity estimate the backend uses, and xi is the stored history projected onto the current tangent
+plane plus v_t dt, then limited by Coulomb. So the reported xi is the one that goes with the reported
+tangential force (the backend's stored history is one increment behind; checkpoints keep that one).
+The arithmetic is float64 on the host whatever the run's precision, so it works for any backend that
+exports state()/contacts(); the per-particle sums agree with the NumPy backend's own force sums to
+rounding (tests/test_io.py checks it).
+
+Sign conventions: `normal_force` and `tangential_force` are the force on particle i (the smaller id)
+from j; `branch` is x_j - x_i (periodic image included). For walls, forces are on the particle, and
+`wall_force[w]` is the total force the particles exert on wall w (minus the sum).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..neighbors import CellGrid, build_pairs, wrap_periodic
+
+
+def _match(keys_want, keys_have, values, width):
+    out = np.zeros((len(keys_want), width))
+    if len(keys_have) == 0 or len(keys_want) == 0:
+        return out
+    order = np.argsort(keys_have)
+    pos = np.minimum(np.searchsorted(keys_have[order], keys_want), len(order) - 1)
+    hit = keys_have[order][pos] == keys_want
+    out[hit] = values[order[pos[hit]]]
+    return out
+
+
+def _coulomb(xi, vt, kt, gamma_t, mu, fn_limit):
+    ft = -kt[:, None] * xi - gamma_t[:, None] * vt
+    mag = np.linalg.norm(ft, axis=1)
+    cap = mu * fn_limit
+    slip = mag > cap
+    if np.any(slip):
+        scale = np.where(slip, cap / np.where(mag > 0, mag, 1), 1)
+        ft = ft * scale[:, None]
+        ktv = np.where(kt > 0, kt, np.inf)
+        xi = np.where(slip[:, None], -(ft + gamma_t[:, None] * vt) / ktv[:, None], xi)
+    return ft, xi
+
+
+def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
+    """Contacts and wall forces of `sim` at its current step (see the module docstring); with
+    pairs=False only the wall contacts and wall forces (no neighbour search)."""
+    model, f, t = sim.model, sim.model.features, sim.model.tables
+    st = state if state is not None else sim.state()
+    ids = st["id"]
+    x = st["position"].astype(np.float64).copy()
+    v, w = st["velocity"], st["angular_velocity"]
+    if not f.extrapolate_velocity:          # the backend uses v(t - dt/2) itself
+        raw = sim.raw_state()
+        o = np.argsort(raw["id"])
+        v = np.asarray(raw["v_half"], np.float64)[o]
+        w = np.asarray(raw["w_half"], np.float64)[o] if "w_half" in raw else w
+    r, m, mat = st["radius"], st["mass"], st["material"].astype(np.int64)
+    n = len(ids)
+    hist = sim.contacts()
+    dt = model.dt
+
+    lo, hi = model.lo, model.hi
+    length = hi - lo
+    wrap_periodic(x, lo, length, model.periodic)
+    if pairs and n > 1:
+        grid = CellGrid.build(lo, hi, model.periodic, 2 * float(r.max()) * 1.0001)
+        cell = grid.cell_coords(x)
+        keys = grid.keys(cell)
+        order = np.argsort(keys, kind="stable")
+        i, j, shift = build_pairs(grid, x[order], r[order], ids[order], keys[order], cell[order], 0.0)
+        i, j = order[i], order[j]
+    else:
+        i = j = np.zeros(0, np.int64)
+        shift = np.zeros((0, 3))
+    d = x[j] + shift - x[i]
+    dist = np.linalg.norm(d, axis=1)
+    touch = dist < r[i] + r[j]
+    i, j, d, dist = i[touch], j[touch], d[touch], dist[touch]
+    o = np.lexsort((ids[j], ids[i]))
+    i, j, d, dist = i[o], j[o], d[o], dist[o]
+    nrm = d / dist[:, None]
+    delta = r[i] + r[j] - dist
+    dv = v[i] - v[j]
+    ddot = np.einsum("ij,ij->i", dv, nrm)
+    mi, mj = mat[i], mat[j]
+    k, gamma, beta = t.k[mi, mj], t.gamma[mi, mj], t.beta[mi, mj]
+    m_eff = m[i] * m[j] / (m[i] + m[j])
+    fn = k * delta + (gamma + 2.0 * beta * np.sqrt(m_eff * k)) * ddot if f.damping else k * delta
+    fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
+    fnorm = -nrm * fn_push[:, None]
+    ft = np.zeros_like(fnorm)
+    xi = np.zeros_like(fnorm)
+    if f.friction:
+        vc = dv + np.cross(r[i, None] * w[i] + r[j, None] * w[j], nrm) if f.rotation else dv
+        vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
+        base = int(ids.max()) + 1          # pair key id_i * base + id_j (ids < 3e9 fit in int64)
+        hk = np.asarray(hist["i"], np.int64) * base + np.asarray(hist["j"], np.int64)
+        xi0 = _match(ids[i] * base + ids[j], hk, np.asarray(hist["xi"], np.float64), 3)
+        xi = xi0 - np.einsum("ij,ij->i", xi0, nrm)[:, None] * nrm + vt * dt
+        ft, xi = _coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], np.maximum(fn, 0))
+
+    out = dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
+
+    nw = f.walls
+    wp, ww, wov, wfn, wft, wxi = [], [], [], [], [], []
+    wall_force = np.zeros((nw, 3))
+    for iw in range(nw):
+        nw_ = model.walls_normal[iw]
+        dist_w = (st["position"] - model.walls_point[iw]) @ nw_
+        dl = r - dist_w
+        c = np.flatnonzero(dl > 0)
+        if len(c) == 0:
+            continue
+        nrm_c = np.broadcast_to(-nw_, (len(c), 3))
+        vi = v[c]
+        dd = vi @ -nw_
+        wm, pm = int(model.walls_material[iw]), mat[c]
+        k, gamma, beta = t.k[wm, pm], t.gamma[wm, pm], t.beta[wm, pm]
+        fnw = k * dl[c] + (gamma + 2.0 * beta * np.sqrt(m[c] * k)) * dd if f.damping else k * dl[c]
+        fpush = np.maximum(fnw, 0) if f.clamp_normal else fnw
+        fnv = -nrm_c * fpush[:, None]
+        ftv = np.zeros_like(fnv)
+        xiv = np.zeros_like(fnv)
+        if f.friction:
+            vc = vi + np.cross(r[c, None] * w[c], nrm_c) if f.rotation else vi
+            vt = vc - np.einsum("ij,ij->i", vc, nrm_c)[:, None] * nrm_c
+            sel = np.asarray(hist["wall"]) == iw
+            xi0 = _match(ids[c], np.asarray(hist["wall_particle"], np.int64)[sel],
+                         np.asarray(hist["wall_xi"], np.float64)[sel], 3)
+            xiv = xi0 - np.einsum("ij,ij->i", xi0, nrm_c)[:, None] * nrm_c + vt * dt
+            ftv, xiv = _coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], np.maximum(fnw, 0))
+        wall_force[iw] = -(fnv + ftv).sum(axis=0)
+        wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])
+        wfn.append(fnv); wft.append(ftv); wxi.append(xiv)
+    cat = lambda lst, shape: np.concatenate(lst) if lst else np.zeros(shape)
+    out.update(wall_particle=cat(wp, (0,)).astype(np.int64), wall=cat(ww, (0,)).astype(np.int64),
+               wall_overlap=cat(wov, (0,)), wall_normal_force=cat(wfn, (0, 3)),
+               wall_tangential_force=cat(wft, (0, 3)), wall_xi=cat(wxi, (0, 3)), wall_force=wall_force)
+    return out

@@ -1,0 +1,73 @@
+"""Many ranks, one logical snapshot: per-rank part files joined by HDF5 virtual datasets (VDS).
+
+Choice (notes/io.md has the reasoning): each rank writes its own particles, in the same H5MD layout
+as a single-writer snapshot, to `NAME.rank00003.h5` (atomically, in parallel, compressing on its own
+cores); after a barrier, rank 0 writes `NAME.h5`, whose every /particles/all/<q>/value is a virtual
+dataset concatenating the ranks' parts along the particle axis. Readers (h5py, ParaView via XDMF,
+`pydem.io.read_snapshot`) see one file with the single-writer layout; particles are in rank order,
+and /particles/all/id identifies them (read_snapshot returns id order).
+
+Against gathering to one writer: no rank needs memory for the whole system (16M particles are ~1.5
+GB per snapshot), compression runs on every rank's cores instead of one, and no parallel-HDF5 (MPI-IO)
+build of h5py is needed. The cost is P files per snapshot, acceptable for the node-scale rank counts
+pydem targets; at thousands of ranks one would aggregate per node first (same master layout).
+
+The transport (mpi4py or the in-process rank emulation of the CPU tests) is the caller's: this module
+only needs each rank's state part and, on rank 0, the parts' particle counts.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .atomic import atomic_path
+from .h5md import PARTICLE_QUANTITIES, VECTORS, value_dtype, write_h5md
+
+
+def part_name(path: Path, rank: int) -> Path:
+    return path.with_name(f"{path.stem}.rank{rank:05d}{path.suffix}")
+
+
+def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True) -> Path:
+    """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only)."""
+    part = part_name(Path(path), rank)
+    with atomic_path(part, fsync) as tmp:
+        with h5py.File(tmp, "w") as f:
+            write_h5md(f, state_part, {**meta, "kind": "snapshot-part"}, None, compress=True)
+            f["parameters"].attrs["rank"] = rank
+    return part
+
+
+def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True) -> Path:
+    """Rank 0, after all parts are on disk: the virtual snapshot joining them (the common layout)."""
+    path = Path(path)
+    n = int(sum(counts))
+    fdt = value_dtype(meta.get("precision", "float64"))
+    with atomic_path(path, fsync) as tmp:
+        with h5py.File(tmp, "w", libver=("v110", "latest")) as f:
+            # small skeleton (h5md, box, step/time, parameters) from a zero-particle state, then VDS values
+            empty = {q: np.zeros((0, 3) if q in VECTORS else (0,)) for q in PARTICLE_QUANTITIES}
+            empty.update(id=np.zeros(0, np.int64), material=np.zeros(0, np.int32),
+                         step=state_head["step"], time=state_head["time"])
+            write_h5md(f, empty, {**meta, "kind": "snapshot"}, None, compress=False)
+            for q in PARTICLE_QUANTITIES:
+                comps = (3,) if q in VECTORS else ()
+                dtype = {"id": np.int64, "material": np.int32}.get(q, fdt)
+                layout = h5py.VirtualLayout(shape=(1, n) + comps, dtype=dtype)
+                start = 0
+                for rank, c in enumerate(counts):
+                    if c == 0:
+                        continue
+                    src = h5py.VirtualSource(part_name(path, rank).name, f"particles/all/{q}/value",
+                                             shape=(1, c) + comps, dtype=dtype)
+                    layout[:, start:start + c] = src
+                    start += c
+                g = f[f"particles/all/{q}"]
+                del g["value"]
+                g.create_virtual_dataset("value", layout, fillvalue=0)
+            f["parameters"].attrs["n_particles"] = n
+            f["parameters"].attrs["nranks"] = len(counts)
+            f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
+    return path

@@ -1,0 +1,79 @@
+"""Scene and RunSpec <-> (JSON text, particle arrays): what a checkpoint needs to rebuild the run alone.
+
+The non-array part of a Scene (materials, pairs, walls, domain, gravity, dt, options, name) becomes a
+JSON document (Python floats round-trip exactly through `repr`); the particle arrays of the *initial*
+scene are stored as datasets. The initial scene (not the current state) is what is stored, because a
+Scene re-validates on construction and a settled packing may overlap more than the initial tolerance;
+the current state travels as the backend's raw state beside it. `dt` is stored as the resolved value,
+so a scene whose dt was derived from t_c gets exactly the same dt back.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, fields
+import json
+
+import numpy as np
+
+PARTICLE_FIELDS = ("position", "radius", "velocity", "angular_velocity", "material", "id", "mass")
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def scene_meta(scene) -> dict:
+    """Everything of a Scene except the particle arrays, as plain JSON-able values."""
+    out = {}
+    for f in fields(scene):
+        if f.name == "particles":
+            continue
+        val = getattr(scene, f.name)
+        if f.name in ("materials", "walls", "pairs"):
+            val = [asdict(v) for v in val]
+        elif f.name in ("domain", "options"):
+            val = asdict(val)
+        out[f.name] = _plain(val)
+    out["n_particles"] = len(scene.particles)
+    return out
+
+
+def scene_json(scene) -> str:
+    return json.dumps(scene_meta(scene), sort_keys=True)
+
+
+def scene_arrays(scene) -> dict:
+    p = scene.particles
+    return {k: np.asarray(getattr(p, k)) for k in PARTICLE_FIELDS if getattr(p, k) is not None}
+
+
+def scene_from_parts(meta_json: str, arrays: dict):
+    from ..config import Domain, Material, Options, PairParams, Particles, Scene, Wall
+    meta = json.loads(meta_json)
+    meta.pop("n_particles", None)
+    tup = lambda v: tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
+    dom = meta.pop("domain")
+    domain = Domain(tuple(dom["lo"]), tuple(dom["hi"]), tuple(dom["periodic"]))
+    walls = [Wall(tuple(w["point"]), tuple(w["normal"]), w["material"]) for w in meta.pop("walls")]
+    materials = [Material(**m) for m in meta.pop("materials")]
+    pairs = [PairParams(**p) for p in meta.pop("pairs")]
+    options = Options(**meta.pop("options"))
+    particles = Particles(**{k: np.asarray(v) for k, v in arrays.items() if k in PARTICLE_FIELDS})
+    meta["gravity"] = tup(meta["gravity"])
+    return Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
+                 pairs=tuple(pairs), options=options, **meta)
+
+
+def spec_json(spec) -> str:
+    return json.dumps(_plain(asdict(spec)) if spec is not None else None, sort_keys=True)
+
+
+def spec_from_json(text: str):
+    from ..scene_file import RunSpec
+    data = json.loads(text)
+    return None if data is None else RunSpec(**data)

@@ -1,0 +1,118 @@
+"""The run's writer: snapshots and checkpoints go to files on a background thread.
+
+The stepping thread only copies the state to host arrays (state(), raw_state(), contact data) and
+queues them; a writer thread compresses and writes the HDF5 files (atomically) and keeps the XDMF
+index up to date. The queue is bounded (`max_pending`, default 2): if the disk is slower than the
+snapshot cadence the run waits instead of piling up copies in memory. An error in the writer thread
+is raised in the stepping thread at the next snapshot or at close(), never swallowed.
+
+h5py serialises its calls with one lock and holds the GIL while HDF5 compresses, so on the CPU
+backend the writer thread shares the interpreter with stepping; what it buys there is overlap with
+NumPy's GIL-free kernels. On the GPU the stepping thread mostly waits on the device, which is where
+the overlap pays (the CUDA backend's device-to-host copies run on their own stream and hand host
+arrays to the same queue). `pydem.io.bench.snapshot_overhead_bench` measures the cost.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+import queue
+import threading
+import time
+
+from .checkpoint import capture_checkpoint, snapshot_meta, write_checkpoint_data
+from .forces import contact_data
+from .h5md import value_dtype, write_snapshot
+from .xdmf import entries_from_run, write_xdmf
+
+
+def snapshot_name(step: int) -> str:
+    return f"snap_{step:010d}.h5"
+
+
+class RunWriter:
+    def __init__(self, out_dir, contacts: bool = False, background: bool = True, max_pending: int = 2,
+                 fsync: bool = True, resume_step: int | None = None, xdmf_name: str = "run.xdmf"):
+        self.dir = Path(out_dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.contacts = contacts
+        self.fsync = fsync
+        self.xdmf_path = self.dir / xdmf_name
+        self.entries = {e["step"]: e for e in entries_from_run(self.dir, resume_step)} if resume_step is not None else {}
+        self.error: BaseException | None = None
+        self.write_seconds = 0.0
+        self.written: list[Path] = []
+        self.background = background
+        if background:
+            self.q: queue.Queue = queue.Queue(maxsize=max_pending)
+            self.thread = threading.Thread(target=self._loop, name="pydem-writer", daemon=True)
+            self.thread.start()
+
+    # ---- called by the stepping thread --------------------------------------------------------------
+    def snapshot(self, sim):
+        """Observer: queue a snapshot of `sim` at its current step."""
+        state = sim.state()
+        state["step"], state["time"] = sim.step, sim.time
+        cdata = None
+        if self.contacts or sim.model.features.walls:
+            cdata = contact_data(sim, state, pairs=self.contacts)
+        meta = {**snapshot_meta(sim), "write_contacts": self.contacts}
+        path = self.dir / snapshot_name(sim.step)
+        self._submit(("snapshot", path, state, meta, cdata, sim.scene.options.precision))
+
+    def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False) -> Path:
+        path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
+        self._submit(("checkpoint", path, capture_checkpoint(sim, spec)))
+        if wait:
+            self.flush()
+        return path
+
+    def _submit(self, job):
+        self._raise()
+        if self.background:
+            self.q.put(job)
+        else:
+            self._do(job)
+
+    def flush(self):
+        if self.background:
+            self.q.join()
+        self._raise()
+
+    def close(self):
+        if self.background and self.thread.is_alive():
+            self.q.put(None)
+            self.thread.join()
+        self._raise()
+
+    def _raise(self):
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise RuntimeError(f"snapshot writer failed: {err}") from err
+
+    # ---- the writer thread ------------------------------------------------------------------------
+    def _loop(self):
+        while True:
+            job = self.q.get()
+            try:
+                if job is None:
+                    return
+                if self.error is None:
+                    self._do(job)
+            except BaseException as exc:      # reported to the stepping thread
+                self.error = exc
+            finally:
+                self.q.task_done()
+
+    def _do(self, job):
+        t0 = time.perf_counter()
+        if job[0] == "snapshot":
+            _, path, state, meta, cdata, precision = job
+            write_snapshot(path, state, meta, cdata, fsync=self.fsync)
+            self.entries[int(state["step"])] = dict(file=path.name, step=int(state["step"]), time=float(state["time"]),
+                                                    n=len(state["id"]), float_bytes=value_dtype(precision)().itemsize)
+            write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+        else:
+            _, path, data = job
+            write_checkpoint_data(path, data, fsync=self.fsync)
+        self.written.append(path)
+        self.write_seconds += time.perf_counter() - t0

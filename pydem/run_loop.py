@@ -1,0 +1,130 @@
+"""`pydem run`: build or continue a Simulation, write snapshots and checkpoints, handle signals.
+
+Exit statuses (the CLI returns what `execute` returns):
+    0   the run reached its end; a final snapshot and checkpoint are on disk
+    3   the run went unstable (InstabilityError): one line with the step, particle ids and reason;
+        the snapshots on disk are the ones written before, all from checked states (no NaN)
+    75  stopped by SIGTERM or SIGUSR1 (what SLURM sends before a job's time ends): a checkpoint of
+        the current step was written and `pydem run --restart CHECKPOINT` continues the run exactly.
+        75 is EX_TEMPFAIL of sysexits.h ("try again"), which a job script can test to requeue.
+
+Output folder (spec.output_dir): snap_<step>.h5 (H5MD), run.xdmf (open in ParaView),
+checkpoint_<step>.h5. A fresh run writes a snapshot of step 0, one every spec.snapshot_every steps
+(or every round(spec.snapshot_interval / dt) steps), and one at the end; checkpoints every
+spec.checkpoint_every steps and at the end. A restart runs to the same end step the original run
+had (steps count from step 0), so its result is the uninterrupted run's, bit for bit.
+"""
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import threading
+import time
+
+from .errors import InstabilityError
+
+EXIT_OK = 0
+EXIT_UNSTABLE = 3
+EXIT_SIGNAL = 75
+SIGNALS = ("SIGTERM", "SIGUSR1")
+
+
+class _Stop(Exception):
+    pass
+
+
+def _end_step(sim, spec) -> int:
+    if spec.steps is not None:
+        return int(spec.steps)
+    if spec.duration is not None:
+        return int(math.ceil(spec.duration / sim.dt - 1e-9))
+    return sim.step + 1000
+
+
+def _snapshot_every(sim, spec) -> int | None:
+    if spec.snapshot_every:
+        return int(spec.snapshot_every)
+    if spec.snapshot_interval:
+        return max(1, int(round(spec.snapshot_interval / sim.dt)))
+    return None
+
+
+def execute(scene, spec, restart: str | None = None, progress: bool = True, backend: str | None = None,
+            signal_check_every: int = 100, background: bool = True, out=None) -> int:
+    """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status."""
+    from .io import RunWriter, clean_stale_temps, simulation_from_checkpoint
+    from .scene_file import RunSpec
+    from .simulation import Simulation
+    out = out or sys.stdout
+    if restart:
+        sim, ck = simulation_from_checkpoint(restart, backend)
+        spec = spec or ck["spec"] or RunSpec()
+        print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
+              f"{sim.scene.options.precision})", file=out)
+    else:
+        spec = spec or RunSpec()
+        sim = Simulation(scene, backend=backend)
+    end = _end_step(sim, spec)
+    every = _snapshot_every(sim, spec)
+    clean_stale_temps(spec.output_dir)
+    writer = RunWriter(spec.output_dir, contacts=spec.contacts, background=background,
+                       resume_step=sim.step if restart else None)
+
+    caught: list[str] = []
+
+    def on_signal(signum, frame):
+        if not caught:
+            caught.append(signal.Signals(signum).name)
+
+    def check_signal(s):
+        if caught:
+            raise _Stop()
+
+    observers = []
+    if every:
+        observers.append((every, writer.snapshot))
+    if spec.checkpoint_every:
+        observers.append((int(spec.checkpoint_every), lambda s: writer.checkpoint(s, spec)))
+    observers.append((max(1, int(signal_check_every)), check_signal))   # last: this step's files first
+
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in SIGNALS:
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                previous[sig] = signal.signal(sig, on_signal)
+    start_step, t0 = sim.step, time.perf_counter()
+    try:
+        if not restart:
+            writer.snapshot(sim)
+        try:
+            if end > sim.step:
+                sim.run(steps=end - sim.step, observers=observers, progress=progress)
+        except _Stop:
+            path = writer.checkpoint(sim, spec, wait=True)
+            writer.close()
+            print(f"pydem: {caught[0]} at step {sim.step}: checkpoint written to {path}; "
+                  f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
+            return EXIT_SIGNAL
+        except InstabilityError as exc:
+            writer.close()
+            print(f"pydem: {exc}", file=sys.stderr, flush=True)
+            return EXIT_UNSTABLE
+        if not (every and sim.step % every == 0) or sim.step == start_step:
+            writer.snapshot(sim)
+        if not (spec.checkpoint_every and sim.step % int(spec.checkpoint_every) == 0 and sim.step != start_step):
+            writer.checkpoint(sim, spec)
+        writer.close()
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        if writer.background and writer.thread.is_alive():
+            writer.q.put(None)
+    wall = time.perf_counter() - t0
+    steps = sim.step - start_step
+    rate = sim.n * steps / sim.wall_time if sim.wall_time > 0 else float("nan")
+    print(f"pydem: {steps} steps ({start_step} -> {sim.step}, t = {sim.time:.6g} s), N = {sim.n}, "
+          f"wall {wall:.2f} s (stepping {sim.wall_time:.2f} s, writing {writer.write_seconds:.2f} s in the "
+          f"background), {rate:.3g} particle-steps/s; output in {spec.output_dir}", file=out, flush=True)
+    return EXIT_OK

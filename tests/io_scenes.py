@@ -1,0 +1,58 @@
+"""Small scenes for the I/O, restart and signal tests (kept tiny: CI has two slow cores)."""
+import numpy as np
+
+from pydem import Domain, Material, Options, Particles, Scene, Wall
+
+
+def sc_lattice(n=5, a=0.995e-3, d=1e-3):
+    i = (np.arange(n) + 0.5) * a
+    z, y, x = np.meshgrid(i, i, i, indexing="ij")
+    return np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+
+
+def agitated_box(n=5, precision="float64", speed=0.2, spin=200.0, seed=3):
+    """A frictional simple cubic lattice with random velocities and spins, periodic along x, walls on
+    y and z, gravity: contacts slip and stick, the pair list is rebuilt, walls carry history."""
+    a = 0.995e-3
+    pos = sc_lattice(n, a)
+    rng = np.random.default_rng(seed)
+    hi = (n * a,) * 3
+    return Scene(particles=Particles(position=pos, radius=np.full(len(pos), 0.5e-3),
+                                     velocity=rng.normal(0, speed, (len(pos), 3)),
+                                     angular_velocity=rng.normal(0, spin, (len(pos), 3))),
+                 materials=(Material(density=2500.0, k=1000.0, gamma=0.0131, kt=2 / 7 * 1000.0, mu=0.5),),
+                 walls=(Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi[2]), (0, 0, -1)),
+                        Wall((0, 0, 0), (0, 1, 0)), Wall((0, hi[1], 0), (0, -1, 0))),
+                 domain=Domain((0, 0, 0), hi, (True, False, False)), gravity=(0, 0, -9.81), dt=1.6e-6,
+                 options=Options(precision=precision), name="agitated-box")
+
+
+AGITATED_TOML = """
+name = "agitated"
+gravity = [0.0, 0.0, -9.81]
+[domain]
+lo = [0.0, 0.0, 0.0]
+hi = [0.0135, 0.0135, 0.03]
+box_walls = true
+[[materials]]
+density = 2500.0
+k = 1000.0
+restitution = 0.5
+kt = 285.7
+mu = 0.5
+[[particles]]
+generator = "lattice"
+counts = [8, 8, 16]
+spacing = 0.0015
+origin = [0.0006, 0.0006, 0.0006]
+jitter = 0.00005
+radius = 0.0005
+velocity = [0.0, 0.0, -0.3]
+[time]
+dt = 2e-6
+steps = {steps}
+[output]
+dir = "{out}"
+every = {every}
+checkpoint_every = {checkpoint_every}
+"""

@@ -1,0 +1,253 @@
+"""Snapshots: H5MD layout, XDMF, contact data, atomic writes under SIGKILL, per-rank parts joined by a
+virtual dataset, background-writer errors, and clear errors for corrupt, truncated and foreign files."""
+import io
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import xml.etree.ElementTree as ET
+
+import h5py
+import numpy as np
+import pytest
+
+from pydem import Domain, Material, Particles, Scene, Simulation
+from pydem.io import (RunWriter, SnapshotError, contact_data, list_snapshots, read_checkpoint, read_snapshot,
+                      write_checkpoint, write_snapshot)
+from pydem.io.checkpoint import snapshot_meta
+from pydem.io.parallel import part_name, write_master, write_part
+from pydem.run_loop import execute
+from pydem.scene_file import RunSpec
+
+from io_scenes import agitated_box
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    s = Simulation(agitated_box())
+    s.run(steps=120)
+    return s
+
+
+@pytest.fixture
+def snap_file(tmp_path, sim):
+    st = sim.state()
+    return write_snapshot(tmp_path / "snap_0000000120.h5", st, snapshot_meta(sim), contact_data(sim, st))
+
+
+def test_layout_is_h5md_and_self_describing(snap_file, sim):
+    with h5py.File(snap_file, "r") as f:
+        assert tuple(f["h5md"].attrs["version"]) == (1, 1)
+        assert f["h5md/creator"].attrs["name"] == "pydem"
+        for q in ("position", "velocity", "angular_velocity", "radius", "id", "mass", "material"):
+            g = f[f"particles/all/{q}"]
+            assert g["step"][0] == 120 and g["time"][0] == pytest.approx(sim.time)
+            assert g["value"].shape[:2] == (1, sim.n)
+        v = f["particles/all/position/value"]
+        assert v.compression == "gzip" and v.shuffle and v.chunks is not None
+        p = f["parameters"].attrs
+        assert p["n_particles"] == sim.n and p["backend"] == "numpy" and '"materials"' in p["scene"]
+        assert list(f["particles/all/box"].attrs["boundary"]) == ["periodic", "none", "none"]
+        assert f["observables/wall_force/value"].shape == (1, 4, 3)
+        assert "contacts/normal_force" in f
+
+
+def test_roundtrip_id_order(snap_file, sim):
+    st = sim.state()
+    snap = read_snapshot(snap_file)
+    for k in ("position", "velocity", "angular_velocity", "radius", "mass", "id", "material"):
+        assert np.array_equal(snap[k], st[k]), k
+    assert snap["step"] == 120 and snap["periodic"] == (True, False, False)
+    assert snap["scene"]["n_particles"] == sim.n
+
+
+def test_contact_forces_sum_to_backend_forces():
+    s = Simulation(agitated_box())
+    s.run(steps=60)
+    while s.backend._needs_rebuild():
+        s.run(steps=1)
+    c = contact_data(s)
+    st = s.state()
+    n = s.n
+    pos = {int(i): k for k, i in enumerate(st["id"])}
+    F = np.zeros((n, 3))
+    T = np.zeros((n, 3))
+    r = st["radius"]
+    for a, b, fn, ft, d in zip(c["i"], c["j"], c["normal_force"], c["tangential_force"], c["branch"]):
+        ia, ib = pos[int(a)], pos[int(b)]
+        F[ia] += fn + ft
+        F[ib] -= fn + ft
+        nrm = d / np.linalg.norm(d)
+        T[ia] += r[ia] * np.cross(nrm, ft)
+        T[ib] += r[ib] * np.cross(nrm, ft)
+    for p, fn, ft, w in zip(c["wall_particle"], c["wall_normal_force"], c["wall_tangential_force"], c["wall"]):
+        ip = pos[int(p)]
+        F[ip] += fn + ft
+        T[ip] += r[ip] * np.cross(-s.model.walls_normal[w], ft)
+    be = s.backend
+    half = 0.5 * s.dt
+    Fb, Tb = be._forces(be.v + half * be.a_prev, be.w + half * be.alpha_prev, commit=False)
+    o = np.argsort(be.id)
+    scale = np.abs(Fb).max()
+    assert len(c["i"]) > 2 * n and np.any(np.linalg.norm(c["tangential_force"], axis=1) > 0)
+    np.testing.assert_allclose(F, Fb[o], rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(T, Tb[o], rtol=0, atol=1e-10 * np.abs(Tb).max())
+    assert np.allclose(c["wall_force"].sum(0), -(F.sum(0) - 0), atol=1e-9 * scale)
+
+
+def test_run_folder_and_xdmf(tmp_path):
+    out = tmp_path / "run"
+    spec = RunSpec(steps=60, output_dir=str(out), snapshot_every=20, contacts=True)
+    assert execute(agitated_box(n=4), spec, progress=False, out=io.StringIO()) == 0
+    snaps = list_snapshots(out)
+    assert [read_snapshot(p)["step"] for p in snaps] == [0, 20, 40, 60]
+    root = ET.parse(out / "run.xdmf").getroot()
+    grids = root.findall("./Domain/Grid/Grid")
+    times = [float(g.find("Time").get("Value")) for g in grids]
+    assert len(grids) == 4 and times == sorted(times)
+    for g in grids:
+        for item in g.iter("DataItem"):
+            if item.get("Format") == "HDF":
+                fname, dset = item.text.strip().split(":")
+                with h5py.File(out / fname, "r") as f:
+                    assert f[dset].shape == tuple(int(x) for x in item.get("Dimensions").split())
+    assert (out / "checkpoint_0000000060.h5").exists()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]
+
+
+def test_sigkill_during_write_leaves_previous_snapshot_intact(tmp_path):
+    target = tmp_path / "snap.h5"
+    code = textwrap.dedent(f"""
+        import numpy as np, sys
+        from pydem.io import write_snapshot
+        n = 400_000
+        rng = np.random.default_rng(0)
+        st = dict(position=rng.random((n, 3)), velocity=rng.random((n, 3)), angular_velocity=rng.random((n, 3)),
+                  radius=rng.random(n), mass=rng.random(n), id=np.arange(n), material=np.zeros(n, np.int32))
+        step = 0
+        while True:
+            st["step"], st["time"] = step, step * 1e-3
+            write_snapshot({str(target)!r}, st, dict(precision="float64"))
+            print(step, flush=True)
+            step += 1
+    """)
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout.readline().strip() == "0"       # one complete snapshot on disk
+        tmp = target.with_name(f".{target.name}.tmp{proc.pid}")
+        deadline = time.time() + 60
+        while not tmp.exists() or tmp.stat().st_size < 1_000_000:   # the next write is under way
+            assert time.time() < deadline and proc.poll() is None
+            time.sleep(0.002)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    done = [int(x) for x in proc.stdout.read().split()]
+    snap = read_snapshot(target)
+    assert snap["step"] in ([0] + done)[-2:]                # the last complete write, never a torn one
+    assert snap["n"] == 400_000 and np.all(np.isfinite(snap["position"]))
+    assert tmp.exists()                                     # what the killed writer left: the temp file
+
+
+def test_per_rank_parts_joined_by_virtual_dataset(tmp_path, sim, monkeypatch):
+    st = sim.state()
+    st["step"], st["time"] = sim.step, sim.time
+    meta = snapshot_meta(sim)
+    owner = (st["position"][:, 0] > np.median(st["position"][:, 0])).astype(int)   # two "ranks" by space
+    counts = []
+    for rank in (0, 1):
+        sel = np.flatnonzero(owner == rank)[::-1]          # a rank's own order, not id order
+        part = {k: st[k][sel] for k in ("position", "velocity", "angular_velocity", "radius", "mass", "id",
+                                         "material")}
+        part.update(step=st["step"], time=st["time"])
+        write_part(tmp_path / "snap_0000000120.h5", rank, part, meta)
+        counts.append(len(sel))
+    master = write_master(tmp_path / "snap_0000000120.h5", counts, st, meta)
+    assert part_name(master, 1).exists()
+    monkeypatch.chdir(tmp_path.parent)                     # sources resolve relative to the master file
+    snap = read_snapshot(master)
+    for k in ("position", "velocity", "angular_velocity", "radius", "mass", "id", "material"):
+        assert np.array_equal(snap[k], st[k]), k
+    with h5py.File(master, "r") as f:
+        assert f["particles/all/position/value"].is_virtual
+
+
+def test_writer_error_is_raised_not_swallowed(tmp_path, sim):
+    w = RunWriter(tmp_path)
+    (tmp_path / "snap_0000000120.h5").mkdir()              # the rename onto it fails
+    w.snapshot(sim)
+    with pytest.raises(RuntimeError, match="snapshot writer failed"):
+        w.close()
+
+
+def test_unstable_run_stops_with_status_3_and_clean_snapshots(tmp_path, capsys):
+    p = Particles(position=[[-6e-4, 0, 0], [6e-4, 0, 0]], radius=5e-4, velocity=[[40.0, 0, 0], [-40.0, 0, 0]])
+    scene = Scene(particles=p, materials=[Material(k=1000.0, restitution=0.9)],
+                  domain=Domain((-0.01,) * 3, (0.01,) * 3), dt=2e-7)
+    out = tmp_path / "bad"
+    rc = execute(scene, RunSpec(steps=2000, output_dir=str(out), snapshot_every=1), progress=False, out=io.StringIO())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 3 and len(err) == 1 and "unstable at step" in err[0] and "ids [0, 1]" in err[0]
+    snaps = list_snapshots(out)
+    assert snaps
+    for s in snaps:
+        d = read_snapshot(s)
+        assert all(np.all(np.isfinite(d[k])) for k in ("position", "velocity", "angular_velocity"))
+
+
+# ---- clear errors -------------------------------------------------------------------------------
+def test_missing_and_not_hdf5(tmp_path):
+    with pytest.raises(SnapshotError, match="no such file"):
+        read_snapshot(tmp_path / "nope.h5")
+    bad = tmp_path / "text.h5"
+    bad.write_text("hello\n" * 100)
+    with pytest.raises(SnapshotError, match=r"text\.h5: not an HDF5 file"):
+        read_snapshot(bad)
+
+
+def test_truncated(snap_file, tmp_path):
+    data = snap_file.read_bytes()
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SnapshotError, match=r"cut\.h5: .*truncated or corrupt"):
+        read_snapshot(cut)
+
+
+def test_corrupt_chunk(snap_file):
+    with h5py.File(snap_file, "r") as f:
+        info = f["particles/all/velocity/value"].id.get_chunk_info(0)
+    with open(snap_file, "r+b") as fh:
+        fh.seek(info.byte_offset + 16)
+        fh.write(b"\xff" * 64)
+    with pytest.raises(SnapshotError, match=r"/particles/all/velocity/value cannot be read"):
+        read_snapshot(snap_file)
+
+
+def test_foreign_and_incomplete(tmp_path, snap_file):
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["data"] = np.arange(10)
+    with pytest.raises(SnapshotError, match=r"foreign\.h5: foreign HDF5 file: no /h5md group"):
+        read_snapshot(foreign)
+    with h5py.File(snap_file, "a") as f:
+        del f["particles/all/velocity"]
+    with pytest.raises(SnapshotError, match=r"missing /particles/all/velocity/value"):
+        read_snapshot(snap_file)
+
+
+def test_snapshot_is_not_a_checkpoint(snap_file, tmp_path, sim):
+    with pytest.raises(SnapshotError, match="not a checkpoint"):
+        read_checkpoint(snap_file)
+    ck = write_checkpoint(tmp_path / "c.h5", sim)
+    with h5py.File(ck, "a") as f:
+        del f["checkpoint/raw/history_xi"]
+    with pytest.raises(SnapshotError, match=r"missing /checkpoint/raw/history_xi"):
+        read_checkpoint(ck)
