@@ -1,0 +1,84 @@
+// integrate.cuh: leapfrog of one particle (DESIGN.md section 1), as numpy_backend `advance`:
+//   a = F/m + g;  v_half += dt a;  x += dt v_half;  v_est(next) = v_half + dt/2 a  (EXTRAP; else v_half)
+// prime: v_half = v0 - (dt/2) a, x unchanged. Also the per-step checks (finite, inside the box,
+// path length since the last sort below the skin).
+// Reads: vh[i] (v_half, w = path length). Writes: xn[i], vn[i] (next ping-pong), vh[i],
+//        wn[i], wh[i] (rotation), maxpath (atomicMax), err (flags).
+#pragma once
+#include "common.cuh"
+
+__device__ __forceinline__ void integrate_particle(int i, real4 x4, real2 v2, c3 F, real inv_m,
+        real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, bool prime,
+        unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err, long long step)
+{
+    const real dt = (real)P_DT, half = (real)P_HALF;
+    real ax = (real)F.x * inv_m, ay = (real)F.y * inv_m, az = (real)F.z * inv_m;
+#ifdef GRAVITY
+    ax += (real)P_GX; ay += (real)P_GY; az += (real)P_GZ;
+#endif
+    real4 v = vh[i];
+    real4 x = x4;
+    if (prime) {
+        const real ph = (real)P_PRIME_HALF;
+        v.x = x4.w - ph * ax; v.y = v2.x - ph * ay; v.z = v2.y - ph * az;
+        v.w = 0;
+    } else {
+        v.x += dt * ax; v.y += dt * ay; v.z += dt * az;
+        x.x += dt * v.x; x.y += dt * v.y; x.z += dt * v.z;
+        v.w += dt * sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
+    }
+#ifdef EXTRAP
+    x.w = v.x + half * ax;
+    const real2 ve = {v.y + half * ay, v.z + half * az};
+#else
+    x.w = v.x;
+    const real2 ve = {v.y, v.z};
+#endif
+    xn[i] = x;
+    vn[i] = ve;
+    vh[i] = v;
+    // checks: finite, inside closed axes, path below the skin (else contacts could be missed)
+    const long long s1 = prime ? step : step + 1;
+    if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) && isfinite(v.z)))
+        report(err, ERR_NONFINITE, s1, i);
+#ifndef PERIODIC_X
+    if (x.x < (real)P_LOX || x.x > (real)P_HIX) report(err, ERR_LEFT_X, s1, i);
+#endif
+#ifndef PERIODIC_Y
+    if (x.y < (real)P_LOY || x.y > (real)P_HIY) report(err, ERR_LEFT_Y, s1, i);
+#endif
+#ifndef PERIODIC_Z
+    if (x.z < (real)P_LOZ || x.z > (real)P_HIZ) report(err, ERR_LEFT_Z, s1, i);
+#endif
+    const float path = (float)v.w;
+    if (path > (float)P_SKIN) report(err, ERR_STALE, s1, i);
+    const unsigned int bits = __float_as_uint(path > 0.f ? path : 0.f);
+    const unsigned int mask = __activemask();
+    const unsigned int wmax = __reduce_max_sync(mask, bits);
+    if ((int)(threadIdx.x & 31) == __ffs(mask) - 1 && wmax > 0) atomicMax(maxpath, wmax);
+}
+
+#ifdef ROTATION
+__device__ __forceinline__ void integrate_rotation(int i, real4 west, c3 T, real inv_I,
+        real4* __restrict__ wn, real4* __restrict__ wh, bool prime)
+{
+    const real dt = (real)P_DT, half = (real)P_HALF;
+    const real ax = (real)T.x * inv_I, ay = (real)T.y * inv_I, az = (real)T.z * inv_I;
+    real4 w = wh[i];
+    if (prime) {
+        const real ph = (real)P_PRIME_HALF;
+        w.x = west.x - ph * ax; w.y = west.y - ph * ay; w.z = west.z - ph * az;
+    } else {
+        w.x += dt * ax; w.y += dt * ay; w.z += dt * az;
+    }
+    real4 e;
+#ifdef EXTRAP
+    e.x = w.x + half * ax; e.y = w.y + half * ay; e.z = w.z + half * az;
+#else
+    e.x = w.x; e.y = w.y; e.z = w.z;
+#endif
+    e.w = 0;
+    wh[i] = w;
+    wn[i] = e;
+}
+#endif

@@ -1,0 +1,20 @@
+// permute.cu: carry particle data through a re-sort: out[k] = in[perm[k]] for elements of 1, 4, 8,
+// 16 and 32 bytes. History slots (hcount, hpart rows, hxi rows) move with their particle row by
+// row; partners are ids, not indices, so no slot needs remapping (DESIGN.md section 2).
+// Reads: in[N], perm[N] (int). Writes: out[N].
+#include "common.cuh"
+
+#define GATHER(name, T)                                                                              \
+    extern "C" __global__ void name(const T* __restrict__ in, const int* __restrict__ perm,          \
+                                    T* __restrict__ out, int n)                                      \
+    {                                                                                                \
+        const int k = blockIdx.x * blockDim.x + threadIdx.x;                                         \
+        if (k < n) out[k] = in[perm[k]];                                                             \
+    }
+
+struct __align__(32) b32 { uint4 a, b; };
+GATHER(gather_1, unsigned char)
+GATHER(gather_4, unsigned int)
+GATHER(gather_8, unsigned long long)
+GATHER(gather_16, uint4)
+GATHER(gather_32, b32)

@@ -1,0 +1,145 @@
+"""The one kernel loader: kernels/*.cu -> cupy.RawModule, per scene and per device.
+
+- `source(name)` reads `kernels/<name>`, inlines the project's own headers (`#include "x.cuh"`,
+  once each, as `#pragma once` would), and puts `#line` markers around every inlined piece, so a
+  compiler error names the real file and line and CuPy's compile cache key (the source text)
+  changes when a header does.
+- `defines(model, ...)` turns a Model's Features and numbers into the -D flags (exact literals).
+- `module(name, flags)` compiles through NVRTC (-std=c++17, the device's arch) and memoises per
+  (device, file, flags). CI compiles the same `source()` text with nvcc (tests/test_kernels_compile.py).
+"""
+from __future__ import annotations
+
+import functools
+import re
+from pathlib import Path
+
+import numpy as np
+
+_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
+_PRAGMA_ONCE = re.compile(r"^\s*#\s*pragma\s+once\s*$")
+
+
+def kernel_dir() -> Path:
+    here = Path(__file__).resolve().parents[2] / "kernels"
+    if here.is_dir():
+        return here
+    from importlib.resources import files
+    return Path(str(files("pydem.kernels")))
+
+
+def kernel_files() -> list[str]:
+    return sorted(p.name for p in kernel_dir().glob("*.cu"))
+
+
+def source(name: str) -> str:
+    """Preprocessed text of kernels/<name>: project headers inlined, #line markers kept."""
+    return _expand(kernel_dir() / name, set())
+
+
+def _expand(path: Path, seen: set) -> str:
+    out = [f'#line 1 "{path}"']
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        if _PRAGMA_ONCE.match(line):
+            out.append("")
+            continue
+        m = _INCLUDE.match(line)
+        if m and (path.parent / m.group(1)).is_file():
+            inc = (path.parent / m.group(1)).resolve()
+            if inc not in seen:
+                seen.add(inc)
+                out.append(_expand(inc, seen))
+            out.append(f'#line {lineno + 1} "{path}"')
+            continue
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def _lit(x) -> str:
+    """An exact C literal of a float (repr round-trips doubles; float32 values are exact doubles)."""
+    x = float(x)
+    if not np.isfinite(x):
+        raise ValueError(f"non-finite constant {x}")
+    return repr(x)
+
+
+def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, features=None) -> list[str]:
+    """-D flags of a scene: feature switches, precision, and the constants as exact literals.
+
+    r0, m0: the radius and mass of a monodisperse scene (ignored by POLY builds).
+    `features` (a Features) overrides model.features, e.g. to force the all-features build.
+    """
+    f = features or model.features
+    prec = model.precision
+    rdt = np.float32 if prec == "float32" else np.float64
+    cdt = np.float32 if prec in ("float32", "mixed") else np.float64
+    R = lambda v: _lit(rdt(v))
+    C = lambda v: _lit(cdt(v))
+    out = []
+    sw = dict(FRICTION=f.friction, ROTATION=f.rotation, POLY=f.polydisperse, GRAVITY=f.gravity,
+              DAMPING=f.damping, CLAMP=f.clamp_normal, EXTRAP=f.extrapolate_velocity,
+              PERIODIC_X=f.periodic[0], PERIODIC_Y=f.periodic[1], PERIODIC_Z=f.periodic[2],
+              REAL_DOUBLE=rdt is np.float64, CREAL_DOUBLE=cdt is np.float64, ID64=id64)
+    out += [f"-D{k}" for k, v in sw.items() if v]
+    t = model.tables
+    has_beta = bool(np.any(t.beta > 0))
+    if has_beta:
+        out.append("-DHAS_BETA")
+    out += [f"-DNWALLS={int(f.walls)}", f"-DMATERIALS={int(f.materials)}", f"-DSLOTS={int(slots)}"]
+    dt = model.dt
+    out += [f"-DP_DT={R(dt)}", f"-DP_HALF={R(0.5 * dt)}", f"-DP_PRIME_HALF={R(0.5 * dt)}"]
+    # monodisperse particle constants (numpy computes them in the state precision)
+    r0, m0 = rdt(r0), rdt(m0)
+    out += [f"-DP_R={_lit(r0)}", f"-DP_M={_lit(m0)}", f"-DP_INVM={_lit(rdt(1.0) / m0)}",
+            f"-DP_INVI={_lit(rdt(1.0) / (rdt(0.4) * m0 * r0 * r0))}",
+            f"-DP_MEFF={_lit(cdt(m0 * m0 / (m0 + m0)))}"]
+    # one-material law (tables otherwise)
+    out += [f"-DP_K={C(t.k.flat[0])}", f"-DP_GAMMA={C(t.gamma.flat[0])}", f"-DP_2BETA={C(2.0 * t.beta.flat[0])}",
+            f"-DP_KT={C(t.kt.flat[0])}", f"-DP_GAMMAT={C(t.gamma_t.flat[0])}", f"-DP_MU={C(t.mu.flat[0])}"]
+    g = model.gravity
+    out += [f"-DP_GX={R(g[0])}", f"-DP_GY={R(g[1])}", f"-DP_GZ={R(g[2])}"]
+    from ..neighbors import CellGrid
+    grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
+    for ax, a in enumerate("XYZ"):
+        out += [f"-DP_LO{a}={_lit(model.lo[ax])}", f"-DP_HI{a}={_lit(model.hi[ax])}",
+                f"-DP_L{a}={_lit(model.hi[ax] - model.lo[ax])}", f"-DP_CW{a}={_lit(grid.width[ax])}",
+                f"-DNC{a}={int(grid.ncell[ax])}"]
+    out += [f"-DHBITS={int(grid.bits)}", f"-DP_SKIN={_lit(model.skin)}", f"-DP_MAXOV={R(model.max_overlap)}"]
+    if f.walls:
+        rows = ["{" + ",".join([_lit(v) for v in model.walls_point[w]] + [_lit(v) for v in model.walls_normal[w]]
+                               + [str(int(model.walls_material[w]))]) + "}" for w in range(f.walls)]
+        out.append("-DWALLS_INIT={" + ",".join(rows) + "}")
+    return out
+
+
+def all_on_features(model):
+    """The all-features build of a scene (for `pydem bench`'s specialisation comparison)."""
+    from dataclasses import replace
+    f = model.features
+    return replace(f, friction=True, rotation=True, polydisperse=True, damping=True, gravity=True,
+                   materials=max(2, f.materials), clamp_normal=f.clamp_normal)
+
+
+@functools.lru_cache(maxsize=None)
+def _module_cached(device_id: int, name: str, flags: tuple, text: str):
+    import cupy as cp
+    opts = ("-std=c++17",) + flags
+    return cp.RawModule(code=text, options=opts, name_expressions=None)
+
+
+def module(name: str, flags):
+    """Compiled RawModule of kernels/<name> with -D flags, memoised per device."""
+    import cupy as cp
+    dev = cp.cuda.Device().id
+    return _module_cached(dev, name, tuple(flags), source(name))
+
+
+def defines_header(flags) -> str:
+    """The -D flags as #define lines (nvcc splits -D values at commas; the CI compile uses this)."""
+    lines = []
+    for f in flags:
+        if not f.startswith("-D"):
+            continue
+        name, _, val = f[2:].partition("=")
+        lines.append(f"#define {name} {val}" if val else f"#define {name}")
+    return "\n".join(lines) + "\n"

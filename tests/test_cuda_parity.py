@@ -1,0 +1,188 @@
+"""CUDA backend against the NumPy reference (GPU only; see gpu_util.py for the skip/fail rule).
+
+Independent values: each test compares two backends (or two runs, or a run with the analytic
+expectation), never a captured output.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gpu_util import gpu  # noqa: F401  (fixture)
+
+import pydem
+from pydem import Domain, Material, Options, Particles, Scene, Simulation, Wall
+from pydem.bench_scenes import sc_dense
+
+pytestmark = pytest.mark.gpu
+
+
+def _box(hi):
+    hx, hy, hz = hi
+    return (Wall((0, 0, 0), (1, 0, 0)), Wall((hx, 0, 0), (-1, 0, 0)), Wall((0, 0, 0), (0, 1, 0)),
+            Wall((0, hy, 0), (0, -1, 0)), Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hz), (0, 0, -1)))
+
+
+def dense_frictional(n=6, precision="float64", seed=3, friction=True):
+    """sc lattice, overlapping neighbours and walls, random velocities and spins: friction works."""
+    a = 0.995e-3
+    i = (np.arange(n) + 0.5) * a
+    z, y, x = np.meshgrid(i, i, i, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    rng = np.random.default_rng(seed)
+    vel = rng.normal(0, 0.02, pos.shape)
+    ang = rng.normal(0, 20.0, pos.shape) if friction else None
+    hi = (n * a,) * 3
+    mat = Material(density=2500, k=1000, gamma=0.0131, kt=(2 / 7) * 1000 if friction else 0,
+                   mu=0.5 if friction else 0)
+    return Scene(Particles(pos, np.full(len(pos), 0.5e-3), velocity=vel, angular_velocity=ang),
+                 materials=(mat,), walls=_box(hi), domain=Domain((0, 0, 0), hi), gravity=(0, 0, -9.81),
+                 dt=1.6e-6, options=Options(precision=precision))
+
+
+def poly_periodic(precision="float64", seed=5):
+    """Two materials (restitution), radii 0.35-0.5 mm, periodic x and y, walls in z."""
+    s = 1.0e-3
+    n = 6
+    i = (np.arange(n) + 0.5) * s
+    z, y, x = np.meshgrid(i, i, i, indexing="ij")
+    rng = np.random.default_rng(seed)
+    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1) + rng.uniform(-5e-5, 5e-5, (n ** 3, 3))
+    rad = rng.uniform(0.35e-3, 0.499e-3, n ** 3)
+    vel = rng.normal(0, 0.05, pos.shape)
+    m0 = Material(density=2500, k=1000, restitution=0.5, kt=300, mu=0.4)
+    m1 = Material(density=4000, k=2000, restitution=0.7, kt=500, mu=0.2)
+    hi = (n * s, n * s, n * s)
+    return Scene(Particles(pos, rad, velocity=vel, material=rng.integers(0, 2, n ** 3)),
+                 materials=(m0, m1), walls=(Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi[2]), (0, 0, -1))),
+                 domain=Domain((0, 0, 0), hi, (True, True, False)), gravity=(0, 0, -9.81), dt=2e-6,
+                 options=Options(precision=precision))
+
+
+def _pairs(c):
+    return set(zip(c["i"].tolist(), c["j"].tolist())), set(zip(c["wall_particle"].tolist(), c["wall"].tolist()))
+
+
+def _run_both(scene, steps, check_every):
+    sn, sc = Simulation(scene, backend="numpy"), Simulation(scene, backend="cuda")
+    for _ in range(steps // check_every):
+        sn.run(steps=check_every)
+        sc.run(steps=check_every)
+        pn, wn = _pairs(sn.contacts())
+        pc, wc = _pairs(sc.contacts())
+        assert pn == pc, f"pair sets differ at step {sn.step}: {len(pn ^ pc)} pairs"
+        assert wn == wc, f"wall contact sets differ at step {sn.step}"
+    return sn, sc
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
+
+
+def test_dense_frictional_float64_parity(gpu):
+    sn, sc = _run_both(dense_frictional(), 200, 25)
+    a, b = sc.state(), sn.state()
+    assert np.array_equal(a["id"], b["id"])
+    assert _rel(a["position"], b["position"]) < 1e-9
+    assert _rel(a["velocity"], b["velocity"]) < 1e-6
+    assert _rel(a["angular_velocity"], b["angular_velocity"]) < 1e-6
+    ca, cb = sc.contacts(), sn.contacts()
+    assert len(ca["i"]) > 500                         # dense: ~3 pairs per particle
+    assert np.allclose(ca["xi"], cb["xi"], rtol=1e-5, atol=1e-12)
+    assert np.abs(ca["xi"]).max() > 0
+    assert np.allclose(ca["wall_xi"], cb["wall_xi"], rtol=1e-5, atol=1e-12)
+
+
+def test_poly_periodic_materials_parity(gpu):
+    sn, sc = _run_both(poly_periodic(), 200, 50)
+    a, b = sc.state(), sn.state()
+    assert _rel(a["position"], b["position"]) < 1e-9
+    assert _rel(a["velocity"], b["velocity"]) < 1e-6
+
+
+def test_frictionless_float32_parity(gpu):
+    sn, sc = _run_both(dense_frictional(precision="float32", friction=False), 200, 50)
+    a, b = sc.state(), sn.state()
+    assert _rel(a["position"], b["position"]) < 1e-6
+
+
+def test_mixed_parity(gpu):
+    sn, sc = _run_both(dense_frictional(precision="mixed"), 100, 50)
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-7
+
+
+def test_bit_reproducible(gpu):
+    scene = dense_frictional(precision="float32")
+    runs = [Simulation(scene, backend="cuda").run(steps=300) for _ in range(2)]
+    a, b = runs[0].state(), runs[1].state()
+    for k in ("position", "velocity", "angular_velocity"):
+        assert np.array_equal(a[k], b[k])
+    assert np.array_equal(runs[0].contacts()["xi"], runs[1].contacts()["xi"])
+
+
+def test_resort_carries_history(gpu):
+    """Force a re-sort every few steps (tiny skin): results equal the reference all the same."""
+    base = dense_frictional(n=5)
+    scene = Scene(base.particles, materials=base.materials, walls=base.walls, domain=base.domain,
+                  gravity=base.gravity, dt=base.dt, options=Options(precision="float64", skin=1e-4))
+    sn, sc = _run_both(scene, 100, 20)
+    assert sc.backend.n_rebuilds > 5
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9
+    assert np.allclose(sc.contacts()["xi"], sn.contacts()["xi"], rtol=1e-5, atol=1e-12)
+
+
+def test_restart_exact(gpu):
+    scene = dense_frictional(precision="float32")
+    a = Simulation(scene, backend="cuda").run(steps=60)
+    raw = a.raw_state()
+    b = Simulation(scene, backend="cuda", _raw=raw, _step=60)
+    a.run(steps=40)
+    b.run(steps=40)
+    assert np.array_equal(a.state()["position"], b.state()["position"])
+
+
+def test_instability_names_step_and_ids(gpu):
+    base = dense_frictional(n=4)
+    vel = base.particles.velocity.copy()
+    vel[5] = (0, 0, 400.0)                        # leaves through the top wall in a few steps
+    p = Particles(base.particles.position, base.particles.radius, velocity=vel, id=np.arange(64) + 100)
+    scene = Scene(p, materials=base.materials, walls=base.walls, domain=base.domain, gravity=base.gravity,
+                  dt=base.dt, options=Options(precision="float64", max_overlap=50.0))
+    sim = Simulation(scene, backend="cuda")
+    with pytest.raises(pydem.InstabilityError) as e:
+        sim.run(steps=200)
+    assert 105 in e.value.ids
+
+
+def test_slot_overflow_is_an_error(gpu):
+    from pydem.backends.cuda_backend import CudaBackend
+    from pydem.model import Model, initial_arrays
+    scene = dense_frictional(n=4)
+    be = CudaBackend(Model.from_scene(scene), initial_arrays(scene), slots=2)
+    be.prime()
+    with pytest.raises(pydem.CapacityError):
+        be.advance(2, 0)
+
+
+def test_hilbert_kernel_matches_python(gpu):
+    cp = gpu
+    from pydem.hilbert import hilbert_keys
+    from pydem.backends import kernel_loader as kl
+    m = dense_frictional(n=4)
+    from pydem.model import Model
+    mod = kl.module("cells.cu", kl.defines(Model.from_scene(m), 5e-4, 1e-6))
+    k = mod.get_function("hilbert_keys_kernel")
+    rng = np.random.default_rng(0)
+    for bits in (1, 3, 7, 10):
+        c = rng.integers(0, 2 ** bits, (5000, 3)).astype(np.int32)
+        out = cp.zeros(5000, cp.uint64)
+        k(((5000 + 127) // 128,), (128,), (cp.asarray(c), out, np.int32(5000), np.int32(bits)))
+        assert np.array_equal(out.get().astype(np.int64), hilbert_keys(c[:, 0], c[:, 1], c[:, 2], bits))
+
+
+def test_sc_dense_smoke_float32(gpu):
+    sim = Simulation(sc_dense(12, friction=True), backend="cuda")
+    sim.run(steps=100)
+    c = sim.contacts()
+    assert len(c["i"]) == 3 * 12 * 12 * 11        # sc lattice: 3 n^2 (n-1) neighbour pairs
+    assert len(c["wall_particle"]) == 6 * 12 * 12

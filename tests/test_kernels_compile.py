@@ -1,0 +1,92 @@
+"""CI (no GPU, nvcc present): every kernel builds under every -D set the shipped scenes use, plus all
+features on and all off, for each precision. Compiles the loader's preprocessed text (what NVRTC
+compiles on the GPU), with the scene's -D flags as #define lines (nvcc splits -D values at commas).
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from pydem.backends import kernel_loader as kl
+from pydem.bench_scenes import pour, sc_dense
+from pydem.model import Model
+
+NVCC = shutil.which("nvcc")
+
+
+def _flag_sets():
+    sets = {}
+    base = Model.from_scene(sc_dense(4))
+    for fr in (True, False):
+        for prec in ("float32", "float64", "mixed"):
+            for name, fn in (("sc-dense", sc_dense), ("pour", pour)):
+                m = Model.from_scene(fn(4, friction=fr, precision=prec))
+                sets[f"{name}-{'fric' if fr else 'nofric'}-{prec}"] = kl.defines(m, 5e-4, 1.3e-6)
+    for p in sorted((Path(kl.__file__).resolve().parents[1] / "scenes").glob("*.toml")):
+        try:
+            from pydem.scene_file import load_scene       # written elsewhere; optional here
+            m = Model.from_scene(load_scene(p))
+            r = m.r_max
+            sets[f"scene-{p.stem}"] = kl.defines(m, r, 1.0)
+        except ImportError:
+            break
+    on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
+                 periodic=(True, True, True), gravity=True, damping=True, materials=3, clamp_normal=True,
+                 extrapolate_velocity=True)
+    off = replace(base.features, friction=False, rotation=False, polydisperse=False, walls=0,
+                  periodic=(False, False, False), gravity=False, damping=False, materials=1,
+                  clamp_normal=False, extrapolate_velocity=False)
+    for prec in ("float32", "float64", "mixed"):
+        m = replace(base, precision=prec)
+        sets[f"all-on-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=on, id64=True, slots=24)
+        sets[f"all-off-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=off)
+    return sets
+
+
+def _dedupe(sets):
+    """One compile per distinct switch set (constants do not change what must build)."""
+    out, seen = {}, set()
+    for name, fl in sets.items():
+        key = tuple(sorted(f for f in fl if not f.startswith(("-DP_", "-DNC", "-DHBITS", "-DWALLS_INIT"))))
+        if key not in seen:
+            seen.add(key)
+            out[name] = fl
+    return out
+
+
+FLAG_SETS = _dedupe(_flag_sets())
+
+
+def _compile(args):
+    name, fname, flags, tmp = args
+    src = Path(tmp) / f"{name}-{fname}"
+    src.write_text(kl.defines_header(flags) + kl.source(fname))
+    r = subprocess.run([NVCC, "-arch=sm_90", "-std=c++17", "-c", "-o", str(src) + ".o", str(src)],
+                       capture_output=True, text=True)
+    return name, fname, r.returncode, r.stderr[-3000:]
+
+
+@pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
+def test_every_kernel_compiles(tmp_path):
+    jobs = [(n, f, fl, tmp_path) for n, fl in FLAG_SETS.items() for f in kl.kernel_files()]
+    with ThreadPoolExecutor(8) as ex:
+        bad = [(n, f, err) for n, f, rc, err in ex.map(_compile, jobs) if rc != 0]
+    assert not bad, "\n".join(f"{n} {f}:\n{e}" for n, f, e in bad[:3])
+
+
+def test_source_inlines_headers_with_line_markers():
+    text = kl.source("step.cu")
+    assert '#include "' not in text
+    assert 'kernels/contact_laws.cuh"' in text and 'kernels/step.cu"' in text
+    assert text.count("struct Law {") == 1           # each header once
+
+
+def test_frictionless_build_has_no_friction_code():
+    m = Model.from_scene(sc_dense(4, friction=False))
+    fl = kl.defines(m, 5e-4, 1.3e-6)
+    assert "-DFRICTION" not in fl and "-DROTATION" not in fl and "-DPOLY" not in fl
