@@ -1,0 +1,49 @@
+"""Snapshot overhead: a run writing a snapshot every `every` steps against the same run writing none.
+
+    from pydem.io.bench import snapshot_overhead_bench
+    from pydem.bench_scenes import sc_dense
+    from pydem import Simulation
+    r = snapshot_overhead_bench(lambda: Simulation(sc_dense(100, backend="cuda")), every=1000, steps=2000)
+
+Both runs start from a fresh simulation built by `sim_factory` and take 200 warm-up steps first
+(DESIGN.md section 6 timing rule); the timed part includes waiting for the background writer to
+finish, so a writer that can't keep up shows as overhead. Compression: gzip level 1 + shuffle.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+import time
+
+
+def _timed(sim, steps, observers, writer=None):
+    t0 = time.perf_counter()
+    sim.run(steps=steps, observers=observers)
+    if writer is not None:
+        writer.close()
+    sync = getattr(sim.backend, "synchronize", None)
+    if sync:
+        sync()
+    return time.perf_counter() - t0
+
+
+def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, warmup: int = 200,
+                            contacts: bool = False, out_dir=None) -> dict:
+    from .writer import RunWriter
+    tmp = out_dir or tempfile.mkdtemp(prefix="pydem-bench-")
+    try:
+        base = sim_factory()
+        base.run(steps=warmup)
+        t_none = _timed(base, steps, [])
+        sim = sim_factory()
+        sim.run(steps=warmup)
+        w = RunWriter(tmp, contacts=contacts)
+        t_snap = _timed(sim, steps, [(every, w.snapshot)], w)
+        n = sim.n
+        return dict(n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
+                    seconds_with=t_snap, overhead=t_snap / t_none - 1.0, writer_seconds=w.write_seconds,
+                    particle_steps_per_s_without=n * steps / t_none, particle_steps_per_s_with=n * steps / t_snap,
+                    compression="gzip level 1 + shuffle", backend=sim.backend_name)
+    finally:
+        if out_dir is None:
+            shutil.rmtree(tmp, ignore_errors=True)
