@@ -1,0 +1,284 @@
+"""MultiDomainSimulation: the same physics as pydem.Simulation over many subdomains.
+
+Stages of a step (every rank, in lock step):
+
+  1. skin test      allreduce(max) of each rank's largest owned displacement since the last
+                    redistribution; above (skin/2)^2 -> 2a, else 2b.
+  2a. redistribute  wrap periodic positions of owned particles; per-rank loads under the current
+                    table (allreduce); if max/mean > threshold, allreduce the per-block counts and
+                    rebalance (every rank computes the same table); MIGRATE owned particles whose
+                    cell now belongs to another rank, with every per-particle array and their
+                    contact history rows (`history_rows()` layout, partner ids, xi); build the
+                    HALO: send each neighbour rank the particles in cells next to its cells; then
+                    rebuild the local pair list over owned + ghost and import the history rows.
+  2b. refresh       ghosts get their owner's x, v, a_prev (and w, alpha_prev, ...) over the fixed
+                    halo pattern recorded at 2a.
+  3. compute        each rank steps its NumPy backend; forces on owned particles are complete,
+                    forces on ghosts are discarded (their state is overwritten at the next 2b).
+
+Ownership rule: every particle is owned by exactly one rank at every moment. Ownership moves only
+at 2a, and only by a migration that removes the particle from the sender and adds it to the
+receiver in the same stage; ids appear or vanish only through `insert` / `remove`, which are
+logged (`self.log`). `verify_ownership()` (run every step with `check_ownership=True`) allgathers
+the owned ids and checks them against the expected set.
+
+What travels: at migration, a particle's whole state and its own copy of each contact (its rows);
+as a ghost, its state without history (the ghost side of an owned-ghost contact is the exact
+mirror, -xi, of the owned side's row, so it is rebuilt locally); at a refresh, the dynamic arrays.
+When to rebalance: at a redistribution, only when max/mean of the loads exceeds the threshold.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import ConfigError, InstabilityError
+from ..model import Model, initial_arrays
+from ..neighbors import CellGrid, wrap_periodic
+from .halo import DYNAMIC_FIELDS, ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
+from .partition import imbalance, make_partitioner
+from .subdomain import SubdomainBackend
+from .transport import LocalTransport
+
+
+class Subdomain:
+    """One rank's backend and its halo pattern (local rows to send to / receive from each rank)."""
+
+    def __init__(self, rank: int, backend: SubdomainBackend):
+        self.rank = rank
+        self.backend = backend
+        self.send_idx: dict = {}
+        self.recv_idx: dict = {}
+
+    @property
+    def sources(self):
+        return set(self.recv_idx)
+
+    @property
+    def n_owned(self) -> int:
+        return int(self.backend.owned.sum())
+
+    @property
+    def n_ghost(self) -> int:
+        return int((~self.backend.owned).sum())
+
+
+class MultiDomainSimulation:
+    """Run a scene over `n_domains` subdomains; `state()` gathers everything, ordered by id.
+
+    partitioner: "hilbert" | "slice" | a Partitioner; block: cells per block edge;
+    transport: LocalTransport(n) (default) or MPITransport() under mpiexec;
+    rebalance_threshold: max/mean load that triggers a rebalance at a redistribution.
+    """
+
+    def __init__(self, scene, n_domains: int | None = None, partitioner="hilbert", transport=None, block: int = 1,
+                 rebalance_threshold: float = 1.2, check_ownership: bool = False, partitioner_options=None):
+        if transport is None:
+            transport = LocalTransport(n_domains or 1)
+        if n_domains is not None and transport.size != n_domains:
+            raise ConfigError("decomposition.n_domains", n_domains, f"the transport has {transport.size} ranks")
+        self.scene = scene
+        self.transport = transport
+        self.n_domains = transport.size
+        self.model = Model.from_scene(scene)
+        m = self.model
+        self.length = m.hi - m.lo
+        self.grid = CellGrid.build(m.lo, m.hi, m.periodic, m.cutoff)
+        self.rebalance_threshold = float(rebalance_threshold)
+        self.check_ownership = bool(check_ownership)
+        self.log: list = []
+        self.n_redistributions = 0
+        self.n_rebalances = 0
+        self.n_migrated = 0
+        self.step = 0
+
+        arrays = initial_arrays(scene)
+        x = arrays["position"].copy()
+        wrap_periodic(x, m.lo, self.length, m.periodic)
+        cells = self.grid.cell_coords(x)
+        self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,
+                                            **(partitioner_options or {}))
+        # every rank holds the whole scene at the start, so these counts are already global
+        counts = self.partitioner.block_counts(cells)
+        self.partitioner.rebalance(counts)
+        self.achieved_imbalance = imbalance(self.partitioner.loads(counts))
+        owner = self.partitioner.assign(cells)
+        self.expected_ids = np.sort(arrays["id"])
+        self.doms = []
+        for r in transport.ranks:
+            sel = owner == r
+            self.doms.append(Subdomain(r, SubdomainBackend(m, {k: v[sel] for k, v in arrays.items()})))
+        self._redistribute()
+        for d in self.doms:
+            d.backend.prime()
+        if self.check_ownership:
+            self.verify_ownership()
+
+    # ---- properties like Simulation's --------------------------------------------------------------
+    @property
+    def dt(self) -> float:
+        return self.model.dt
+
+    @property
+    def time(self) -> float:
+        return self.step * self.model.dt
+
+    @property
+    def n(self) -> int:
+        return len(self.expected_ids)
+
+    # ---- stages ------------------------------------------------------------------------------------
+    def _cells(self, x):
+        return self.grid.cell_coords(np.asarray(x, np.float64))
+
+    def redistribute(self):
+        """Stage 2a on demand (the run calls it when the skin test fires)."""
+        self._redistribute()
+
+    def _redistribute(self):
+        T, part, m = self.transport, self.partitioner, self.model
+        packs, cells = [], []
+        for d in self.doms:
+            pack = d.backend.owned_pack()
+            wrap_periodic(pack["x"], m.lo, self.length, m.periodic)
+            for ax in np.flatnonzero(~m.periodic):
+                bad = (pack["x"][:, ax] < m.lo[ax]) | (pack["x"][:, ax] > m.hi[ax])
+                if bad.any():
+                    raise InstabilityError(self.step, pack["id"][bad], f"left the domain on axis {'xyz'[ax]}")
+            packs.append(pack)
+            cells.append(self._cells(pack["x"]))
+        # load rule, decided identically on every rank from reduced numbers
+        loads = T.allreduce([np.bincount(part.assign(c), minlength=self.n_domains).astype(np.float64)
+                             for c in cells], "sum")
+        self.last_loads = loads
+        # (a grid that cannot do better than the threshold is not re-cut until the load has moved)
+        if part.needs_rebalance(loads, max(self.rebalance_threshold, 1.05 * self.achieved_imbalance)):
+            counts = T.allreduce([part.block_counts(c).astype(np.float64) for c in cells], "sum")
+            part.rebalance(counts)
+            self.n_rebalances += 1
+            self.achieved_imbalance = imbalance(part.loads(counts))
+            self.log.append(("rebalance", self.step, imbalance(loads), self.achieved_imbalance))
+        # migration: owned particles whose cell belongs to another rank now, with their history rows
+        sends = []
+        for k, d in enumerate(self.doms):
+            owner = part.assign(cells[k])
+            tg = migration_targets(owner, d.rank)
+            sends.append({q: take(packs[k], idx) for q, idx in tg.items()})
+            packs[k] = take(packs[k], owner == d.rank)
+        recvs = T.exchange(sends)
+        moved = 0
+        for k in range(len(self.doms)):
+            got = [recvs[k][s] for s in sorted(recvs[k])]
+            moved += sum(len(g["id"]) for g in got)
+            packs[k] = concat([packs[k]] + got)
+            cells[k] = self._cells(packs[k]["x"])
+        self.n_migrated += int(T.allreduce([np.array([float(moved)])], "sum")[0])
+        # halo: particles in cells next to another rank's cells go to that rank as ghosts
+        cell_owner = part.cell_owner()
+        sends, send_ids = [], []
+        for k, d in enumerate(self.doms):
+            tg = halo_targets(cells[k], cell_owner, m.periodic, d.rank)
+            sends.append({q: take(packs[k], idx, rows=False) for q, idx in tg.items()})
+            send_ids.append({q: packs[k]["id"][idx] for q, idx in tg.items()})
+        recvs = T.exchange(sends)
+        for k, d in enumerate(self.doms):
+            srcs = sorted(recvs[k])
+            ghosts = concat([recvs[k][s] for s in srcs]) if srcs else None
+            own = {kk: v for kk, v in packs[k].items() if not kk.startswith("rows_")}
+            rows = mirrored_rows({f: packs[k][f"rows_{f}"] for f in ROW_FIELDS}, own["id"])
+            b = d.backend
+            b.load_local(own, ghosts, rows)
+            d.send_idx = {q: b.local_index(ids) for q, ids in send_ids[k].items()}
+            d.recv_idx = {s: b.local_index(recvs[k][s]["id"]) for s in srcs}
+        self.n_redistributions += 1
+
+    def _refresh_ghosts(self):
+        sends = []
+        for d in self.doms:
+            b = d.backend
+            fields = [f for f in DYNAMIC_FIELDS if getattr(b, f, None) is not None]
+            sends.append({q: {f: getattr(b, f)[idx] for f in fields} for q, idx in d.send_idx.items()})
+        recvs = self.transport.exchange(sends, sources=[d.sources for d in self.doms])
+        for d, got in zip(self.doms, recvs):
+            b = d.backend
+            for s, pack in got.items():
+                idx = d.recv_idx[s]
+                for f, val in pack.items():
+                    getattr(b, f)[idx] = val
+
+    def run(self, steps: int | None = None, until: float | None = None):
+        if (steps is None) == (until is None):
+            raise ValueError("give exactly one of steps or until")
+        total = int(steps) if steps is not None else max(0, int(math.ceil(until / self.dt - 1e-9)) - self.step)
+        lim = (0.5 * self.model.skin) ** 2
+        for _ in range(total):
+            disp = self.transport.allreduce([np.array([d.backend.max_displacement2()]) for d in self.doms], "max")
+            if disp[0] > lim:
+                self._redistribute()
+            else:
+                self._refresh_ghosts()
+            for d in self.doms:
+                d.backend.advance(1, self.step)
+            self.step += 1
+            if self.check_ownership:
+                self.verify_ownership()
+        return self
+
+    # ---- ownership ---------------------------------------------------------------------------------
+    def owned_ids(self) -> list:
+        """Owned ids of every rank (allgathered), in rank order."""
+        return self.transport.allgather([np.sort(d.backend.id[d.backend.owned]) for d in self.doms])
+
+    def verify_ownership(self):
+        """Every expected id owned by exactly one rank, nothing else owned; raises RuntimeError."""
+        per_rank = self.owned_ids()
+        allids = np.sort(np.concatenate(per_rank))
+        if len(allids) != len(self.expected_ids) or np.any(allids != self.expected_ids):
+            dup = allids[1:][allids[1:] == allids[:-1]]
+            lost = np.setdiff1d(self.expected_ids, allids)
+            extra = np.setdiff1d(allids, self.expected_ids)
+            raise RuntimeError(f"ownership broken at step {self.step}: duplicated {dup[:10].tolist()}, "
+                               f"lost {lost[:10].tolist()}, unexpected {extra[:10].tolist()}")
+        return True
+
+    def remove(self, ids):
+        """Remove particles by id (an outlet): the owner drops them and their history rows; logged."""
+        ids = np.asarray(ids, np.int64)
+        for d in self.doms:
+            b = d.backend
+            pack = b.owned_pack()
+            gone = np.isin(pack["id"], ids)
+            if gone.any():
+                keep = take(pack, ~gone)
+                rows = {f: keep.pop(f"rows_{f}") for f in ROW_FIELDS}
+                rows = {k: v[~np.isin(rows["partner"], ids)] for k, v in rows.items()}
+                b.load_local(keep, None, rows)
+        self.expected_ids = np.setdiff1d(self.expected_ids, ids)
+        self.log.append(("remove", self.step, ids.tolist()))
+        self._redistribute()                   # new halo pattern (ghost copies of removed ids are gone)
+
+    # ---- gathered output -------------------------------------------------------------------------
+    def state(self) -> dict:
+        parts = self.transport.allgather([d.backend.state() for d in self.doms])
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        o = np.argsort(out["id"], kind="stable")
+        out = {k: v[o] for k, v in out.items()}
+        out["step"], out["time"] = self.step, self.time
+        return out
+
+    def contacts(self) -> dict:
+        parts = self.transport.allgather([d.backend.contacts() for d in self.doms])
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        o = np.lexsort((out["j"], out["i"]))
+        ow = np.lexsort((out["wall"], out["wall_particle"]))
+        res = {k: out[k][o] for k in ("i", "j", "overlap", "xi")}
+        res.update({k: out[k][ow] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
+        return res
+
+    def stats(self) -> dict:
+        """Owned / ghost counts per rank and load imbalance (allgathered)."""
+        own = self.transport.allgather([d.n_owned for d in self.doms])
+        gh = self.transport.allgather([d.n_ghost for d in self.doms])
+        return dict(owned=list(own), ghosts=list(gh), imbalance=imbalance(own), redistributions=self.n_redistributions,
+                    rebalances=self.n_rebalances, migrated=self.n_migrated)

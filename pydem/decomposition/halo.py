@@ -1,0 +1,94 @@
+"""Who sends what to whom: ghost (halo) lists, migration lists, and the packing of particle state.
+
+Ownership is by cell, decided at a redistribution (the steps where the skin criterion fires):
+particle p belongs to the rank that owns the linked cell of p's (wrapped) position at that moment,
+and stays with that rank, wherever it drifts, until the next redistribution. Because cells are at
+least 2 r_max + skin wide and no particle moves more than skin/2 between redistributions, every
+partner an owned particle can touch before the next one sits in its own cell or one of the 26
+around it. So rank q needs, as ghosts, exactly the particles in the cells next to q's cells
+(periodic wrap included), and nothing else.
+
+Packs are plain dicts of NumPy arrays (one row per particle, plus `rows_*` for contact history in
+the `history_rows()` layout: id, partner, xi), so every transport can move them.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+_OFFSETS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
+
+# per-particle arrays of NumpyBackend, in one place: static (radius, mass...) and dynamic (x, v, ...)
+STATIC_FIELDS = ("id", "r", "m", "mat", "inv_m", "inv_I")
+DYNAMIC_FIELDS = ("x", "v", "a_prev", "a_prev2", "w", "alpha_prev", "alpha_prev2")
+PARTICLE_FIELDS = STATIC_FIELDS + DYNAMIC_FIELDS
+ROW_FIELDS = ("id", "partner", "xi")
+
+
+def neighbour_cells(cells: np.ndarray, ncell, periodic):
+    """(N, 27, 3) neighbour cell coordinates, wrapped on periodic axes, and a (N, 27) validity mask."""
+    nc = cells[:, None, :] + _OFFSETS[None, :, :]
+    ncell = np.asarray(ncell, np.int64)
+    for ax in np.flatnonzero(periodic):
+        nc[..., ax] = np.mod(nc[..., ax], ncell[ax])
+    ok = np.all((nc >= 0) & (nc < ncell), axis=2)
+    return nc, ok
+
+
+def halo_targets(cells: np.ndarray, cell_owner: np.ndarray, periodic, me: int) -> dict:
+    """{rank q != me: indices (ascending) of the particles with a cell next to one of q's cells}."""
+    if len(cells) == 0:
+        return {}
+    nc, ok = neighbour_cells(cells, cell_owner.shape, periodic)
+    nc = np.where(ok[..., None], nc, 0)
+    ranks = np.where(ok, cell_owner[nc[..., 0], nc[..., 1], nc[..., 2]], me)
+    idx = np.broadcast_to(np.arange(len(cells))[:, None], ranks.shape)
+    sel = ranks != me
+    pairs = np.unique(np.stack([ranks[sel].astype(np.int64), idx[sel]], 1), axis=0)
+    out = {}
+    if len(pairs):
+        q_all, start = np.unique(pairs[:, 0], return_index=True)
+        stops = np.append(start[1:], len(pairs))
+        for q, a, b in zip(q_all, start, stops):
+            out[int(q)] = pairs[a:b, 1]
+    return out
+
+
+def migration_targets(new_owner: np.ndarray, me: int) -> dict:
+    """{rank q != me: indices of the particles whose cell now belongs to q}."""
+    out = {}
+    for q in np.unique(new_owner):
+        if int(q) != me:
+            out[int(q)] = np.flatnonzero(new_owner == q)
+    return out
+
+
+def take(pack: dict, idx, rows: bool = True) -> dict:
+    """Rows `idx` of a particle pack, with the history rows of those particles when `rows`."""
+    out = {k: v[idx] for k, v in pack.items() if not k.startswith("rows_")}
+    if rows and "rows_id" in pack:
+        keep = np.isin(pack["rows_id"], out["id"])
+        out.update({k: v[keep] for k, v in pack.items() if k.startswith("rows_")})
+    return out
+
+
+def drop(pack: dict, idx) -> dict:
+    """A pack without rows `idx` (and without their history rows)."""
+    keep = np.ones(len(pack["id"]), bool)
+    keep[idx] = False
+    return take(pack, keep, rows=True)
+
+
+def concat(packs) -> dict:
+    packs = [p for p in packs if p is not None and len(p.get("id", ())) + len(p.get("rows_id", ())) > 0] or packs[:1]
+    keys = packs[0].keys()
+    return {k: np.concatenate([p[k] for p in packs]) for k in keys}
+
+
+def mirrored_rows(rows: dict, local_owned_ids) -> dict:
+    """Owned particles' rows plus, for each contact with a particle not owned here, the partner's
+    copy (partner, id, -xi): exact, since the law is antisymmetric bit for bit, so a ghost's side of
+    a contact need not travel."""
+    rid, rp, rxi = rows["id"], rows["partner"], rows["xi"]
+    m = (rp >= 0) & ~np.isin(rp, local_owned_ids)
+    return dict(id=np.concatenate([rid, rp[m]]), partner=np.concatenate([rp, rid[m]]),
+                xi=np.concatenate([rxi, -rxi[m]]))

@@ -1,0 +1,66 @@
+"""Run a small scene over MPI ranks and compare with the single-domain run (rank 0 reports).
+
+    mpiexec -n 2 python -m pydem.decomposition.mpi_check [--steps 200] [--partitioner hilbert]
+
+Prints one JSON line on rank 0 (max relative position error, contact sets equal, max xi error,
+migrations, ghosts per rank) and exits 1 when the runs differ or ownership breaks.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+
+def gas_scene(n=(5, 5, 5), speed=2.0, seed=3):
+    """Frictional spheres with random velocities in a box periodic in x and y, walls in z, gravity."""
+    from ..config import Domain, Material, Options, Particles, Scene, Wall
+    d = 1e-3
+    s = 1.1 * d
+    rng = np.random.default_rng(seed)
+    g = [(np.arange(c) + 0.5) * s for c in n]
+    pos = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3) + rng.uniform(-0.04 * d, 0.04 * d, (int(np.prod(n)), 3))
+    hi = (n[0] * s, n[1] * s, 2 * n[2] * s)
+    mat = Material(density=2500.0, k=1000.0, gamma=0.0131, kt=2000.0 / 7, mu=0.5)
+    return Scene(particles=Particles(position=pos, radius=np.full(len(pos), 0.5 * d), velocity=rng.normal(0, speed, pos.shape)),
+                 materials=(mat,), walls=(Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi[2]), (0, 0, -1))),
+                 domain=Domain((0, 0, 0), hi, (True, True, False)), gravity=(0, 0, -9.81), dt=1.6e-6,
+                 options=Options(precision="float64"), name="gas")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--partitioner", default="hilbert")
+    args = ap.parse_args(argv)
+    from mpi4py import MPI
+    from ..simulation import Simulation
+    from .driver import MultiDomainSimulation
+    from .transport import MPITransport
+
+    comm = MPI.COMM_WORLD
+    scene = gas_scene()
+    md = MultiDomainSimulation(scene, comm.Get_size(), partitioner=args.partitioner, transport=MPITransport(comm),
+                               check_ownership=True, rebalance_threshold=1.05)
+    md.run(args.steps)
+    st, ct, stats = md.state(), md.contacts(), md.stats()
+    if comm.Get_rank() != 0:
+        return 0
+    ref = Simulation(scene)
+    ref.run(args.steps)
+    a, c = ref.state(), ref.contacts()
+    err = float(np.max(np.abs(a["position"] - st["position"])) / np.max(np.abs(a["position"])))
+    same = bool(np.array_equal(c["i"], ct["i"]) and np.array_equal(c["j"], ct["j"])
+                and np.array_equal(c["wall_particle"], ct["wall_particle"]))
+    xi_err = float(np.max(np.abs(c["xi"] - ct["xi"]), initial=0.0)) if same else None
+    ok = same and err < 1e-9 and np.array_equal(a["id"], st["id"]) and (xi_err is not None and xi_err < 1e-12)
+    print(json.dumps(dict(ranks=comm.Get_size(), steps=args.steps, rel_position_error=err, contacts_equal=same,
+                          n_contacts=int(len(c["i"])), xi_error=xi_err, ok=bool(ok), **stats)))
+    sys.stdout.flush()
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

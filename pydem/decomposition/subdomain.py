@@ -1,0 +1,108 @@
+"""One rank's share of the particles: a NumpyBackend over owned + ghost particles.
+
+`SubdomainBackend` is the NumPy reference backend with an owned mask. It computes forces over
+every pair it holds (owned-owned, owned-ghost, ghost-ghost) exactly as the single-domain backend
+does, so the force on an owned particle is the same sum of the same pair terms (in another order).
+Forces on ghosts are incomplete and meaningless: ghosts are integrated along with everything else
+(the base `advance`, untouched) but their state is overwritten by the owner's copy before the next
+step, and only owned particles are checked, exported, counted and gathered.
+
+The pair list is rebuilt only when the driver redistributes (the skin criterion, reduced over all
+ranks), never on the backend's own test, because a rebuild changes which rows are ghosts.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..backends.numpy_backend import NumpyBackend
+from ..errors import InstabilityError
+from .halo import PARTICLE_FIELDS
+
+
+class SubdomainBackend(NumpyBackend):
+    name = "numpy-subdomain"
+
+    def __init__(self, model, arrays: dict):
+        self.owned = np.ones(len(arrays["id"]), bool)
+        super().__init__(model, arrays)
+
+    # ---- hooks into NumpyBackend -----------------------------------------------------------------
+    def _permute(self, order):
+        super()._permute(order)
+        self.owned = self.owned[order]
+
+    def _needs_rebuild(self) -> bool:            # the driver decides, for all ranks at once
+        return False
+
+    def _check_finite(self, step):
+        keep = self.owned
+        if keep.all():
+            return super()._check_finite(step)
+        ok = np.isfinite(self.x[keep]).all(1) & np.isfinite(self.v[keep]).all(1)
+        if not ok.all():
+            raise InstabilityError(step, self.id[keep][~ok], "non-finite position or velocity")
+        m = self.model
+        for ax in range(3):
+            if not m.periodic[ax]:
+                xs = self.x[keep, ax]
+                bad = (xs < m.lo[ax]) | (xs > m.hi[ax])
+                if bad.any():
+                    raise InstabilityError(step, self.id[keep][bad], f"left the domain on axis {'xyz'[ax]}")
+
+    # ---- what the driver reads -----------------------------------------------------------------
+    def max_displacement2(self) -> float:
+        """Largest squared displacement of an owned particle since the last rebuild."""
+        if not self.owned.any():
+            return 0.0
+        d = self.x[self.owned] - self.x_ref[self.owned]
+        return float(np.max(np.einsum("ij,ij->i", d, d)))
+
+    def owned_pack(self) -> dict:
+        """Every per-particle array of the owned particles, plus their contact history rows."""
+        o = np.flatnonzero(self.owned)
+        pack = {k: getattr(self, k)[o].copy() for k in PARTICLE_FIELDS if getattr(self, k, None) is not None}
+        rows = self.owned_history_rows()
+        pack.update({f"rows_{k}": v for k, v in rows.items()})
+        return pack
+
+    def owned_history_rows(self) -> dict:
+        rows = self.history_rows()
+        keep = np.isin(rows["id"], self.id[self.owned])
+        return {k: v[keep] for k, v in rows.items()}
+
+    def load_local(self, owned: dict, ghosts: dict | None, rows: dict):
+        """Replace the particle set with `owned` + `ghosts` packs and rebuild at the current positions."""
+        parts = [owned] if ghosts is None else [owned, ghosts]
+        for k in PARTICLE_FIELDS:
+            if k in owned:
+                setattr(self, k, np.ascontiguousarray(np.concatenate([p[k] for p in parts])))
+        n_own = len(owned["id"])
+        n = len(self.id)
+        self.owned = np.zeros(n, bool)
+        self.owned[:n_own] = True
+        nw = self.model.features.walls
+        self.wall_contact = np.zeros((n, nw), bool)
+        if self.wall_xi is not None:
+            self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
+        if hasattr(self, "pi"):
+            del self.pi
+        self._rebuild(history=rows, x_ref=self.x.copy())
+
+    def local_index(self, ids) -> np.ndarray:
+        """Local rows of the given ids (all must be present)."""
+        o = np.argsort(self.id, kind="stable")
+        return o[np.searchsorted(self.id[o], ids)]
+
+    def state(self) -> dict:
+        out = super().state()
+        keep = np.isin(out["id"], self.id[self.owned])
+        return {k: v[keep] for k, v in out.items()}
+
+    def contacts(self) -> dict:
+        """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
+        c = super().contacts()
+        own = self.id[self.owned]
+        kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
+        out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
+        out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
+        return out

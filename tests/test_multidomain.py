@@ -1,0 +1,130 @@
+"""MultiDomainSimulation in one process (LocalTransport) against the single-domain Simulation.
+
+The subdomain runs sum the same pair terms over owned + ghost particles; the tolerance is 1e-9
+relative in positions (summation order may differ; in practice the results agree bit for bit,
+because each subdomain keeps the global (Hilbert key, id) order of its particles).
+"""
+import numpy as np
+import pytest
+
+from pydem import Simulation
+from pydem.bench_scenes import sc_dense
+from pydem.decomposition import MultiDomainSimulation
+from pydem.decomposition.mpi_check import gas_scene
+
+RTOL = 1e-9
+
+
+def assert_same(ref, md):
+    a, b = ref.state(), md.state()
+    assert np.array_equal(a["id"], b["id"])
+    scale = np.max(np.abs(a["position"]))
+    assert np.max(np.abs(a["position"] - b["position"])) <= RTOL * scale
+    vs = max(np.max(np.abs(a["velocity"])), 1e-30)
+    assert np.max(np.abs(a["velocity"] - b["velocity"])) <= 1e-7 * vs
+    assert np.max(np.abs(a["angular_velocity"] - b["angular_velocity"])) <= \
+        1e-7 * max(np.max(np.abs(a["angular_velocity"])), 1e-30)
+    ca, cb = ref.contacts(), md.contacts()
+    assert np.array_equal(ca["i"], cb["i"]) and np.array_equal(ca["j"], cb["j"])          # same contact set
+    assert np.array_equal(ca["wall_particle"], cb["wall_particle"]) and np.array_equal(ca["wall"], cb["wall"])
+    xs = max(np.max(np.abs(ca["xi"]), initial=0), 1e-30)
+    assert np.max(np.abs(ca["xi"] - cb["xi"]), initial=0) <= 1e-7 * xs                    # tangential history
+    assert np.max(np.abs(ca["wall_xi"] - cb["wall_xi"]), initial=0) <= 1e-7 * max(np.max(np.abs(ca["wall_xi"]), initial=0), 1e-30)
+    return len(ca["i"])
+
+
+@pytest.fixture(scope="module")
+def dense():
+    scene = sc_dense(8, backend="numpy", precision="float64")
+    ref = Simulation(scene)
+    ref.run(300)
+    return scene, ref
+
+
+@pytest.fixture(scope="module")
+def gas():
+    scene = gas_scene(n=(6, 6, 6), speed=2.0)
+    ref = Simulation(scene)
+    ref.run(400)
+    return scene, ref
+
+
+@pytest.mark.parametrize("n, part", [(2, "hilbert"), (3, "hilbert"), (4, "hilbert"), (3, "slice"), (4, "slice")])
+def test_dense_frictional_matches_single_domain(dense, n, part):
+    scene, ref = dense
+    md = MultiDomainSimulation(scene, n, partitioner=part, check_ownership=True)   # ids checked every step
+    md.run(300)
+    assert assert_same(ref, md) > 1000
+    st = md.stats()
+    assert sum(st["owned"]) == 512 and min(st["ghosts"]) > 0
+
+
+@pytest.mark.parametrize("n, part", [(2, "hilbert"), (3, "hilbert"), (4, "slice")])
+def test_moving_periodic_scene_matches_single_domain(gas, n, part):
+    """Spheres at ~2 m/s cross cell, rank and periodic boundaries; ids are checked every step."""
+    scene, ref = gas
+    md = MultiDomainSimulation(scene, n, partitioner=part, check_ownership=True, rebalance_threshold=1.05)
+    md.run(400)
+    assert_same(ref, md)
+    assert md.n_migrated > 5 and md.n_redistributions > 20
+
+
+def forced_migrations(scene, n, rounds, every, drop_history=False, seed=0):
+    """Run alongside, and after every `every` steps re-cut the owner table at random and redistribute,
+    so that many particles migrate while in contact; returns the particles moved in all."""
+    md = MultiDomainSimulation(scene, n, check_ownership=True, rebalance_threshold=np.inf)
+    rng = np.random.default_rng(seed)
+    for _ in range(rounds):
+        md.run(every)
+        md.partitioner.rebalance(rng.exponential(1.0, md.partitioner.owner.size) ** 4)
+        if drop_history:                    # what a migration that forgot xi would do
+            for d in md.doms:
+                b = d.backend
+                b.history_rows = lambda b=b: {k: v[:0] for k, v in type(b).history_rows(b).items()}
+        md.redistribute()
+        if drop_history:
+            for d in md.doms:
+                del d.backend.history_rows
+    return md
+
+
+def test_history_survives_migration(dense):
+    scene, ref = dense
+    md = forced_migrations(scene, 3, rounds=5, every=60)
+    assert md.n_migrated > 100                      # about a third of the 512 particles each round
+    assert assert_same(ref, md) > 1000
+
+
+def test_losing_history_would_be_caught():
+    """Control: the comparison above does see a migration that drops the rows."""
+    scene = sc_dense(6, backend="numpy", precision="float64")
+    ref = Simulation(scene)
+    ref.run(60)
+    md = forced_migrations(scene, 3, rounds=1, every=30, drop_history=True)
+    md.run(30)
+    with pytest.raises(AssertionError):
+        assert_same(ref, md)
+
+
+def test_remove_is_explicit_and_logged():
+    scene = gas_scene(n=(5, 5, 4), speed=1.0)
+    md = MultiDomainSimulation(scene, 3, check_ownership=True)
+    md.run(20)
+    md.remove([3, 17, 40])
+    md.run(20)
+    assert md.verify_ownership() and md.n == 97
+    assert not np.isin([3, 17, 40], md.state()["id"]).any()
+    assert md.log[-1][0] == "remove"
+
+
+def test_one_domain_and_bad_counts():
+    scene = gas_scene(n=(5, 5, 4), speed=1.0)
+    ref = Simulation(scene)
+    ref.run(50)
+    md = MultiDomainSimulation(scene, 1)
+    md.run(50)
+    assert_same(ref, md)
+    from pydem.errors import ConfigError
+    from pydem.decomposition import LocalTransport
+    with pytest.raises(ConfigError):
+        MultiDomainSimulation(scene, 3, transport=LocalTransport(2))
