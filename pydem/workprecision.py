@@ -1,0 +1,520 @@
+"""Work-precision benchmark (issue 4): run time against error for the knobs that trade speed for accuracy.
+
+    rows = run_work_precision("runs/wp", backends=("numpy",), quick=False)
+
+Sweeps the time step (t_c/10 .. t_c/400), the precision (float64, float32, mixed), the backend and the
+velocity estimate used by the damping and friction terms inside leapfrog, over reference cases whose
+answers are known independently of the code:
+
+  wall          particle-wall collision, e = 0.5 (unclamped law): restitution, contact time and maximum
+                overlap against the analytic linear spring-dashpot solution, averaged (mean absolute
+                error) over contact start phases spread evenly within one step (the initial gap varies by
+                fractions of v dt)
+  wall_clamped  the same with F_n >= 0: restitution against physics.clamped_restitution, contact time
+                (until the overlap closes) against the analytic solution with the free flight after F_n
+                reaches zero
+  binary        head-on collision of two spheres of unequal size (mass ratio 2.9), e = 0.5, same metrics
+  bounce        a sphere dropped on a floor under gravity, e = 0.8: apex heights and rebound times of the
+                first bounces against the piecewise analytic trajectory (parabolas joined by damped
+                oscillations about the gravitational equilibrium overlap)
+  slide_roll    a sphere sliding on a floor (mu = 0.5, kt = 2/7 k): slip time 2 u0 / (7 mu g) and final
+                velocity 5 u0 / 7 of rigid-body mechanics
+  dense         a contact-rich lattice of spheres (overlap 0.5% of d, random velocities) with friction,
+                walls and gravity: RMS position error / radius over a short horizon (10 t_c), and the
+                kinetic-energy decay (mean of KE(t)/KE(0) sampled every t_c over 40 t_c), both against a
+                float64 run at a quarter of the smallest step swept ("extrapolated2" estimate)
+
+Each row: case, backend, precision, velocity_estimate, dt_div (dt = t_c / dt_div), dt, wall_time (s,
+backend stepping only), error (the case's headline error, relative) and the per-metric errors. Writes
+work_precision.csv, work_precision.txt (the printed table and the orders) and work_precision.png
+(error against wall time, log axes, one line per variant, one panel per case) under out_dir; prints
+the table and the measured order of convergence (least-squares slope of log error against log dt,
+float64, over the steps where the error is above round-off).
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .config import Domain, Material, Options, Particles, Scene, Wall
+from .errors import InstabilityError
+from .physics import beta_from_restitution, clamped_restitution, contact_time, min_contact_time, contact_tables
+from .simulation import Simulation
+
+DIVISIONS = (10, 20, 50, 100, 200, 400)
+PRECISIONS = ("float64", "float32", "mixed")
+ESTIMATES = ("extrapolated", "half_step", "extrapolated2")
+CASES = ("wall", "wall_clamped", "binary", "bounce", "slide_roll", "dense")
+
+R = 5e-4          # sphere radius [m]
+RHO = 2500.0
+K = 1000.0
+G = 9.81
+
+
+def _mass(r):
+    return RHO * 4.0 / 3.0 * math.pi * r ** 3
+
+
+# ---- analytic linear spring-dashpot ------------------------------------------------------------------
+class Oscillator:
+    """delta'' = g_n - w0^2 delta - 2 zeta w0 delta', delta(0) = 0, delta'(0) = v (g_n: gravity along N)."""
+
+    def __init__(self, k, gamma, m_eff, v, g_n=0.0):
+        self.w0 = math.sqrt(k / m_eff)
+        self.zeta = gamma / (2 * math.sqrt(k * m_eff))
+        self.wd = self.w0 * math.sqrt(1 - self.zeta ** 2)
+        self.k, self.gamma, self.m = k, gamma, m_eff
+        self.deq = g_n / self.w0 ** 2
+        self.A = -self.deq
+        self.B = (v + self.zeta * self.w0 * self.A) / self.wd
+
+    def delta(self, t):
+        s = self.zeta * self.w0
+        return self.deq + np.exp(-s * t) * (self.A * np.cos(self.wd * t) + self.B * np.sin(self.wd * t))
+
+    def rate(self, t):
+        s, wd = self.zeta * self.w0, self.wd
+        c, sn = np.cos(wd * t), np.sin(wd * t)
+        return np.exp(-s * t) * ((-s * self.A + wd * self.B) * c + (-s * self.B - wd * self.A) * sn)
+
+    def force(self, t):
+        return self.k * self.delta(t) + self.gamma * self.rate(t)
+
+    def _root(self, fn, lo, hi):
+        flo = fn(lo)
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            fm = fn(mid)
+            if (fm > 0) == (flo > 0):
+                lo, flo = mid, fm
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    def _first_sign_change(self, fn, t0=1e-12):
+        ts = np.linspace(t0, 2 * math.pi / self.wd, 20001)
+        vals = fn(ts)
+        idx = np.flatnonzero(np.sign(vals[1:]) != np.sign(vals[:-1]))[0]
+        return self._root(fn, ts[idx], ts[idx + 1])
+
+    def end(self, clamp=False):
+        """(time the contact ends, delta' then, max overlap). Clamped: F_n reaches 0, then free flight."""
+        t_peak = self._first_sign_change(self.rate)
+        dmax = float(self.delta(t_peak))
+        if clamp:
+            t1 = self._first_sign_change(self.force)
+            return t1, float(self.rate(t1)), dmax, float(self.delta(t1))
+        t1 = self._first_sign_change(lambda t: self.delta(t) if np.ndim(t) == 0 else
+                                     np.where(t < t_peak, 1.0, self.delta(t)))
+        return t1, float(self.rate(t1)), dmax, 0.0
+
+
+def _phases(n):
+    return (np.arange(n) + 0.5) / n
+
+
+def _opts(backend, precision, estimate, clamp=False):
+    return Options(backend=backend, precision=precision, velocity_estimate=estimate, clamp_normal=clamp)
+
+
+def _peak(samples):
+    """Maximum of a sampled smooth curve, refined by a parabola through the three samples around it."""
+    y = np.asarray(samples, float)
+    i = int(np.argmax(y))
+    if 0 < i < len(y) - 1:
+        a, b, c = y[i - 1], y[i], y[i + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            return float(b - 0.25 * (a - c) ** 2 / den)
+    return float(y[i])
+
+
+# ---- collision cases -----------------------------------------------------------------------------------
+def _collision(kind, div, backend, precision, estimate, nphase):
+    """Mean absolute relative errors over start phases for a wall or binary collision; (errors, wall)."""
+    clamp = kind == "wall_clamped"
+    e, v0 = 0.5, 1.0
+    mat = (Material(density=RHO, k=K, restitution=e),)
+    if kind == "binary":
+        r1, r2 = R, 0.7 * R
+        m_eff = _mass(r1) * _mass(r2) / (_mass(r1) + _mass(r2))
+    else:
+        m_eff = _mass(R)
+    gamma = 2 * beta_from_restitution(e) * math.sqrt(m_eff * K)
+    tc = contact_time(K, gamma, m_eff)
+    osc = Oscillator(K, gamma, m_eff, v0)
+    t_end, rate_end, dmax, d_at_end = osc.end(clamp=clamp)
+    if clamp:
+        e_ref = clamped_restitution(e)
+        tc_ref = t_end + d_at_end / (-rate_end)          # the overlap closes in free flight after F_n = 0
+    else:
+        e_ref, tc_ref = e, tc
+    dt = tc / div
+    errs, wall = [], 0.0
+    for ph in _phases(nphase):
+        gap = (2 + ph) * v0 * dt
+        if kind == "binary":
+            v1, v2 = v0 * r2 ** 3 / (r1 ** 3 + r2 ** 3), -v0 * r1 ** 3 / (r1 ** 3 + r2 ** 3)  # zero momentum
+            pos = [[-r1 - gap / 2, 0, 0], [r2 + gap / 2, 0, 0]]
+            parts = Particles(position=pos, radius=[r1, r2], velocity=[[v1, 0, 0], [v2, 0, 0]])
+            scene = Scene(parts, materials=mat, domain=Domain((-0.01, -0.01, -0.01), (0.01, 0.01, 0.01)),
+                          dt=dt, options=_opts(backend, precision, estimate, clamp))
+        else:
+            parts = Particles(position=[[0, 0, R + gap]], radius=R, velocity=[[0, 0, -v0]])
+            scene = Scene(parts, materials=mat, walls=(Wall((0, 0, 0), (0, 0, 1)),),
+                          domain=Domain((-0.01, -0.01, 0), (0.01, 0.01, 0.01)), dt=dt,
+                          options=_opts(backend, precision, estimate, clamp))
+        sim = Simulation(scene)
+        overlaps = []
+        nsteps = int(math.ceil((gap / v0 + 1.3 * tc_ref) / dt)) + 3
+        for _ in range(nsteps):
+            sim.run(steps=1)
+            c = sim.contacts()
+            ov = c["overlap"] if kind == "binary" else c["wall_overlap"]
+            overlaps.append(float(ov.max()) if len(ov) else 0.0)
+        wall += sim.wall_time
+        s = sim.state()
+        if kind == "binary":
+            dist = s["position"][1, 0] - s["position"][0, 0]
+            vrel = s["velocity"][1, 0] - s["velocity"][0, 0]
+            e_num = vrel / v0
+            t_out = sim.time - (dist - (r1 + r2)) / vrel
+        else:
+            vz, z = s["velocity"][0, 2], s["position"][0, 2]
+            e_num = vz / v0
+            t_out = sim.time - (z - R) / vz
+        t_in = gap / v0
+        errs.append((e_num / e_ref - 1, (t_out - t_in) / tc_ref - 1, _peak(overlaps) / dmax - 1))
+    errs = np.array(errs)
+    signed = np.abs(errs.mean(axis=0))
+    errs = np.abs(errs)
+    out = dict(err_restitution=errs[:, 0].mean(), err_restitution_max=errs[:, 0].max(),
+               err_contact_time=errs[:, 1].mean(), err_max_overlap=errs[:, 2].mean(),
+               err_max_overlap_signed=signed[2], err_contact_time_signed=signed[1])
+    return out["err_restitution"], out, wall
+
+
+# ---- bouncing under gravity -----------------------------------------------------------------------------
+def _bounce_reference(e, m, h0, nb):
+    """Analytic apex heights (centre above contact level) and rebound times of the first nb bounces."""
+    gamma = 2 * beta_from_restitution(e) * math.sqrt(m * K)
+    t, v = math.sqrt(2 * h0 / G), math.sqrt(2 * h0 * G)          # first impact
+    apex, times = [], []
+    for _ in range(nb):
+        osc = Oscillator(K, gamma, m, v, g_n=G)
+        t_c, rate, _, _ = osc.end()
+        t += t_c
+        u = -rate
+        times.append(t)
+        apex.append(u * u / (2 * G))
+        t += 2 * u / G
+        v = u
+    return np.array(apex), np.array(times)
+
+
+def _bounce(div, backend, precision, estimate, nphase, nb=3):
+    e = 0.8
+    m = _mass(R)
+    gamma = 2 * beta_from_restitution(e) * math.sqrt(m * K)
+    tc = contact_time(K, gamma, m)
+    ea, es, et, wall = [], [], [], 0.0
+    for ph in _phases(nphase):
+        # the first fall lasts 4 t_c + ph dt (gravity is ~8% of the contact force scale); ph spreads the
+        # first impact over the phases of one step
+        a, sgn, t, w = _bounce_one(div, backend, precision, estimate, nb, e, m, tc, 4 * tc + ph * tc / div)
+        ea.append(a), es.append(sgn), et.append(t)
+        wall += w
+    out = dict(err_apex=float(np.mean(ea)), err_apex_signed=abs(float(np.mean(es))),
+               err_rebound_time=float(np.mean(et)))
+    return out["err_apex"], out, wall
+
+
+def _bounce_one(div, backend, precision, estimate, nb, e, m, tc, t_fall):
+    h0 = 0.5 * G * t_fall ** 2
+    apex_ref, times_ref = _bounce_reference(e, m, h0, nb)
+    scene = Scene(Particles(position=[[0, 0, R + h0]], radius=R), materials=(Material(density=RHO, k=K, restitution=e),),
+                  walls=(Wall((0, 0, 0), (0, 0, 1)),), domain=Domain((-0.01, -0.01, 0), (0.01, 0.01, 0.01)),
+                  gravity=(0, 0, -G), dt=tc / div, options=_opts(backend, precision, estimate))
+    sim = Simulation(scene)
+    apex, times = [], []
+    was_in, left = False, False
+    limit = int((times_ref[-1] + tc) / scene.dt) + 10
+    for _ in range(limit):
+        sim.run(steps=1)
+        s = sim.state()
+        z, vz = s["position"][0, 2], s["velocity"][0, 2]
+        inside = z < R
+        if left and not inside:
+            # one step into free flight, so the state's velocity estimate uses a = -g only; back along
+            # the exact free-flight parabola (leapfrog is exact for constant a) to z = R
+            apex.append(vz * vz / (2 * G) + (z - R))
+            tau = (-vz + math.sqrt(vz * vz + 2 * G * (z - R))) / G
+            times.append(sim.time - tau)
+            if len(apex) == nb:
+                break
+        left = was_in and not inside
+        was_in = inside
+    if len(apex) < nb:
+        raise InstabilityError(sim.step, [0], "bounce: fewer rebounds than the analytic trajectory")
+    rel = np.array(apex) / apex_ref - 1
+    et = np.abs(np.array(times) - times_ref) / tc
+    return float(np.abs(rel).mean()), float(rel.mean()), float(et.mean()), sim.wall_time
+
+
+# ---- sliding into rolling -----------------------------------------------------------------------------
+def _slide_roll(div, backend, precision, estimate):
+    mu, u0, e = 0.5, 0.02, 0.5
+    m = _mass(R)
+    kt = 2.0 / 7.0 * K
+    gamma_t = 2 * 0.5 * math.sqrt(kt * 2.0 / 7.0 * m)          # damps the stuck spring (not the slip)
+    mat = Material(density=RHO, k=K, restitution=e, kt=kt, gamma_t=gamma_t, mu=mu)
+    gamma = 2 * beta_from_restitution(e) * math.sqrt(m * K)
+    tc = contact_time(K, gamma, m)
+    t_slip = 2 * u0 / (7 * mu * G)
+    v_final = 5 * u0 / 7
+    z0 = R - m * G / K                                          # at the equilibrium overlap
+    scene = Scene(Particles(position=[[0, 0, z0]], radius=R, velocity=[[u0, 0, 0]]), materials=(mat,),
+                  walls=(Wall((0, 0, 0), (0, 0, 1)),), domain=Domain((-0.01, -0.01, 0), (0.05, 0.01, 0.01)),
+                  gravity=(0, 0, -G), dt=tc / div, options=_opts(backend, precision, estimate))
+    sim = Simulation(scene)
+    end = t_slip + 12 * tc
+    ts, slips, tail = [], [], []
+    while sim.time < end:
+        sim.run(steps=1)
+        s = sim.state()
+        ts.append(sim.time)
+        slips.append(s["velocity"][0, 0] - R * s["angular_velocity"][0, 1])   # contact-point velocity
+        if sim.time > end - 2 * tc:
+            tail.append(s["velocity"][0, 0])
+    ts, slips = np.array(ts), np.array(slips)
+    # the slip velocity falls linearly while sliding; fit that part (0.2 u0 .. 0.8 u0) and extrapolate to 0,
+    # which does not depend on how the tangential spring takes over at the stick
+    sel = (slips > 0.2 * u0) & (slips < 0.8 * u0)
+    if sel.sum() >= 2:
+        slope, icpt = np.polyfit(ts[sel], slips[sel], 1)
+        t_meas = -icpt / slope
+    else:
+        t_meas = math.inf
+    out = dict(err_slip_time=abs(t_meas / t_slip - 1), err_final_velocity=abs(np.mean(tail) / v_final - 1))
+    return max(out.values()), out, sim.wall_time
+
+
+# ---- dense many-particle scene ------------------------------------------------------------------------
+def _dense_scene(n, div_or_dt, backend, precision, estimate):
+    d = 2 * R
+    a = 0.995 * d
+    i = (np.arange(n) + 0.5) * a
+    z, y, x = np.meshgrid(i, i, i, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    rng = np.random.default_rng(4)
+    vel = rng.normal(0, 0.05, pos.shape)
+    hi = n * a
+    walls = (Wall((0, 0, 0), (1, 0, 0)), Wall((hi, 0, 0), (-1, 0, 0)), Wall((0, 0, 0), (0, 1, 0)),
+             Wall((0, hi, 0), (0, -1, 0)), Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi), (0, 0, -1)))
+    mat = Material(density=RHO, k=K, restitution=0.5, kt=2.0 / 7.0 * K, mu=0.5)
+    kw = dict(dt=div_or_dt) if isinstance(div_or_dt, float) else dict(dt_factor=float(div_or_dt))
+    return Scene(Particles(position=pos, radius=R, velocity=vel), materials=(mat,), walls=walls,
+                 domain=Domain((0, 0, 0), (hi, hi, hi)), gravity=(0, 0, -G),
+                 options=_opts(backend, precision, estimate), **kw)
+
+
+def _dense_run(scene, h_short, h_long, tc):
+    """Positions at h_short; mean kinetic energy over samples at t = tc, 2 tc, ... h_long, over KE(0)."""
+    sim = Simulation(scene)
+    ke0 = sim.kinetic_energy()
+    x_short, t_short, kes = None, None, []
+    for j in range(1, int(round(h_long / tc)) + 1):
+        sim.run(until=j * tc)
+        kes.append(sim.kinetic_energy())
+        if x_short is None and sim.time >= h_short * (1 - 1e-9):
+            x_short, t_short = sim.state()["position"].copy(), sim.time
+    return x_short, t_short, float(np.mean(kes)) / ke0, sim.time, sim.wall_time
+
+
+class _DenseRef:
+    def __init__(self, n, div_max, horizons):
+        self.n, self.div_max, self.horizons, self.result = n, div_max, horizons, None
+
+    def get(self):
+        if self.result is None:
+            probe = _dense_scene(self.n, 50, "numpy", "float64", "extrapolated2")
+            tc = min_contact_time(probe, contact_tables(probe))
+            self.tc = tc
+            ref = _dense_scene(self.n, 4 * self.div_max, "numpy", "float64", "extrapolated2")
+            self.result = _dense_run(ref, self.horizons[0] * tc, self.horizons[1] * tc, tc)
+        return self.result
+
+
+def _dense(div, backend, precision, estimate, ref: _DenseRef):
+    x_ref, t_ref_short, ke_ref, t_ref_long, _ = ref.get()
+    tc = ref.tc
+    scene = _dense_scene(ref.n, div, backend, precision, estimate)
+    # run to the reference's horizons exactly when dt divides them (dt_div divides 4 * div_max)
+    x, t_short, ke, t_long, wall = _dense_run(scene, t_ref_short, t_ref_long, tc)
+    if abs(t_short - t_ref_short) > 1e-6 * tc or abs(t_long - t_ref_long) > 1e-6 * tc:
+        raise RuntimeError("dense: horizons do not match the reference's step grid")
+    rms = float(np.sqrt(np.mean(np.sum((x - x_ref) ** 2, axis=1)))) / R
+    out = dict(err_trajectory=rms, err_ke_decay=abs(ke / ke_ref - 1), ke_mean_ratio_ref=ke_ref)
+    return rms, out, wall
+
+
+# ---- the sweep ----------------------------------------------------------------------------------------
+def _available_backends(backends):
+    from .backends import backend_class
+    ok = []
+    for b in backends:
+        try:
+            backend_class(b)
+            if b == "cuda":
+                import cupy
+                cupy.cuda.runtime.getDeviceCount()
+            ok.append(b)
+        except Exception as exc:       # noqa: BLE001 - any import/driver failure means: skip it
+            print(f"work-precision: skipping backend {b!r} ({type(exc).__name__}: {exc})")
+    return ok
+
+
+def run_work_precision(out_dir, backends=("numpy",), quick=False, cases=None, divisions=None,
+                       precisions=None, estimates=None, verbose=True) -> list[dict]:
+    """Run the sweep, write CSV/text/PNG under out_dir, print the table and orders; return the rows."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cases = tuple(cases or (("wall", "wall_clamped", "binary", "bounce", "slide_roll", "dense") if not quick
+                            else ("wall", "bounce", "slide_roll", "dense")))
+    divisions = tuple(divisions or ((10, 50) if quick else DIVISIONS))
+    precisions = tuple(precisions or (("float64", "float32") if quick else PRECISIONS))
+    estimates = tuple(estimates or (("extrapolated", "extrapolated2") if quick else ESTIMATES))
+    nphase = 4 if quick else 16
+    dense_n = 3 if quick else 4
+    horizons = (3.0, 8.0) if quick else (10.0, 40.0)     # in t_c: trajectory, KE decay
+    dense_ref = _DenseRef(dense_n, max(divisions), horizons)
+    rows = []
+    for backend in _available_backends(backends):
+        for case in cases:
+            for precision in precisions:
+                for estimate in estimates:
+                    for div in divisions:
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            t0 = time.perf_counter()
+                            try:
+                                if case in ("wall", "wall_clamped", "binary"):
+                                    err, detail, wall = _collision(case, div, backend, precision, estimate, nphase)
+                                elif case == "bounce":
+                                    err, detail, wall = _bounce(div, backend, precision, estimate, nphase)
+                                elif case == "slide_roll":
+                                    err, detail, wall = _slide_roll(div, backend, precision, estimate)
+                                elif case == "dense":
+                                    err, detail, wall = _dense(div, backend, precision, estimate, dense_ref)
+                                else:
+                                    raise ValueError(f"unknown work-precision case {case!r}; known: {CASES}")
+                                note = ""
+                            except InstabilityError as exc:
+                                err, detail, wall, note = math.nan, {}, time.perf_counter() - t0, f"unstable: {exc}"
+                        row = dict(case=case, backend=backend, precision=precision, velocity_estimate=estimate,
+                                   dt_div=div, wall_time=wall, error=err, **detail, note=note)
+                        rows.append(row)
+                        if verbose:
+                            print(_fmt_row(row), flush=True)
+    orders = convergence_orders(rows)
+    text = format_table(rows) + "\n\n" + format_orders(orders)
+    print("\n" + format_orders(orders))
+    (out_dir / "work_precision.txt").write_text(text + "\n")
+    _write_csv(rows, out_dir / "work_precision.csv")
+    plot_work_precision(rows, out_dir / "work_precision.png")
+    return rows
+
+
+def _fmt_row(r):
+    extra = " ".join(f"{k[4:]}={v:.2e}" for k, v in r.items() if k.startswith("err_"))
+    return (f"{r['case']:12s} {r['backend']:5s} {r['precision']:7s} {r['velocity_estimate']:13s} "
+            f"tc/{r['dt_div']:<4d} wall={r['wall_time']:8.3f}s error={r['error']:.3e}  {extra} {r['note'][:60]}")
+
+
+def format_table(rows) -> str:
+    return "\n".join(["case         backend precision estimate      dt       wall time  error (headline)  details"]
+                     + [_fmt_row(r) for r in rows])
+
+
+def convergence_orders(rows) -> list[dict]:
+    """Least-squares slope of log(error) against log(dt) per (case, backend, precision, estimate, metric)."""
+    out = []
+    keys = sorted({(r["case"], r["backend"], r["precision"], r["velocity_estimate"]) for r in rows})
+    for key in keys:
+        sel = [r for r in rows if (r["case"], r["backend"], r["precision"], r["velocity_estimate"]) == key]
+        metrics = sorted({k for r in sel for k in r if k.startswith("err_") and not k.endswith("_max")})
+        for metric in ["error"] + metrics:
+            pts = [(1.0 / r["dt_div"], r[metric]) for r in sel if metric in r and np.isfinite(r[metric])
+                   and r[metric] > (1e-11 if key[2] == "float64" else 1e-5)]
+            if len(pts) < 2:
+                continue
+            x, y = np.log(np.array(pts)).T
+            order = float(np.polyfit(x, y, 1)[0])
+            out.append(dict(case=key[0], backend=key[1], precision=key[2], velocity_estimate=key[3],
+                            metric=metric, order=order, points=len(pts)))
+    return out
+
+
+def format_orders(orders) -> str:
+    lines = ["measured order of convergence (slope of log error vs log dt, float64):"]
+    for o in orders:
+        if o["precision"] == "float64":
+            lines.append(f"  {o['case']:12s} {o['backend']:5s} {o['velocity_estimate']:13s} "
+                         f"{o['metric']:22s} order = {o['order']:5.2f}  ({o['points']} steps)")
+    return "\n".join(lines)
+
+
+def _write_csv(rows, path):
+    cols = ["case", "backend", "precision", "velocity_estimate", "dt_div", "wall_time", "error"]
+    extra = sorted({k for r in rows for k in r} - set(cols) - {"note"})
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols + extra + ["note"], restval="")
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+
+def plot_work_precision(rows, path):
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("work-precision: matplotlib is not installed; no plot written (pip install matplotlib)")
+        return None
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    ncol = min(3, len(cases))
+    nrow = math.ceil(len(cases) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 4.2 * nrow), squeeze=False)
+    styles = {"float64": "-", "float32": ":", "mixed": "--"}
+    marks = {"extrapolated": "o", "half_step": "s", "extrapolated2": "^"}
+    for ax, case in zip(axes.flat, cases):
+        sel = [r for r in rows if r["case"] == case]
+        for variant in dict.fromkeys((r["backend"], r["precision"], r["velocity_estimate"]) for r in sel):
+            pts = sorted((r["wall_time"], r["error"], r["dt_div"]) for r in sel
+                         if (r["backend"], r["precision"], r["velocity_estimate"]) == variant
+                         and np.isfinite(r["error"]) and r["error"] > 0)
+            if not pts:
+                continue
+            t, e, _ = zip(*pts)
+            ax.loglog(t, e, linestyle=styles.get(variant[1], "-"), marker=marks.get(variant[2], "x"),
+                      label=" ".join(variant), ms=4)
+        ax.set_title(case)
+        ax.set_xlabel("wall time [s]")
+        ax.set_ylabel("error (relative)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=6)
+    for ax in list(axes.flat)[len(cases):]:
+        ax.axis("off")
+    fig.suptitle("pydem work-precision: error against run time (points: dt = t_c/10 .. t_c/400)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
