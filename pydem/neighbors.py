@@ -55,35 +55,82 @@ def wrap_periodic(x: np.ndarray, lo, length, periodic) -> None:
         x[:, ax] = lo[ax] + np.mod(x[:, ax] - lo[ax], length[ax])
 
 
-def candidate_pairs(grid: CellGrid, x: np.ndarray, sorted_keys: np.ndarray, cell: np.ndarray):
-    """All (i, j, image) with j in a cell next to i's; x must be sorted so that keys are ascending."""
-    n = len(x)
-    nc = cell[:, None, :] + _OFFSETS[None, :, :]                 # (n, 27, 3)
-    image = np.zeros_like(nc)
-    for ax in range(3):
-        if grid.periodic[ax]:
-            m = grid.ncell[ax]
-            image[..., ax] = np.floor_divide(nc[..., ax], m)
-            nc[..., ax] -= image[..., ax] * m
-    ok = np.all((nc >= 0) & (nc < grid.ncell), axis=2)
-    src = np.broadcast_to(np.arange(n)[:, None], ok.shape)[ok]
-    img = image[ok]
-    nkeys = grid.keys(nc[ok])
-    start = np.searchsorted(sorted_keys, nkeys, "left")
-    count = np.searchsorted(sorted_keys, nkeys, "right") - start
-    total = int(count.sum())
-    rep = np.repeat(np.arange(len(src)), count)
-    first = np.cumsum(count) - count
-    j = start[rep] + (np.arange(total) - first[rep])
-    return src[rep], j, img[rep]
+class CellTable:
+    """Where each occupied cell's run of particles starts in the sorted order, and how long it is.
+
+    Any bijective cell key (here the Hilbert key) makes each cell's particles contiguous; the lookup is
+    by linear cell index, dense when the grid is not much larger than N, else through a sorted list."""
+
+    def __init__(self, grid: CellGrid, sorted_keys: np.ndarray, cell: np.ndarray):
+        n = len(sorted_keys)
+        starts = np.flatnonzero(np.r_[True, sorted_keys[1:] != sorted_keys[:-1]]) if n else np.zeros(0, np.int64)
+        counts = np.diff(np.r_[starts, n])
+        lin = self.linear(grid, cell[starts])
+        self.ncells = int(np.prod(grid.ncell))
+        self.dense = self.ncells <= 8 * n + 4096
+        if self.dense:
+            self.start = np.zeros(self.ncells, np.int64)
+            self.count = np.zeros(self.ncells, np.int64)
+            self.start[lin], self.count[lin] = starts, counts
+        else:
+            o = np.argsort(lin)
+            self.lin, self.start, self.count = lin[o], starts[o], counts[o]
+
+    @staticmethod
+    def linear(grid: CellGrid, c: np.ndarray) -> np.ndarray:
+        return (c[:, 2] * grid.ncell[1] + c[:, 1]) * grid.ncell[0] + c[:, 0]
+
+    def lookup(self, lin: np.ndarray):
+        if self.dense:
+            return self.start[lin], self.count[lin]
+        k = np.minimum(np.searchsorted(self.lin, lin), max(len(self.lin) - 1, 0))
+        hit = self.lin[k] == lin if len(self.lin) else np.zeros(len(lin), bool)
+        return self.start[k], np.where(hit, self.count[k], 0)
 
 
-def build_pairs(grid: CellGrid, x, radius, ids, sorted_keys, cell, skin: float):
-    """Unordered pairs (i, j) with |x_j + shift - x_i| < r_i + r_j + skin, id_i < id_j."""
-    i, j, img = candidate_pairs(grid, x, sorted_keys, cell)
+def candidate_pairs(grid: CellGrid, table: CellTable, cell: np.ndarray):
+    """All (i, j, image) with j in a cell next to the cell of i (i indexes `cell`)."""
+    n = len(cell)
+    src_all, j_all, img_all = [], [], []
+    for off in _OFFSETS:
+        nc = cell + off
+        image = np.zeros_like(nc)
+        ok = np.ones(n, bool)
+        for ax in range(3):
+            if grid.periodic[ax]:
+                m = grid.ncell[ax]
+                image[:, ax] = np.floor_divide(nc[:, ax], m)
+                nc[:, ax] -= image[:, ax] * m
+            else:
+                ok &= (nc[:, ax] >= 0) & (nc[:, ax] < grid.ncell[ax])
+        src = np.flatnonzero(ok)
+        start, count = table.lookup(CellTable.linear(grid, nc[src]))
+        total = int(count.sum())
+        rep = np.repeat(np.arange(len(src)), count)
+        first = np.cumsum(count) - count
+        src_all.append(src[rep])
+        j_all.append(start[rep] + (np.arange(total) - first[rep]))
+        img_all.append(image[src][rep])
+    return np.concatenate(src_all), np.concatenate(j_all), np.concatenate(img_all)
+
+
+def build_pairs(grid: CellGrid, x, radius, ids, sorted_keys, cell, skin: float, chunk: int = 1 << 18):
+    """Unordered pairs (i, j) with |x_j + shift - x_i| < r_i + r_j + skin, id_i < id_j.
+
+    x, radius, ids and cell are in sorted-key order. Works through the particles `chunk` at a time so
+    memory stays bounded at any N."""
+    table = CellTable(grid, sorted_keys, cell)
+    parts = [_pairs_from(grid, table, x, radius, ids, cell, skin, lo, min(lo + chunk, len(x)))
+             for lo in range(0, len(x), chunk)]
+    return tuple(np.concatenate(p) for p in zip(*parts))
+
+
+def _pairs_from(grid, table, x, radius, ids, cell, skin, lo, hi):
+    i, j, img = candidate_pairs(grid, table, cell[lo:hi])
+    i = i + lo
     keep = ids[i] < ids[j]
     i, j, img = i[keep], j[keep], img[keep]
-    shift = img * grid.length
+    shift = (img * grid.length).astype(x.dtype)
     d = x[j] + shift - x[i]
     reach = radius[i] + radius[j] + skin
     close = np.einsum("ij,ij->i", d, d) < reach * reach
