@@ -41,21 +41,21 @@ def dense_frictional(n=6, precision="float64", seed=3, friction=True):
 
 
 def poly_periodic(precision="float64", seed=5):
-    """Two materials (restitution), radii 0.35-0.5 mm, periodic x and y, walls in z."""
+    """Two materials (restitution), radii 0.3-0.42 mm, fast and colliding, periodic x and y, walls in z."""
     s = 1.0e-3
     n = 6
     i = (np.arange(n) + 0.5) * s
     z, y, x = np.meshgrid(i, i, i, indexing="ij")
     rng = np.random.default_rng(seed)
     pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1) + rng.uniform(-5e-5, 5e-5, (n ** 3, 3))
-    rad = rng.uniform(0.35e-3, 0.499e-3, n ** 3)
-    vel = rng.normal(0, 0.05, pos.shape)
+    rad = rng.uniform(0.3e-3, 0.42e-3, n ** 3)
+    vel = rng.normal(0, 0.5, pos.shape)
     m0 = Material(density=2500, k=1000, restitution=0.5, kt=300, mu=0.4)
     m1 = Material(density=4000, k=2000, restitution=0.7, kt=500, mu=0.2)
     hi = (n * s, n * s, n * s)
     return Scene(Particles(pos, rad, velocity=vel, material=rng.integers(0, 2, n ** 3)),
                  materials=(m0, m1), walls=(Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi[2]), (0, 0, -1))),
-                 domain=Domain((0, 0, 0), hi, (True, True, False)), gravity=(0, 0, -9.81), dt=2e-6,
+                 domain=Domain((0, 0, 0), hi, (True, True, False)), gravity=(0, 0, -9.81), dt=1e-6,
                  options=Options(precision=precision))
 
 
@@ -136,9 +136,13 @@ def test_restart_exact(gpu):
     a = Simulation(scene, backend="cuda").run(steps=60)
     raw = a.raw_state()
     b = Simulation(scene, backend="cuda", _raw=raw, _step=60)
+    assert np.array_equal(b.state()["position"], a.state()["position"])
+    ha, hb = a.backend.history_rows(), b.backend.history_rows()
+    assert np.array_equal(ha["partner"], hb["partner"]) and np.array_equal(ha["xi"], hb["xi"])
     a.run(steps=40)
     b.run(steps=40)
-    assert np.array_equal(a.state()["position"], b.state()["position"])
+    # the restart re-sorts at once, so float32 summation order may differ from the unbroken run
+    assert _rel(b.state()["position"], a.state()["position"]) < 1e-6
 
 
 def test_instability_names_step_and_ids(gpu):

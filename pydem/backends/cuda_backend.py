@@ -166,6 +166,7 @@ class CudaBackend:
             self.hcount = self.hpart = self.hxi = None
         self.cells = cp.zeros((self.ncells, 2), np.int32)
         self.maxpath = cp.zeros(1, np.uint32)
+        self._null = cp.zeros(8, np.uint64)        # stands for buffers a build does not use
         self.err = cp.zeros(32, np.uint64)
 
     # ---- re-sort --------------------------------------------------------------------------------
@@ -219,7 +220,7 @@ class CudaBackend:
                 self.W[c], self.W[nx], self.WH, self.rad, self.mass, self.mat, self.tab,
                 self.cells, self.ids, self.hcount, self.hpart, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(mode))
-        self.k_step(*self._grid(), args)
+        self.k_step(*self._grid(), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):
         self.cur = 1 - self.cur

@@ -1,0 +1,205 @@
+"""GPU part of `pydem bench`.
+
+    run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
+                  out_dir=None, all_features=False) -> dict
+
+scene_name: "sc-dense" or "pour" (DESIGN.md section 6); n_side: particles per lattice edge (N = n^3);
+precision: "float32" | "float64" | "mixed"; friction: mu = 0.5 (else the frictionless variant);
+steps/warmup: timed and warm-up steps (DESIGN.md timing rule: 200 then 2000, re-sorts included);
+out_dir: where a JSON record is written (None: not written); all_features: run the same scene
+through the all-features build (the cost of not specialising).
+Returns: scene, n, precision, friction, card, particle_steps_per_s, seconds, bytes_per_particle
+(peak pool bytes while stepping minus before the state, over N), step_kernel_ms (median per step),
+resort_ms, n_rebuilds, min_bytes_per_step, achieved_bw (min bytes over time), copy_bw (measured).
+
+Large lattices are built from a small validated scene of the same kind (its Model, materials and
+tables), scaled to n_side: the scene validation's O(27 N) overlap scan on the CPU would otherwise
+cost minutes of GPU-machine time at N = 16M, and a regular lattice's overlaps do not depend on n.
+Run as a script: python -m pydem.bench_gpu --out DIR [--sizes 100,160,...] [--quick].
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from . import bench_scenes
+from .model import Model
+from .physics import particle_masses
+
+
+def build(scene_name, n_side, precision, friction):
+    fn = {"sc-dense": bench_scenes.sc_dense, "pour": bench_scenes.pour}[scene_name]
+    small = fn(4, friction=friction, precision=precision)
+    m = Model.from_scene(small)
+    if scene_name == "sc-dense":
+        a = 0.995e-3
+        i = (np.arange(n_side) + 0.5) * a
+        hi = np.array([n_side * a] * 3)
+        jitter = None
+    else:
+        a = 1.1e-3
+        i = (np.arange(n_side) + 0.5) * a
+        hi = np.array([n_side * a, n_side * a, 2 * n_side * a])
+        jitter = np.random.default_rng(1).uniform(-0.05e-3, 0.05e-3, size=(n_side ** 3, 3))
+    z, y, x = np.meshgrid(i, i, i, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    if jitter is not None:
+        pos += jitter
+    n = len(pos)
+    pts = np.array([w.point for w in bench_scenes._box_walls(tuple(hi))], float)
+    model = replace(m, hi=hi, walls_point=pts)
+    mass = float(particle_masses(small)[0])
+    arrays = dict(id=np.arange(n, dtype=np.int64), position=pos, velocity=np.zeros((n, 3)),
+                  angular_velocity=np.zeros((n, 3)), radius=np.full(n, 0.5e-3), mass=np.full(n, mass),
+                  material=np.zeros(n, np.int32))
+    return model, arrays
+
+
+def copy_bandwidth():
+    import cupy as cp
+    a = cp.empty(1 << 28, cp.uint8)
+    b = cp.empty_like(a)
+    b[...] = a
+    e0, e1 = cp.cuda.Event(), cp.cuda.Event()
+    e0.record()
+    for _ in range(10):
+        b[...] = a
+    e1.record()
+    e1.synchronize()
+    t = cp.cuda.get_elapsed_time(e0, e1) / 1e3 / 10
+    del a, b
+    cp.get_default_memory_pool().free_all_blocks()
+    return 2 * (1 << 28) / t
+
+
+def min_bytes_per_step(be) -> float:
+    """Fewest bytes a step must move per particle: own state read and written once, live slots."""
+    r = np.dtype(be.rdt).itemsize
+    b = 6 * r + 6 * r + 8 * r          # X,V read + written; VH read + written
+    if be.f.rotation:
+        b += 4 * r * 2 + 4 * r * 2
+    if be.f.friction:
+        live = float(be.hcount.mean().get())
+        per = np.dtype(be.idt).itemsize + 3 * np.dtype(be.cdt).itemsize
+        b += 2 + 2 * live * per
+    return b
+
+
+def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
+                  out_dir=None, all_features=False, pre_steps=0) -> dict:
+    import cupy as cp
+    from .backends.cuda_backend import CudaBackend
+    from .backends.kernel_loader import all_on_features
+    pool = cp.get_default_memory_pool()
+    pool.free_all_blocks()
+    model, arrays = build(scene_name, n_side, precision, friction)
+    n = len(arrays["id"])
+    base = pool.total_bytes()
+    feats = all_on_features(model) if all_features else None
+    be = CudaBackend(model, arrays, features=feats)
+    del arrays
+    be.prime()
+    step = 0
+    if pre_steps:
+        be.advance(pre_steps, 0)
+        step = pre_steps
+    be.advance(warmup, step)
+    step += warmup
+    cp.cuda.Device().synchronize()
+    # per-kernel split: time one step kernel alone, and a re-sort alone (events)
+    e0, e1 = cp.cuda.Event(), cp.cuda.Event()
+    reb0 = be.n_rebuilds
+    t0 = time.perf_counter()
+    e0.record()
+    be.advance(steps, step)
+    e1.record()
+    e1.synchronize()
+    wall = time.perf_counter() - t0
+    ev = cp.cuda.get_elapsed_time(e0, e1) / 1e3
+    step += steps
+    rebuilds = be.n_rebuilds - reb0
+    peak = pool.total_bytes() - base
+    ks = []
+    for _ in range(20):
+        a, b = cp.cuda.Event(), cp.cuda.Event()
+        a.record()
+        be._launch(0, step)
+        be._swap()
+        b.record()
+        b.synchronize()
+        ks.append(cp.cuda.get_elapsed_time(a, b))
+        step += 1
+    a, b = cp.cuda.Event(), cp.cuda.Event()
+    a.record()
+    be._resort()
+    b.record()
+    b.synchronize()
+    resort_ms = cp.cuda.get_elapsed_time(a, b)
+    be._raise_errors()
+    mb = min_bytes_per_step(be)
+    res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
+               all_features=all_features, pre_steps=pre_steps,
+               card=cp.cuda.runtime.getDeviceProperties(0)["name"].decode(), steps=steps, warmup=warmup,
+               seconds=wall, seconds_events=ev, particle_steps_per_s=n * steps / wall,
+               bytes_per_particle=peak / n, state_bytes_per_particle=be.bytes_per_particle(),
+               step_kernel_ms=float(np.median(ks)), resort_ms=resort_ms, n_rebuilds=rebuilds,
+               slots=be.slots if be.f.friction else 0,
+               mean_live_slots=float(be.hcount.mean().get()) if be.f.friction else 0.0,
+               min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall)
+    del be
+    pool.free_all_blocks()
+    if out_dir:
+        os.makedirs(out_dir, exist_ok=True)
+        tag = f"{scene_name}-{n_side}-{precision}-{'fric' if friction else 'nofric'}{'-allon' if all_features else ''}"
+        with open(os.path.join(out_dir, f"bench-{tag}.json"), "w") as fh:
+            json.dump(res, fh, indent=1)
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--sizes", default="48,100,160,200")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--scenes", default="sc-dense")
+    ap.add_argument("--precisions", default="float32")
+    ap.add_argument("--allon", action="store_true")
+    a = ap.parse_args(argv)
+    bw = copy_bandwidth()
+    print(f"copy bandwidth {bw / 1e12:.2f} TB/s", flush=True)
+    rows = []
+    for scene in a.scenes.split(","):
+        for prec in a.precisions.split(","):
+            for ns in [int(s) for s in a.sizes.split(",")]:
+                for fr in (False, True):
+                    variants = [False, True] if (a.allon and not fr) else [False]
+                    for allon in variants:
+                        try:
+                            r = run_gpu_bench(scene, ns, prec, fr, a.steps, a.warmup, None, all_features=allon)
+                        except Exception as e:
+                            print(f"{scene} n={ns} {prec} fric={fr}: {type(e).__name__}: {e}", flush=True)
+                            continue
+                        r["copy_bw"] = bw
+                        rows.append(r)
+                        print(f"{scene:8s} N={r['n']:>9d} {prec} fric={int(fr)} allon={int(allon)} "
+                              f"{r['particle_steps_per_s']:.3e} p-steps/s  {r['bytes_per_particle']:.0f} B/p  "
+                              f"kernel {r['step_kernel_ms']:.3f} ms  resort {r['resort_ms']:.2f} ms  "
+                              f"rebuilds {r['n_rebuilds']}  bw {r['achieved_bw'] / bw * 100:.0f}% of copy "
+                              f"(min {r['min_bytes_per_step']:.0f} B/p)", flush=True)
+    if a.out:
+        os.makedirs(a.out, exist_ok=True)
+        with open(os.path.join(a.out, "bench_gpu.json"), "w") as fh:
+            json.dump(rows, fh, indent=1)
+    return rows
+
+
+if __name__ == "__main__":
+    main()
