@@ -152,13 +152,71 @@ def min_contact_time(scene, tables: ContactTables) -> float:
     return best
 
 
+# A dense packing's collective modes reach ~1.77 omega0 (simple cubic lattice, DESIGN.md section 1).
+COLLECTIVE_MODE_FACTOR = 1.77
+
+
+def _amplification(h: float, zeta: float, estimate: str) -> np.ndarray:
+    """One leapfrog step of x'' = -x - 2 zeta x' (omega0 = 1, step h) on (x, v_half, a_prev, a_prev2)."""
+    if estimate == "half_step":
+        est = np.array([0.0, 1.0, 0.0, 0.0])
+    elif estimate == "extrapolated2":
+        est = np.array([0.0, 1.0, h, -h / 2])
+    else:
+        est = np.array([0.0, 1.0, h / 2, 0.0])
+    acc = np.array([-1.0, 0.0, 0.0, 0.0]) - 2 * zeta * est
+    v_new = np.array([0.0, 1.0, 0.0, 0.0]) + h * acc
+    x_new = np.array([1.0, 0.0, 0.0, 0.0]) + h * v_new
+    return np.array([x_new, v_new, acc, [0.0, 0.0, 1.0, 0.0]])
+
+
+def stable_step_limit(zeta: float, estimate: str = "extrapolated") -> float:
+    """Largest omega0 * dt for which one damped contact stays stable under the given velocity estimate
+    (spectral radius of the step's amplification matrix <= 1); 2 for the undamped contact."""
+    stable = lambda h: np.max(np.abs(np.linalg.eigvals(_amplification(h, zeta, estimate)))) <= 1 + 1e-9
+    lo, hi = 0.0, 2.0
+    for h in np.linspace(0.01, 2.0, 200):      # first unstable point, then bisect below it
+        if not stable(h):
+            hi = h
+            break
+        lo = h
+    else:
+        return 2.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return float(lo)
+
+
+def time_step_limits(scene) -> tuple[float, float]:
+    """(t_c of the stiffest, lightest contact, the integrator's dense-packing stability limit for dt)."""
+    tables = contact_tables(scene)
+    tc = min_contact_time(scene, tables)
+    est = scene.options.velocity_estimate
+    dt_stab = math.inf
+    for a, b, m_eff in _lightest_contacts(scene):
+        k = tables.k[a, b]
+        gamma = tables.gamma[a, b] + 2 * tables.beta[a, b] * math.sqrt(m_eff * k)
+        omega0 = math.sqrt(k / m_eff)
+        zeta = gamma / (2 * math.sqrt(m_eff * k))
+        dt_stab = min(dt_stab, stable_step_limit(zeta, est) / omega0 / COLLECTIVE_MODE_FACTOR)
+    return tc, dt_stab
+
+
 def check_time_step(scene) -> None:
-    """dt > t_c/5 is refused (unless allow_large_dt); dt > t_c/20 draws a warning."""
-    tc = min_contact_time(scene, contact_tables(scene))
+    """dt > t_c/5, or beyond the velocity estimate's stability limit for a dense packing, is refused
+    (unless allow_large_dt); dt > t_c/20 draws a warning."""
+    tc, dt_stab = time_step_limits(scene)
     dt = scene.dt
-    if dt > tc / 5 and not scene.allow_large_dt:
-        raise ConfigError("time.dt", dt, f"must be <= t_c/5 = {tc / 5:.4g} s of the stiffest, lightest contact "
-                          f"(t_c = {tc:.4g} s); set time.allow_large_dt = true to override")
+    if not scene.allow_large_dt:
+        if dt > tc / 5:
+            raise ConfigError("time.dt", dt, f"must be <= t_c/5 = {tc / 5:.4g} s of the stiffest, lightest contact "
+                              f"(t_c = {tc:.4g} s); set time.allow_large_dt = true to override")
+        if dt > dt_stab:
+            raise ConfigError("time.dt", dt, f"must be <= {dt_stab:.4g} s, the stability limit of leapfrog with the "
+                              f"'{scene.options.velocity_estimate}' velocity estimate for the lightest, most damped "
+                              f"contact in a dense packing; use a smaller dt, another run.velocity_estimate, or set "
+                              "time.allow_large_dt = true")
     if dt > tc / 20:
         warnings.warn(f"time.dt = {dt:.4g} s exceeds t_c/20 = {tc / 20:.4g} s; DEM practice is about t_c/50",
                       stacklevel=3)

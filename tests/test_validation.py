@@ -127,3 +127,35 @@ def test_cli_error_is_one_line_exit_2(tmp_path):
     assert "Traceback" not in res.stderr
     res = subprocess.run([sys.executable, "-m", "pydem", "run", str(tmp_path / "missing.toml")], capture_output=True, text=True)
     assert res.returncode == 2 and "Traceback" not in res.stderr
+
+
+def test_stability_limit_matches_analytic_half_step():
+    """Plain scheme: omega0 dt < 2 (sqrt(1 + zeta^2) - zeta) (DESIGN.md section 1)."""
+    from pydem.physics import stable_step_limit
+    for zeta in (0.0, 0.1, 0.3, 0.6):
+        assert stable_step_limit(zeta, "half_step") == pytest.approx(2 * (np.sqrt(1 + zeta ** 2) - zeta), abs=1e-6)
+
+
+def test_guard_knows_the_velocity_estimate():
+    """e = 0.1 with extrapolated2: a dt under t_c/5 but past the estimate's limit is refused, and with the
+    override the run really does blow up (the refusal is not over-cautious)."""
+    from pydem import InstabilityError, Options, Simulation
+    from pydem.physics import beta_from_restitution, stable_step_limit
+    k, r = 1000.0, 5e-4
+    m = 2500 * 4 / 3 * np.pi * r ** 3
+    omega0 = np.sqrt(k / m)
+    dt = 1.2 * stable_step_limit(beta_from_restitution(0.1), "extrapolated2") / omega0   # single-contact unstable
+    # squeezed between floor and ceiling (1% overlap each): the contact cannot open, so instability grows
+    p = Particles(position=[[0.0, 0.0, r - 0.01 * r]], radius=r, velocity=[[0.0, 0.0, 1e-3]])
+    walls = [Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, 2 * r - 0.02 * r), (0, 0, -1))]
+    kw = dict(particles=p, materials=[Material(k=k, restitution=0.1)], walls=walls,
+              domain=Domain((-0.01, -0.01, 0.0), (0.01, 0.01, 0.02)), dt=dt,
+              options=Options(velocity_estimate="extrapolated2"))
+    tc = np.pi / (omega0 * np.sqrt(1 - beta_from_restitution(0.1) ** 2))
+    assert dt < tc / 5
+    with pytest.raises(ConfigError, match="stability limit"):
+        Scene(**kw)
+    with pytest.warns(UserWarning):
+        scene = Scene(**kw, allow_large_dt=True)
+    with pytest.raises(InstabilityError):
+        Simulation(scene).run(steps=2000)
