@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import contact_law as law
 from ..errors import InstabilityError
 from ..model import Model
 from ..neighbors import CellGrid, build_pairs, wrap_periodic
@@ -181,28 +182,23 @@ class NumpyBackend:
         delta = rsum - dist
         self._check_overlap(delta, ci, cj)
         dv = (v[ci] - v[cj]).astype(fd)
-        ddot = np.einsum("ij,ij->i", dv, nrm)
         k, gamma, beta, kt, gamma_t, mu = self._law(self.mat[ci], self.mat[cj])
-        m_eff = None
         if f.damping:
             mi, mj = self.m[ci], self.m[cj]
-            m_eff = (mi * mj / (mi + mj)).astype(fd)
-            gam = gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma
-            fn = k * delta + gam * ddot
+            gam = law.damping_coefficient(gamma, beta, (mi * mj / (mi + mj)).astype(fd), k)
+            fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm))
         else:
-            fn = k * delta
-        fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
-        fpair = -nrm * fn_push[:, None]                         # force on i
+            fn = law.normal_magnitude(k, delta)
+        fpair = law.normal_force(nrm, fn, f.clamp_normal)          # force on i
         torque_i = torque_j = None
         if f.friction:
             ri, rj = self.r[ci].astype(fd), self.r[cj].astype(fd)
             vc = dv
             if f.rotation:
                 vc = dv + np.cross(ri[:, None] * w[ci].astype(fd) + rj[:, None] * w[cj].astype(fd), nrm)
-            vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
-            xi = self.pair_xi[c]
-            xi = xi - np.einsum("ij,ij->i", xi, nrm)[:, None] * nrm + vt * fd(dt)
-            ft, xi = _coulomb(xi, vt, kt, gamma_t, mu, np.maximum(fn, 0))
+            vt = law.tangential_velocity(vc, nrm)
+            xi = law.advance_history(self.pair_xi[c], vt, nrm, fd(dt))
+            ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
             fpair = fpair + ft
             if f.rotation:
                 nxf = np.cross(nrm, ft)
@@ -245,27 +241,24 @@ class NumpyBackend:
             self._check_overlap(delta, c, None)
             nrm = np.broadcast_to((-nrm_w).astype(fd), (len(c), 3))   # N points from particle to wall
             vi = v[c].astype(fd)
-            ddot = vi @ (-nrm_w).astype(fd)
             wm = m.walls_material[iw]
             pm = self.mat[c]
             k, gamma, beta, kt, gamma_t, mu = (a[wm, pm].astype(fd) for a in
                                                (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
-            if f.damping:
-                gam = gamma + 2.0 * beta * np.sqrt(self.m[c].astype(fd) * k)
-                fn = k * delta + gam * ddot
+            if f.damping:                                              # m_eff = m_i at a wall
+                gam = law.damping_coefficient(gamma, beta, self.m[c].astype(fd), k)
+                fn = law.normal_magnitude(k, delta, gam, vi @ (-nrm_w).astype(fd))
             else:
-                fn = k * delta
-            fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
-            fw = -nrm * fn_push[:, None]
+                fn = law.normal_magnitude(k, delta)
+            fw = law.normal_force(nrm, fn, f.clamp_normal)
             if f.friction:
                 ri = self.r[c].astype(fd)
                 vc = vi
                 if f.rotation:
                     vc = vi + np.cross(ri[:, None] * w[c].astype(fd), nrm)
-                vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
-                xi = self.wall_xi[c, iw]
-                xi = xi - np.einsum("ij,ij->i", xi, nrm)[:, None] * nrm + vt * fd(m.dt)
-                ft, xi = _coulomb(xi, vt, kt, gamma_t, mu, np.maximum(fn, 0))
+                vt = law.tangential_velocity(vc, nrm)
+                xi = law.advance_history(self.wall_xi[c, iw], vt, nrm, fd(m.dt))
+                ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
                 fw = fw + ft
                 if f.rotation:
                     T[c] += ri[:, None] * np.cross(nrm, ft)
@@ -418,19 +411,3 @@ class NumpyBackend:
         del self.pi
         hist = {k[len("history_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("history_")}
         self._rebuild(history=hist, x_ref=np.asarray(raw["x_ref"], self.dtype)[o])
-
-
-def _coulomb(xi, vt, kt, gamma_t, mu, fn_limit):
-    """Tangential spring-dashpot with the Coulomb limit; returns (F_t on i, updated xi)."""
-    ft = -kt * xi - gamma_t * vt if np.ndim(kt) == 0 else -kt[:, None] * xi - gamma_t[:, None] * vt
-    mag = np.sqrt(np.einsum("ij,ij->i", ft, ft))
-    cap = mu * fn_limit
-    slip = mag > cap
-    if np.any(slip):
-        scale = np.where(slip, cap / np.where(mag > 0, mag, 1), 1)
-        ft = ft * scale[:, None]
-        ktv = np.where(np.asarray(kt) > 0, kt, np.inf)      # kt = 0 (no friction here): xi = 0
-        ktv = ktv if np.ndim(ktv) == 0 else ktv[:, None]
-        gtv = gamma_t if np.ndim(gamma_t) == 0 else gamma_t[:, None]
-        xi = np.where(slip[:, None], -(ft + gtv * vt) / ktv, xi).astype(xi.dtype)
-    return ft, xi

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import contact_law as law
 from ..neighbors import CellGrid, build_pairs, wrap_periodic
 
 
@@ -30,19 +31,6 @@ def _match(keys_want, keys_have, values, width):
     hit = keys_have[order][pos] == keys_want
     out[hit] = values[order[pos[hit]]]
     return out
-
-
-def _coulomb(xi, vt, kt, gamma_t, mu, fn_limit):
-    ft = -kt[:, None] * xi - gamma_t[:, None] * vt
-    mag = np.linalg.norm(ft, axis=1)
-    cap = mu * fn_limit
-    slip = mag > cap
-    if np.any(slip):
-        scale = np.where(slip, cap / np.where(mag > 0, mag, 1), 1)
-        ft = ft * scale[:, None]
-        ktv = np.where(kt > 0, kt, np.inf)
-        xi = np.where(slip[:, None], -(ft + gamma_t[:, None] * vt) / ktv[:, None], xi)
-    return ft, xi
 
 
 def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
@@ -92,23 +80,24 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     nrm = d / dist[:, None]
     delta = r[i] + r[j] - dist
     dv = v[i] - v[j]
-    ddot = np.einsum("ij,ij->i", dv, nrm)
     mi, mj = mat[i], mat[j]
     k, gamma, beta = t.k[mi, mj], t.gamma[mi, mj], t.beta[mi, mj]
-    m_eff = m[i] * m[j] / (m[i] + m[j])
-    fn = k * delta + (gamma + 2.0 * beta * np.sqrt(m_eff * k)) * ddot if f.damping else k * delta
-    fn_push = np.maximum(fn, 0) if f.clamp_normal else fn
-    fnorm = -nrm * fn_push[:, None]
+    if f.damping:
+        gam = law.damping_coefficient(gamma, beta, m[i] * m[j] / (m[i] + m[j]), k)
+        fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm))
+    else:
+        fn = law.normal_magnitude(k, delta)
+    fnorm = law.normal_force(nrm, fn, f.clamp_normal)
     ft = np.zeros_like(fnorm)
     xi = np.zeros_like(fnorm)
     if f.friction:
         vc = dv + np.cross(r[i, None] * w[i] + r[j, None] * w[j], nrm) if f.rotation else dv
-        vt = vc - np.einsum("ij,ij->i", vc, nrm)[:, None] * nrm
+        vt = law.tangential_velocity(vc, nrm)
         base = int(ids.max()) + 1          # pair key id_i * base + id_j (ids < 3e9 fit in int64)
         hk = np.asarray(hist["i"], np.int64) * base + np.asarray(hist["j"], np.int64)
         xi0 = _match(ids[i] * base + ids[j], hk, np.asarray(hist["xi"], np.float64), 3)
-        xi = xi0 - np.einsum("ij,ij->i", xi0, nrm)[:, None] * nrm + vt * dt
-        ft, xi = _coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], np.maximum(fn, 0))
+        xi = law.advance_history(xi0, vt, nrm, dt)
+        ft, xi = law.coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], fn)
 
     out = dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
 
@@ -124,22 +113,23 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
             continue
         nrm_c = np.broadcast_to(-nw_, (len(c), 3))
         vi = v[c]
-        dd = vi @ -nw_
         wm, pm = int(model.walls_material[iw]), mat[c]
         k, gamma, beta = t.k[wm, pm], t.gamma[wm, pm], t.beta[wm, pm]
-        fnw = k * dl[c] + (gamma + 2.0 * beta * np.sqrt(m[c] * k)) * dd if f.damping else k * dl[c]
-        fpush = np.maximum(fnw, 0) if f.clamp_normal else fnw
-        fnv = -nrm_c * fpush[:, None]
+        if f.damping:                                   # m_eff = m_i at a wall
+            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k), vi @ -nw_)
+        else:
+            fnw = law.normal_magnitude(k, dl[c])
+        fnv = law.normal_force(nrm_c, fnw, f.clamp_normal)
         ftv = np.zeros_like(fnv)
         xiv = np.zeros_like(fnv)
         if f.friction:
             vc = vi + np.cross(r[c, None] * w[c], nrm_c) if f.rotation else vi
-            vt = vc - np.einsum("ij,ij->i", vc, nrm_c)[:, None] * nrm_c
+            vt = law.tangential_velocity(vc, nrm_c)
             sel = np.asarray(hist["wall"]) == iw
             xi0 = _match(ids[c], np.asarray(hist["wall_particle"], np.int64)[sel],
                          np.asarray(hist["wall_xi"], np.float64)[sel], 3)
-            xiv = xi0 - np.einsum("ij,ij->i", xi0, nrm_c)[:, None] * nrm_c + vt * dt
-            ftv, xiv = _coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], np.maximum(fnw, 0))
+            xiv = law.advance_history(xi0, vt, nrm_c, dt)
+            ftv, xiv = law.coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], fnw)
         wall_force[iw] = -(fnv + ftv).sum(axis=0)
         wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])
         wfn.append(fnv); wft.append(ftv); wxi.append(xiv)

@@ -1,0 +1,55 @@
+"""The contact law of DESIGN.md section 1 as vectorised pure functions of many contacts at once.
+
+The NumPy backend's force loop and the snapshot's contact-force output (`pydem.io.forces`) both call
+these, so the host has one copy of the law; `kernels/contact_laws.cuh` is its CUDA twin.
+Parameters may be scalars (one material) or per-contact arrays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _col(a):
+    return a if np.ndim(a) == 0 else np.asarray(a)[:, None]
+
+
+def dot_rows(a, b):
+    return np.einsum("ij,ij->i", a, b)
+
+
+def damping_coefficient(gamma, beta, m_eff, k):
+    """gamma_ij + 2 beta_ij sqrt(m_eff k): a pair gives either gamma or beta (from e)."""
+    return gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma
+
+
+def normal_magnitude(k, delta, gamma_eff=None, ddot=None):
+    """k delta + gamma delta_dot: the repulsive magnitude (force on i is -N times this)."""
+    return k * delta if gamma_eff is None else k * delta + gamma_eff * ddot
+
+
+def normal_force(nrm, fn, clamp: bool):
+    """Force on i from the magnitude; clamp keeps F_n >= 0 (no tensile dashpot tail)."""
+    return -nrm * (np.maximum(fn, 0) if clamp else fn)[:, None]
+
+
+def tangential_velocity(vc, nrm):
+    return vc - dot_rows(vc, nrm)[:, None] * nrm
+
+
+def advance_history(xi, vt, nrm, dt):
+    """Project xi onto the current tangent plane (contacts rotate), then add v_t dt."""
+    return xi - dot_rows(xi, nrm)[:, None] * nrm + vt * dt
+
+
+def coulomb(xi, vt, kt, gamma_t, mu, fn):
+    """F_t = -kt xi - gamma_t v_t, capped at mu max(fn, 0); on slip xi = -(F_t + gamma_t v_t)/kt.
+    Returns (F_t on i, updated xi)."""
+    ft = -_col(kt) * xi - _col(gamma_t) * vt
+    mag = np.sqrt(dot_rows(ft, ft))
+    cap = mu * np.maximum(fn, 0)
+    slip = mag > cap
+    if np.any(slip):
+        ft = ft * np.where(slip, cap / np.where(mag > 0, mag, 1), 1)[:, None]
+        safe_kt = np.where(np.asarray(kt) > 0, kt, np.inf)          # kt = 0 (no friction here): xi = 0
+        xi = np.where(slip[:, None], -(ft + _col(gamma_t) * vt) / _col(safe_kt), xi).astype(xi.dtype)
+    return ft, xi
