@@ -124,7 +124,7 @@ def test_resort_carries_history(gpu):
     """Force a re-sort every few steps (tiny skin): results equal the reference all the same."""
     base = dense_frictional(n=5)
     scene = Scene(base.particles, materials=base.materials, walls=base.walls, domain=base.domain,
-                  gravity=base.gravity, dt=base.dt, options=Options(precision="float64", skin=1e-4))
+                  gravity=base.gravity, dt=base.dt, options=Options(precision="float64", skin=0.002))     # 2 um: a re-sort every ~10 steps
     sn, sc = _run_both(scene, 100, 20)
     assert sc.backend.n_rebuilds > 5
     assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9

@@ -242,6 +242,7 @@ class CudaBackend:
         while s < nsteps:
             p = self._path_max()
             if p > half_skin:
+                self._raise_errors()      # before the re-sort: recorded indices are in the old order
                 self._resort()
                 p = 0.0
                 interval = 1
