@@ -1,15 +1,35 @@
 #!/bin/bash
-# PBS: one rank per GPU. Usage: qsub -v SCENE=scene.toml jobs/pbs.sh
+# PBS job for pydem. Usage:  qsub -v SCENE=scene.toml jobs/pbs.sh
+#
+# One rank per MPI process. The CUDA backend runs one rank on one GPU (keep mpiprocs=1); the NumPy
+# backend runs one subdomain per rank (raise mpiprocs/ncpus). PBS sends SIGTERM at the walltime
+# limit: pydem writes a checkpoint and exits 75; this script then resubmits itself, and the new job
+# continues from the newest checkpoint, bit for bit.
 #PBS -N pydem
-#PBS -l select=1:ncpus=16:ngpus=4:mpiprocs=4
+#PBS -l select=1:ncpus=4:ngpus=1:mpiprocs=1
 #PBS -l walltime=02:00:00
-set -euo pipefail
+set -uo pipefail
 cd "${PBS_O_WORKDIR:-.}"
 SCENE=${SCENE:?qsub -v SCENE=scene.toml jobs/pbs.sh}
-# PBS sends SIGTERM at the walltime limit: pydem writes a checkpoint and exits
-CKPT=$(ls -t runs/*/checkpoint*.h5 2>/dev/null | head -n 1 || true)
-if [ -n "${CKPT}" ]; then
-  exec mpirun -np 4 pydem run --restart "$CKPT" --quiet
+OUT=${PYDEM_OUT:-runs/pydem}
+NP=$(wc -l < "${PBS_NODEFILE:-/dev/null}" 2>/dev/null || echo 1)
+[ "${NP:-0}" -ge 1 ] || NP=1
+CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | sort | tail -n 1)
+if [ -n "$CKPT" ]; then
+  ARGS=(--restart "$CKPT" --out "$OUT")
 else
-  exec mpirun -np 4 pydem run "$SCENE" --backend cuda --quiet
+  ARGS=("$SCENE" --out "$OUT")
 fi
+if [ "$NP" -gt 1 ]; then
+  mpirun -np "$NP" pydem run "${ARGS[@]}" --quiet &
+else
+  pydem run "${ARGS[@]}" --quiet &
+fi
+RUN=$!
+trap 'kill -TERM $RUN 2>/dev/null' TERM
+wait $RUN; STATUS=$?
+[ $STATUS -gt 128 ] && { wait $RUN; STATUS=$?; }
+if [ $STATUS -eq 75 ]; then
+  qsub -v SCENE="$SCENE",PYDEM_OUT="$OUT" "$0"
+fi
+exit $STATUS

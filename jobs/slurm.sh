@@ -1,17 +1,35 @@
 #!/bin/bash
-# SLURM: one rank per GPU. Usage: sbatch jobs/slurm.sh SCENE.toml
+# SLURM job for pydem. Usage:  sbatch jobs/slurm.sh SCENE.toml          (resubmits itself until done)
+#
+# One rank per task. The CUDA backend runs one rank on one GPU (keep --ntasks=1); the NumPy backend
+# runs one subdomain per rank over MPI (raise --ntasks; the scene picks `[decomposition] method`).
+# Five minutes before the time limit SLURM sends SIGUSR1: pydem writes a checkpoint and exits 75,
+# and this script requeues the job, which continues from the newest checkpoint, bit for bit.
 #SBATCH --job-name=pydem
-#SBATCH --nodes=1
-#SBATCH --ntasks-per-node=4
+#SBATCH --ntasks=1
 #SBATCH --gpus-per-task=1
+#SBATCH --cpus-per-task=4
 #SBATCH --time=02:00:00
-#SBATCH --signal=B:USR1@300          # 5 min before the end: pydem writes a checkpoint and exits
-set -euo pipefail
-SCENE=${1:?usage: sbatch jobs/slurm.sh SCENE.toml [extra pydem args]}
+#SBATCH --signal=B:USR1@300
+#SBATCH --requeue
+#SBATCH --open-mode=append
+set -uo pipefail
+SCENE=${1:?usage: sbatch jobs/slurm.sh SCENE.toml [pydem run options]}
 shift
-CKPT=$(ls -t runs/*/checkpoint*.h5 2>/dev/null | head -n 1 || true)
-if [ -n "${CKPT}" ]; then
-  exec srun pydem run --restart "$CKPT" --quiet "$@"
+OUT=${PYDEM_OUT:-runs/${SLURM_JOB_NAME:-pydem}}
+CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | sort | tail -n 1)
+if [ -n "$CKPT" ]; then
+  ARGS=(--restart "$CKPT" --out "$OUT")
 else
-  exec srun pydem run "$SCENE" --backend cuda --quiet "$@"
+  ARGS=("$SCENE" --out "$OUT" "$@")
 fi
+# the batch shell forwards SIGUSR1 to the job step, then waits for it to write its checkpoint
+srun --kill-on-bad-exit=1 pydem run "${ARGS[@]}" --quiet &
+STEP=$!
+trap 'kill -USR1 $STEP 2>/dev/null' USR1
+wait $STEP; STATUS=$?
+[ $STATUS -gt 128 ] && { wait $STEP; STATUS=$?; }     # woken by the trap: wait for the step itself
+if [ $STATUS -eq 75 ]; then
+  scontrol requeue "$SLURM_JOB_ID"
+fi
+exit $STATUS

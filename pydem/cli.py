@@ -51,7 +51,8 @@ def _with_overrides(scene, spec, args):
 def cmd_run(args) -> int:
     if args.restart:
         from .run_loop import execute
-        return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend)
+        return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend,
+                       output_dir=args.out)
     scene, spec = _with_overrides(*_load(args.scene), args)
     from .run_loop import execute
     return execute(scene, spec, progress=not args.quiet)

@@ -16,6 +16,7 @@ had (steps count from step 0), so its result is the uninterrupted run's, bit for
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import sys
@@ -51,25 +52,31 @@ def _snapshot_every(sim, spec) -> int | None:
 
 
 def execute(scene, spec, restart: str | None = None, progress: bool = True, backend: str | None = None,
-            signal_check_every: int = 100, background: bool = True, out=None) -> int:
+            signal_check_every: int = 100, background: bool = True, out=None, output_dir: str | None = None) -> int:
     """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status."""
-    from .io import RunWriter, clean_stale_temps, simulation_from_checkpoint
+    from .decomposition.launch import make_driver
+    from .io import RunWriter, clean_stale_temps, read_checkpoint
     from .scene_file import RunSpec
-    from .simulation import Simulation
     out = out or sys.stdout
     if restart:
-        sim, ck = simulation_from_checkpoint(restart, backend)
+        ck = read_checkpoint(restart)
         spec = spec or ck["spec"] or RunSpec()
-        print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
-              f"{sim.scene.options.precision})", file=out)
+        if output_dir:
+            spec = dataclasses.replace(spec, output_dir=output_dir)
+        sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
+        if ranks.root:
+            print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
+                  f"{sim.scene.options.precision}, {ranks.size} rank(s))", file=out)
     else:
         spec = spec or RunSpec()
-        sim = Simulation(scene, backend=backend)
+        sim, ranks = make_driver(scene, spec, backend)
     end = _end_step(sim, spec)
     every = _snapshot_every(sim, spec)
-    clean_stale_temps(spec.output_dir)
+    if ranks.root:
+        clean_stale_temps(spec.output_dir)
+    # every rank gathers what a file holds (collectives); rank 0 alone writes it
     writer = RunWriter(spec.output_dir, contacts=spec.contacts, background=background,
-                       resume_step=sim.step if restart else None)
+                       resume_step=sim.step if restart else None, write=ranks.root)
 
     caught: list[str] = []
 
@@ -78,7 +85,9 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             caught.append(signal.Signals(signum).name)
 
     def check_signal(s):
-        if caught:
+        if ranks.any(bool(caught)):           # all ranks stop at the same step
+            if not caught:
+                caught.append("a signal to another rank")
             raise _Stop()
 
     observers = []
@@ -104,13 +113,21 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
         except _Stop:
             path = writer.checkpoint(sim, spec, wait=True)
             writer.close()
-            print(f"pydem: {caught[0]} at step {sim.step}: checkpoint written to {path}; "
-                  f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
+            if ranks.root:
+                print(f"pydem: {caught[0]} at step {sim.step}: checkpoint written to {path}; "
+                      f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
             return EXIT_SIGNAL
         except InstabilityError as exc:
             writer.close()
             print(f"pydem: {exc}", file=sys.stderr, flush=True)
+            ranks.abort(EXIT_UNSTABLE)          # under MPI the other ranks cannot go on alone
             return EXIT_UNSTABLE
+        except Exception:
+            if ranks.size > 1:                  # a failure on one rank would leave the others waiting
+                import traceback
+                traceback.print_exc()
+                ranks.abort(1)
+            raise
         if not (every and sim.step % every == 0) or sim.step == start_step:
             writer.snapshot(sim)
         if not (spec.checkpoint_every and sim.step % int(spec.checkpoint_every) == 0 and sim.step != start_step):
@@ -124,7 +141,10 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
     wall = time.perf_counter() - t0
     steps = sim.step - start_step
     rate = sim.n * steps / sim.wall_time if sim.wall_time > 0 else float("nan")
+    if not ranks.root:
+        return EXIT_OK
     print(f"pydem: {steps} steps ({start_step} -> {sim.step}, t = {sim.time:.6g} s), N = {sim.n}, "
           f"wall {wall:.2f} s (stepping {sim.wall_time:.2f} s, writing {writer.write_seconds:.2f} s in the "
-          f"background), {rate:.3g} particle-steps/s; output in {spec.output_dir}", file=out, flush=True)
+          f"background), {rate:.3g} particle-steps/s on {ranks.size} rank(s); output in {spec.output_dir}",
+          file=out, flush=True)
     return EXIT_OK

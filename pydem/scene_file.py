@@ -29,11 +29,14 @@ class RunSpec:
     snapshot_interval: float | None = None  # or simulated seconds between snapshots
     contacts: bool = False                  # include contacts in snapshots
     checkpoint_every: int | None = None     # steps between checkpoints
+    decomposition: str = "hilbert"          # under MPI (several ranks): "hilbert" or "slice"
+    rebalance_threshold: float = 1.2        # max/mean load that triggers a rebalance
 
 
 _SCHEMA = {
     "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
-         "walls": list, "particles": list, "time": dict, "output": dict, "run": dict},
+         "walls": list, "particles": list, "time": dict, "output": dict, "run": dict, "decomposition": dict},
+    "decomposition": {"method": str, "rebalance_threshold": _NUM},
     "domain": {"lo": list, "hi": list, "periodic": list, "box_walls": bool, "wall_material": (int, str)},
     "materials": {"name": str, "density": _NUM, "k": _NUM, "gamma": _NUM, "restitution": _NUM, "kt": _NUM,
                   "gamma_t": _NUM, "mu": _NUM},
@@ -114,7 +117,7 @@ def load_builtin(name: str) -> tuple[Scene, RunSpec]:
 
 def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]:
     _check_table("", "", data)
-    for sec in ("domain", "time", "output", "run"):
+    for sec in ("domain", "time", "output", "run", "decomposition"):
         _check_table(sec, sec, data.get(sec, {}))
     for sec in ("materials", "pairs", "walls", "particles"):
         for i, t in enumerate(data.get(sec, [])):
@@ -185,9 +188,16 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
             raise ConfigError(f"output.{key}", out[key], "must be >= 1 step")
     if "interval" in out and not out["interval"] > 0:
         raise ConfigError("output.interval", out["interval"], "must be > 0 s")
+    dec = data.get("decomposition", {})
+    if dec.get("method", "hilbert") not in ("hilbert", "slice"):
+        raise ConfigError("decomposition.method", dec["method"], "must be 'hilbert' or 'slice'")
+    if not dec.get("rebalance_threshold", 1.2) >= 1.0:
+        raise ConfigError("decomposition.rebalance_threshold", dec["rebalance_threshold"], "must be >= 1 (max/mean load)")
     spec = RunSpec(steps=tm.get("steps"), duration=tm.get("duration"), output_dir=out.get("dir", f"runs/{scene.name}"),
                    snapshot_every=out.get("every"), snapshot_interval=out.get("interval"),
-                   contacts=out.get("contacts", False), checkpoint_every=out.get("checkpoint_every"))
+                   contacts=out.get("contacts", False), checkpoint_every=out.get("checkpoint_every"),
+                   decomposition=dec.get("method", "hilbert"),
+                   rebalance_threshold=float(dec.get("rebalance_threshold", 1.2)))
     if spec.steps is None and spec.duration is None:
         spec = RunSpec(**{**spec.__dict__, "steps": 1000})
     return scene, spec

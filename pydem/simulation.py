@@ -19,19 +19,10 @@ from .config import Scene
 from .model import Model, initial_arrays
 
 
-class Simulation:
-    def __init__(self, scene: Scene, backend: str | None = None, _raw: dict | None = None, _step: int = 0):
-        self.scene = scene
-        self.model = Model.from_scene(scene)
-        self.backend_name = backend or scene.options.backend
-        cls = backend_class(self.backend_name)
-        self.backend = cls(self.model, initial_arrays(scene))
-        self.step = int(_step)
-        if _raw is None:
-            self.backend.prime()
-        else:
-            self.backend.load_raw_state(_raw)
-        self.wall_time = 0.0
+class Driver:
+    """What every driver shares: the step counter, time, and `run` with its observers.
+
+    A subclass sets `scene`, `model`, `step`, `wall_time` and implements `_advance(nsteps)`."""
 
     @property
     def dt(self) -> float:
@@ -47,6 +38,9 @@ class Simulation:
 
     def steps_until(self, t_end: float) -> int:
         return max(0, int(math.ceil(t_end / self.model.dt - 1e-9)) - self.step)
+
+    def _advance(self, nsteps: int) -> None:
+        raise NotImplementedError
 
     def run(self, steps: int | None = None, until: float | None = None, observers=(), chunk: int = 100,
             progress: bool = False):
@@ -66,9 +60,9 @@ class Simulation:
                     nxt = min(nxt, (self.step // every + 1) * every)
                 nxt = min(nxt, self.step + chunk)
                 t0 = _time.perf_counter()
-                self.backend.advance(nxt - self.step, self.step)
-                self.wall_time += _time.perf_counter() - t0
                 done = nxt - self.step
+                self._advance(done)
+                self.wall_time += _time.perf_counter() - t0
                 self.step = nxt
                 if bar:
                     bar.update(done, self.time)
@@ -80,6 +74,30 @@ class Simulation:
                 bar.close()
         return self
 
+    def kinetic_energy(self) -> float:
+        s = self.state()
+        ke = 0.5 * np.sum(s["mass"] * np.einsum("ij,ij->i", s["velocity"], s["velocity"]))
+        inertia = 0.4 * s["mass"] * s["radius"] ** 2
+        return float(ke + 0.5 * np.sum(inertia * np.einsum("ij,ij->i", s["angular_velocity"], s["angular_velocity"])))
+
+
+class Simulation(Driver):
+    def __init__(self, scene: Scene, backend: str | None = None, _raw: dict | None = None, _step: int = 0):
+        self.scene = scene
+        self.model = Model.from_scene(scene)
+        self.backend_name = backend or scene.options.backend
+        cls = backend_class(self.backend_name)
+        self.backend = cls(self.model, initial_arrays(scene))
+        self.step = int(_step)
+        if _raw is None:
+            self.backend.prime()
+        else:
+            self.backend.load_raw_state(_raw)
+        self.wall_time = 0.0
+
+    def _advance(self, nsteps: int) -> None:
+        self.backend.advance(nsteps, self.step)
+
     def state(self) -> dict:
         out = self.backend.state()
         out["step"], out["time"] = self.step, self.time
@@ -90,9 +108,3 @@ class Simulation:
 
     def raw_state(self) -> dict:
         return self.backend.raw_state()
-
-    def kinetic_energy(self) -> float:
-        s = self.state()
-        ke = 0.5 * np.sum(s["mass"] * np.einsum("ij,ij->i", s["velocity"], s["velocity"]))
-        inertia = 0.4 * s["mass"] * s["radius"] ** 2
-        return float(ke + 0.5 * np.sum(inertia * np.einsum("ij,ij->i", s["angular_velocity"], s["angular_velocity"])))

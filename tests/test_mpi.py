@@ -39,3 +39,70 @@ def test_mpi_ranks_match_single_domain(ranks, part):
     assert res.returncode == 0 and rep["ok"], rep
     assert rep["ranks"] == ranks and rep["contacts_equal"] and rep["rel_position_error"] <= 1e-9
     assert sum(rep["owned"]) == 125 and min(rep["ghosts"]) > 0
+
+
+MPI_SCENE = """
+name = "mpi-pile"
+gravity = [0.0, 0.0, -9.81]
+[domain]
+lo = [0.0, 0.0, 0.0]
+hi = [0.008, 0.008, 0.012]
+periodic = [true, false, false]
+box_walls = true
+[[materials]]
+density = 2500.0
+k = 1000.0
+restitution = 0.5
+kt = 285.7
+mu = 0.5
+[[particles]]
+generator = "lattice"
+counts = [6, 6, 8]
+spacing = 0.00125
+origin = [0.0001, 0.0002, 0.0002]
+jitter = 0.0001
+radius = 0.0005
+velocity = [0.3, 0.0, -0.2]
+[time]
+dt = 2e-6
+steps = 600
+[output]
+every = 300
+checkpoint_every = 300
+"""
+
+
+def _snap_positions(path):
+    import h5py
+    import numpy as np
+    with h5py.File(path, "r") as f:
+        ids = f["particles/all/id/value"][()].ravel()
+        pos = f["particles/all/position/value"][()].reshape(-1, 3)
+    o = np.argsort(ids)
+    return ids[o], pos[o]
+
+
+def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path):
+    """`mpiexec -n 3 pydem run` (one subdomain a rank, Hilbert) matches the one-process run, writes one
+    snapshot per step from rank 0, and `--restart` of its mid-run checkpoint ends with the same bits."""
+    import numpy as np
+    exe = _mpiexec()
+    scene = tmp_path / "pile.toml"
+    scene.write_text(MPI_SCENE)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    run = lambda args, n: subprocess.run(([exe, "-n", str(n)] if n > 1 else []) + [sys.executable, "-m", "pydem", "run"]
+                                         + args + ["--quiet"], capture_output=True, text=True, timeout=300, env=env,
+                                         cwd=tmp_path)
+    one = run([str(scene), "--out", "one"], 1)
+    assert one.returncode == 0, one.stderr
+    many = run([str(scene), "--out", "many"], 3)
+    assert many.returncode == 0, many.stderr + many.stdout
+    assert "on 3 rank(s)" in many.stdout
+    ids1, p1 = _snap_positions(tmp_path / "one" / "snap_0000000600.h5")
+    ids3, p3 = _snap_positions(tmp_path / "many" / "snap_0000000600.h5")
+    assert np.array_equal(ids1, ids3) and len(ids1) == 288
+    assert np.max(np.abs(p1 - p3)) <= 1e-9 * np.max(np.abs(p1))
+    again = run(["--restart", str(tmp_path / "many" / "checkpoint_0000000300.h5"), "--out", "again"], 3)
+    assert again.returncode == 0, again.stderr + again.stdout
+    _, pr = _snap_positions(tmp_path / "again" / "snap_0000000600.h5")
+    assert np.array_equal(pr, p3)

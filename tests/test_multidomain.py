@@ -128,3 +128,26 @@ def test_one_domain_and_bad_counts():
     from pydem.decomposition import LocalTransport
     with pytest.raises(ConfigError):
         MultiDomainSimulation(scene, 3, transport=LocalTransport(2))
+
+
+@pytest.mark.parametrize("part", ["hilbert", "slice"])
+def test_restart_from_gathered_raw_state_is_bit_identical(gas, part):
+    """Checkpoint the gathered raw state mid-run, continue in a new driver: the same bits at the end."""
+    gas, _ = gas
+    ref = MultiDomainSimulation(gas, 3, partitioner=part)
+    ref.run(steps=400)
+    a = MultiDomainSimulation(gas, 3, partitioner=part)
+    a.run(steps=170)
+    raw = {k: np.array(v) for k, v in a.raw_state().items()}
+    b = MultiDomainSimulation(gas, 3, partitioner=part, _raw=raw, _step=170)
+    b.run(steps=230)
+    sr, sb = ref.state(), b.state()
+    assert ref.n_redistributions > 2
+    for k in ("position", "velocity", "angular_velocity"):
+        assert np.array_equal(sr[k], sb[k]), k
+    cr, cb = ref.contacts(), b.contacts()
+    assert np.array_equal(cr["xi"], cb["xi"]) and np.array_equal(cr["i"], cb["i"])
+    # the gathered raw state also restarts a single-domain run (another rank count continues correctly)
+    single = Simulation(gas, _raw=raw, _step=170)
+    single.run(steps=230)
+    assert np.allclose(single.state()["position"], sr["position"], rtol=1e-9, atol=1e-12)

@@ -29,13 +29,12 @@ When to rebalance: at a redistribution, only when max/mean of the loads exceeds 
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from ..errors import ConfigError, InstabilityError
 from ..model import Model, initial_arrays
 from ..neighbors import CellGrid, wrap_periodic
+from ..simulation import Driver
 from .halo import DYNAMIC_FIELDS, ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
 from .partition import imbalance, make_partitioner
 from .subdomain import SubdomainBackend
@@ -64,7 +63,7 @@ class Subdomain:
         return int((~self.backend.owned).sum())
 
 
-class MultiDomainSimulation:
+class MultiDomainSimulation(Driver):
     """Run a scene over `n_domains` subdomains; `state()` gathers everything, ordered by id.
 
     partitioner: "hilbert" | "slice" | a Partitioner; block: cells per block edge;
@@ -73,7 +72,8 @@ class MultiDomainSimulation:
     """
 
     def __init__(self, scene, n_domains: int | None = None, partitioner="hilbert", transport=None, block: int = 1,
-                 rebalance_threshold: float = 1.2, check_ownership: bool = False, partitioner_options=None):
+                 rebalance_threshold: float = 1.2, check_ownership: bool = False, partitioner_options=None,
+                 _raw: dict | None = None, _step: int = 0):
         if transport is None:
             transport = LocalTransport(n_domains or 1)
         if n_domains is not None and transport.size != n_domains:
@@ -92,13 +92,18 @@ class MultiDomainSimulation:
         self.n_rebalances = 0
         self.n_migrated = 0
         self.step = 0
+        self.wall_time = 0.0
+        self.backend_name = "numpy"
 
         arrays = initial_arrays(scene)
+        self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,
+                                            **(partitioner_options or {}))
+        if _raw is not None:
+            self._restore(arrays, _raw, int(_step))
+            return
         x = arrays["position"].copy()
         wrap_periodic(x, m.lo, self.length, m.periodic)
         cells = self.grid.cell_coords(x)
-        self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,
-                                            **(partitioner_options or {}))
         # every rank holds the whole scene at the start, so these counts are already global
         counts = self.partitioner.block_counts(cells)
         self.partitioner.rebalance(counts)
@@ -115,14 +120,56 @@ class MultiDomainSimulation:
         if self.check_ownership:
             self.verify_ownership()
 
-    # ---- properties like Simulation's --------------------------------------------------------------
-    @property
-    def dt(self) -> float:
-        return self.model.dt
+    # ---- checkpoint / restart --------------------------------------------------------------------
+    def raw_state(self) -> dict:
+        """The gathered exact-continuation state (the single-domain raw_state layout, id order) plus the
+        decomposition: the owner table and the imbalance it achieved."""
+        parts = self.transport.allgather([d.backend.owned_raw_state() for d in self.doms])
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        hist = [k for k in out if k.startswith("history_")]
+        o = np.argsort(out["id"], kind="stable")
+        for k in out:
+            if k not in hist:
+                out[k] = out[k][o]
+        ho = np.lexsort((out["history_partner"], out["history_id"]))
+        for k in hist:
+            out[k] = out[k][ho]
+        out["decomposition_owner"] = self.partitioner.owner.copy()
+        out["decomposition_imbalance"] = np.array([self.achieved_imbalance])
+        return out
 
-    @property
-    def time(self) -> float:
-        return self.step * self.model.dt
+    def _restore(self, arrays, raw, step):
+        """Continue exactly: same owner table (when the rank count matches), each rank's particles and
+        halo taken from the positions of the last redistribution (x_ref), pair lists rebuilt there."""
+        part, m = self.partitioner, self.model
+        self.step = step
+        owner_table = raw.get("decomposition_owner")
+        x_ref = np.asarray(raw["x_ref"], np.float64)
+        if owner_table is not None and np.asarray(owner_table).shape == part.owner.shape \
+                and int(np.max(owner_table)) < self.n_domains:
+            part.owner = np.asarray(owner_table, np.int32).copy()
+            part.version += 1
+            self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
+        else:                                   # another rank count: a fresh table (not bit-exact)
+            counts = part.block_counts(self._cells(x_ref))
+            part.rebalance(counts)
+            self.achieved_imbalance = imbalance(part.loads(counts))
+        owner = part.assign(self._cells(x_ref))
+        ids = np.asarray(raw["id"])
+        self.expected_ids = np.sort(ids)
+        rows_all = {f: np.asarray(raw[f"history_{f}"]) for f in ROW_FIELDS}
+        restored_rows = {}
+        self.doms = []
+        for r in self.transport.ranks:
+            sel = owner == r
+            b = SubdomainBackend(m, {k: v[np.isin(arrays["id"], ids[sel])] for k, v in arrays.items()})
+            sub = {k: np.asarray(v)[sel] for k, v in raw.items() if not k.startswith(("history_", "decomposition_"))}
+            keep = np.isin(rows_all["id"], ids[sel])
+            sub.update({f"history_{f}": v[keep] for f, v in rows_all.items()})
+            b.load_raw_state(sub)            # (drops the rows whose partner lives on another rank)
+            self.doms.append(Subdomain(r, b))
+            restored_rows[r] = {f: v[keep] for f, v in rows_all.items()}
+        self._redistribute(restore=restored_rows)
 
     @property
     def n(self) -> int:
@@ -136,24 +183,31 @@ class MultiDomainSimulation:
         """Stage 2a on demand (the run calls it when the skin test fires)."""
         self._redistribute()
 
-    def _redistribute(self):
+    def _redistribute(self, restore: dict | None = None):
+        """restore = {rank: contact rows} (a restart): ownership and halo from x_ref, the positions of the
+        redistribution the checkpointed run last made, no wrap and no rebalance, and each rank's contact
+        rows from the checkpoint, so the run continues bit for bit."""
         T, part, m = self.transport, self.partitioner, self.model
         packs, cells = [], []
         for d in self.doms:
             pack = d.backend.owned_pack()
-            wrap_periodic(pack["x"], m.lo, self.length, m.periodic)
-            for ax in np.flatnonzero(~m.periodic):
-                bad = (pack["x"][:, ax] < m.lo[ax]) | (pack["x"][:, ax] > m.hi[ax])
-                if bad.any():
-                    raise InstabilityError(self.step, pack["id"][bad], f"left the domain on axis {'xyz'[ax]}")
+            if restore is not None:
+                pack["x_ref"] = d.backend.x_ref[d.backend.owned].copy()
+                pack.update({f"rows_{f}": v for f, v in restore[d.rank].items()})
+            else:
+                wrap_periodic(pack["x"], m.lo, self.length, m.periodic)
+                for ax in np.flatnonzero(~m.periodic):
+                    bad = (pack["x"][:, ax] < m.lo[ax]) | (pack["x"][:, ax] > m.hi[ax])
+                    if bad.any():
+                        raise InstabilityError(self.step, pack["id"][bad], f"left the domain on axis {'xyz'[ax]}")
             packs.append(pack)
-            cells.append(self._cells(pack["x"]))
+            cells.append(self._cells(pack["x" if restore is None else "x_ref"]))
         # load rule, decided identically on every rank from reduced numbers
         loads = T.allreduce([np.bincount(part.assign(c), minlength=self.n_domains).astype(np.float64)
                              for c in cells], "sum")
         self.last_loads = loads
         # (a grid that cannot do better than the threshold is not re-cut until the load has moved)
-        if part.needs_rebalance(loads, max(self.rebalance_threshold, 1.05 * self.achieved_imbalance)):
+        if restore is None and part.needs_rebalance(loads, max(self.rebalance_threshold, 1.05 * self.achieved_imbalance)):
             counts = T.allreduce([part.block_counts(c).astype(np.float64) for c in cells], "sum")
             part.rebalance(counts)
             self.n_rebalances += 1
@@ -172,7 +226,7 @@ class MultiDomainSimulation:
             got = [recvs[k][s] for s in sorted(recvs[k])]
             moved += sum(len(g["id"]) for g in got)
             packs[k] = concat([packs[k]] + got)
-            cells[k] = self._cells(packs[k]["x"])
+            cells[k] = self._cells(packs[k]["x" if restore is None else "x_ref"])
         self.n_migrated += int(T.allreduce([np.array([float(moved)])], "sum")[0])
         # halo: particles in cells next to another rank's cells go to that rank as ghosts
         cell_owner = part.cell_owner()
@@ -188,7 +242,7 @@ class MultiDomainSimulation:
             own = {kk: v for kk, v in packs[k].items() if not kk.startswith("rows_")}
             rows = mirrored_rows({f: packs[k][f"rows_{f}"] for f in ROW_FIELDS}, own["id"])
             b = d.backend
-            b.load_local(own, ghosts, rows)
+            b.load_local(own, ghosts, rows, x_ref_field=None if restore is None else "x_ref")
             d.send_idx = {q: b.local_index(ids) for q, ids in send_ids[k].items()}
             d.recv_idx = {s: b.local_index(recvs[k][s]["id"]) for s in srcs}
         self.n_redistributions += 1
@@ -207,12 +261,9 @@ class MultiDomainSimulation:
                 for f, val in pack.items():
                     getattr(b, f)[idx] = val
 
-    def run(self, steps: int | None = None, until: float | None = None):
-        if (steps is None) == (until is None):
-            raise ValueError("give exactly one of steps or until")
-        total = int(steps) if steps is not None else max(0, int(math.ceil(until / self.dt - 1e-9)) - self.step)
+    def _advance(self, nsteps: int) -> None:
         lim = (0.5 * self.model.skin) ** 2
-        for _ in range(total):
+        for _ in range(nsteps):
             disp = self.transport.allreduce([np.array([d.backend.max_displacement2()]) for d in self.doms], "max")
             if disp[0] > lim:
                 self._redistribute()
@@ -223,7 +274,6 @@ class MultiDomainSimulation:
             self.step += 1
             if self.check_ownership:
                 self.verify_ownership()
-        return self
 
     # ---- ownership ---------------------------------------------------------------------------------
     def owned_ids(self) -> list:

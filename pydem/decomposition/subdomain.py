@@ -70,9 +70,11 @@ class SubdomainBackend(NumpyBackend):
         keep = np.isin(rows["id"], self.id[self.owned])
         return {k: v[keep] for k, v in rows.items()}
 
-    def load_local(self, owned: dict, ghosts: dict | None, rows: dict):
-        """Replace the particle set with `owned` + `ghosts` packs and rebuild at the current positions."""
+    def load_local(self, owned: dict, ghosts: dict | None, rows: dict, x_ref_field: str | None = None):
+        """Replace the particle set with `owned` + `ghosts` packs and rebuild at the current positions
+        (or at the packs' `x_ref_field` positions, when continuing from a checkpoint)."""
         parts = [owned] if ghosts is None else [owned, ghosts]
+        x_ref = None if x_ref_field is None else np.concatenate([p[x_ref_field] for p in parts])
         for k in PARTICLE_FIELDS:
             if k in owned:
                 setattr(self, k, np.ascontiguousarray(np.concatenate([p[k] for p in parts])))
@@ -86,7 +88,15 @@ class SubdomainBackend(NumpyBackend):
             self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
         if hasattr(self, "pi"):
             del self.pi
-        self._rebuild(history=rows, x_ref=self.x.copy())
+        self._rebuild(history=rows, x_ref=self.x.copy() if x_ref is None else np.asarray(x_ref, self.dtype))
+
+    def owned_raw_state(self) -> dict:
+        """raw_state() of the owned particles only, with their own contact rows."""
+        raw = self.raw_state()
+        own = self.id[self.owned]
+        keep = np.isin(raw["id"], own)
+        hkeep = np.isin(raw["history_id"], own)
+        return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
 
     def local_index(self, ids) -> np.ndarray:
         """Local rows of the given ids (all must be present)."""

@@ -35,7 +35,7 @@ def snapshot_meta(sim, kind="snapshot") -> dict:
 
 
 def rng_state(sim) -> str:
-    rng = getattr(sim, "rng", None) or getattr(sim.backend, "rng", None)
+    rng = getattr(sim, "rng", None) or getattr(getattr(sim, "backend", None), "rng", None)
     if rng is None:
         return "none"
     return json.dumps(rng.bit_generator.state, default=int)
@@ -75,9 +75,10 @@ def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync:
             for k, v in data["scene_arrays"].items():
                 s.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
             d = f.create_group("decomposition")
-            d.attrs["nranks"] = 1
-            d.attrs["partitioner"] = "none"
-            d.attrs["layout"] = "all particles in one file, id order"
+            owner = data["raw"].get("decomposition_owner")
+            d.attrs["nranks"] = 1 if owner is None else int(np.max(owner)) + 1
+            d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
+            d.attrs["layout"] = "all particles in one file, id order (gathered from every rank)"
     return path
 
 

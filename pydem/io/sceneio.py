@@ -76,4 +76,7 @@ def spec_json(spec) -> str:
 def spec_from_json(text: str):
     from ..scene_file import RunSpec
     data = json.loads(text)
-    return None if data is None else RunSpec(**data)
+    if data is None:
+        return None
+    known = set(RunSpec.__dataclass_fields__)
+    return RunSpec(**{k: v for k, v in data.items() if k in known})

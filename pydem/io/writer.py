@@ -31,9 +31,12 @@ def snapshot_name(step: int) -> str:
 
 class RunWriter:
     def __init__(self, out_dir, contacts: bool = False, background: bool = True, max_pending: int = 2,
-                 fsync: bool = True, resume_step: int | None = None, xdmf_name: str = "run.xdmf"):
+                 fsync: bool = True, resume_step: int | None = None, xdmf_name: str = "run.xdmf",
+                 write: bool = True):
         self.dir = Path(out_dir)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        self.write = write            # False on MPI ranks other than 0: gather (collectives), write nothing
+        if write:
+            self.dir.mkdir(parents=True, exist_ok=True)
         self.contacts = contacts
         self.fsync = fsync
         self.xdmf_path = self.dir / xdmf_name
@@ -68,6 +71,8 @@ class RunWriter:
 
     def _submit(self, job):
         self._raise()
+        if not self.write:
+            return
         if self.background:
             self.q.put(job)
         else:

@@ -1,0 +1,62 @@
+"""Choosing the driver for `pydem run`: one process -> Simulation; several MPI ranks -> MultiDomainSimulation.
+
+A launcher (mpiexec, mpirun, srun) tells each process the size of the job in its environment, so the
+common single-process case never imports mpi4py.
+"""
+from __future__ import annotations
+
+import os
+
+from ..errors import ConfigError
+
+_SIZE_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MV2_COMM_WORLD_SIZE", "MPI_LOCALNRANKS")
+
+
+def launched_ranks() -> int:
+    """How many ranks the MPI launcher started (1 when not started by one)."""
+    for var in _SIZE_VARS:
+        val = os.environ.get(var)
+        if val and val.isdigit():
+            return int(val)
+    return 1
+
+
+class RankInfo:
+    def __init__(self, transport=None):
+        self.transport = transport
+        self.size = 1 if transport is None else transport.size
+        self.rank = 0 if transport is None else transport.ranks[0]
+
+    @property
+    def root(self) -> bool:
+        return self.rank == 0
+
+    def any(self, flag: bool) -> bool:
+        """True on every rank when it is True on some rank (a collective under MPI)."""
+        if self.transport is None:
+            return bool(flag)
+        import numpy as np
+        return bool(self.transport.allreduce(np.array([1.0 if flag else 0.0]), "max")[0] > 0)
+
+    def abort(self, status: int):
+        """Stop every rank (one rank alone cannot leave a collective run)."""
+        if self.transport is not None and self.size > 1:
+            self.transport.comm.Abort(status)
+
+
+def make_driver(scene, spec, backend: str | None = None, raw: dict | None = None, step: int = 0):
+    """(driver, RankInfo) for this process: a Simulation, or this rank's share of a MultiDomainSimulation."""
+    from ..simulation import Simulation
+    if launched_ranks() <= 1:
+        sim = Simulation(scene, backend=backend, _raw=raw, _step=step)
+        return sim, RankInfo()
+    name = backend or scene.options.backend
+    if name != "numpy":
+        raise ConfigError("run.backend", name, "several MPI ranks run the NumPy subdomain backend for now; the "
+                          "CUDA subdomain backend is not written yet (run one rank per GPU job, or backend = numpy)")
+    from .driver import MultiDomainSimulation
+    from .transport import MPITransport
+    transport = MPITransport()
+    sim = MultiDomainSimulation(scene, partitioner=spec.decomposition if spec else "hilbert", transport=transport,
+                                rebalance_threshold=spec.rebalance_threshold if spec else 1.2, _raw=raw, _step=step)
+    return sim, RankInfo(transport)

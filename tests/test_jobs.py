@@ -1,0 +1,76 @@
+"""The SLURM script end to end with stand-in srun/scontrol: SIGUSR1 -> checkpoint, exit 75, requeue;
+the requeued job continues from the checkpoint to the end."""
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENE = """
+name = "job"
+gravity = [0.0, 0.0, -9.81]
+[domain]
+lo = [0.0, 0.0, 0.0]
+hi = [0.01, 0.01, 0.02]
+box_walls = true
+[[materials]]
+density = 2500.0
+k = 1000.0
+restitution = 0.5
+kt = 285.7
+mu = 0.4
+[[particles]]
+generator = "lattice"
+counts = [6, 6, 10]
+spacing = 0.0015
+origin = [0.0005, 0.0005, 0.0005]
+radius = 0.0005
+[time]
+steps = 40000
+[output]
+every = 20000
+"""
+
+
+def _bin(tmp_path):
+    b = tmp_path / "bin"
+    b.mkdir()
+    (b / "pydem").write_text(f"#!/bin/bash\nexec {sys.executable} -m pydem \"$@\"\n")
+    (b / "srun").write_text("#!/bin/bash\nwhile [[ $1 == --* ]]; do shift; done\nexec \"$@\"\n")
+    (b / "scontrol").write_text(f"#!/bin/bash\necho \"$@\" >> {tmp_path}/requeued\n")
+    for f in b.iterdir():
+        f.chmod(0o755)
+    return b
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
+def test_slurm_script_checkpoints_requeues_and_continues(tmp_path):
+    (tmp_path / "scene.toml").write_text(SCENE)
+    env = dict(os.environ, PATH=f"{_bin(tmp_path)}:{os.environ['PATH']}", SLURM_JOB_ID="42", PYDEM_OUT="out",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    job = subprocess.Popen(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (tmp_path / "out" / "snap_0000000000.h5").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
+    job.send_signal(signal.SIGUSR1)                 # what `#SBATCH --signal=B:USR1@300` sends
+    out, err = job.communicate(timeout=120)
+    assert job.returncode == 75, out + err
+    assert (tmp_path / "requeued").read_text().split() == ["requeue", "42"]
+    ckpts = sorted((tmp_path / "out").glob("checkpoint_*.h5"))
+    assert len(ckpts) == 1
+    step = int(ckpts[0].stem.split("_")[1])
+    assert 0 < step < 40000
+    # the requeued job finds the checkpoint and runs to the end
+    again = subprocess.run(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,
+                           capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert (tmp_path / "out" / "checkpoint_0000040000.h5").exists()
+    assert (tmp_path / "requeued").read_text().split() == ["requeue", "42"]     # not requeued again
