@@ -14,7 +14,7 @@ from .errors import ConfigError
 
 PRECISIONS = ("float64", "float32", "mixed")
 BACKENDS = ("numpy", "cuda")
-VELOCITY_ESTIMATES = ("extrapolated", "half_step", "extrapolated2")
+VELOCITY_ESTIMATES = ("extrapolated2", "extrapolated", "half_step")
 MIXING_RULES = ("mean", "harmonic")
 
 
@@ -103,7 +103,7 @@ class Options:
     backend: str = "numpy"
     precision: str = "float64"
     skin: float = 0.1                     # neighbour skin as a fraction of the largest diameter
-    velocity_estimate: str = "extrapolated"  # v(t) used by damping/friction inside leapfrog
+    velocity_estimate: str = "extrapolated2"  # v(t) for damping/friction: v(t-dt/2) + dt/2 (2a(t-dt) - a(t-2dt))
     clamp_normal: bool = False            # clamp F_n >= 0 (no tensile dashpot tail)
     rotation: bool | None = None          # None: on when any friction is set
     overlap_tolerance: float = 0.02       # allowed initial overlap / smaller radius

@@ -90,8 +90,7 @@ def test_contact_forces_sum_to_backend_forces():
         F[ip] += fn + ft
         T[ip] += r[ip] * np.cross(-s.model.walls_normal[w], ft)
     be = s.backend
-    half = 0.5 * s.dt
-    Fb, Tb = be._forces(be.v + half * be.a_prev, be.w + half * be.alpha_prev, commit=False)
+    Fb, Tb = be._forces(*be.velocity_estimate(), commit=False)
     o = np.argsort(be.id)
     scale = np.abs(Fb).max()
     assert len(c["i"]) > 2 * n and np.any(np.linalg.norm(c["tangential_force"], axis=1) > 0)

@@ -55,6 +55,10 @@ class CudaBackend:
         self.cp = cp
         self.model = model
         f = self.f = features or model.features
+        if f.extrapolate_linear:
+            from ..errors import ConfigError
+            raise ConfigError("run.velocity_estimate", "extrapolated2", "not implemented on the CUDA backend yet; "
+                              "use 'extrapolated' there")
         prec = model.precision
         self.rdt = np.float32 if prec == "float32" else np.float64
         self.cdt = np.float32 if prec in ("float32", "mixed") else np.float64

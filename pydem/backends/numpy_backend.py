@@ -292,36 +292,42 @@ class NumpyBackend:
                 self.alpha_prev2 = alpha.copy()
             self.w = self.w - 0.5 * self.model.dt * alpha
 
+    def velocity_estimate(self):
+        """(v(t), w(t)) the damping and friction terms use (run.velocity_estimate):
+        extrapolated2  v(t-dt/2) + dt/2 (2 a(t-dt) - a(t-2dt))   (default; second order, smallest error)
+        extrapolated   v(t-dt/2) + dt/2 a(t-dt)                   (second order)
+        half_step      v(t-dt/2)                                  (first order)"""
+        f = self.model.features
+        dt, half = self.dtype(self.model.dt), self.dtype(0.5 * self.model.dt)
+
+        def est(v, a1, a2):
+            if f.extrapolate_linear:
+                return v + dt * a1 - half * a2
+            return v + half * a1 if f.extrapolate_velocity else v
+        w_est = None if self.w is None else est(self.w, self.alpha_prev, getattr(self, "alpha_prev2", None))
+        return est(self.v, self.a_prev, getattr(self, "a_prev2", None)), w_est
+
     def advance(self, nsteps: int, step0: int):
         m = self.model
         dt = self.dtype(m.dt)
-        half = self.dtype(0.5 * m.dt)
-        extrap = m.features.extrapolate_velocity
         linear = m.features.extrapolate_linear
         for s in range(nsteps):
             self.step = step0 + s
             if self._needs_rebuild():
                 self._rebuild(history=None)
-            if linear:                       # v + dt/2 (2 a_prev - a_prev2)
-                v_est = self.v + dt * self.a_prev - half * self.a_prev2
-                self.a_prev2 = self.a_prev
-            else:
-                v_est = self.v + half * self.a_prev if extrap else self.v
-            w_est = None
-            if self.w is not None:
-                if linear:
-                    w_est = self.w + dt * self.alpha_prev - half * self.alpha_prev2
-                    self.alpha_prev2 = self.alpha_prev
-                else:
-                    w_est = self.w + half * self.alpha_prev if extrap else self.w
+            v_est, w_est = self.velocity_estimate()
             F, T = self._forces(v_est, w_est, commit=True)
             a = F * self.inv_m[:, None] + self.g
             self.v += dt * a
             self.x += dt * self.v
+            if linear:
+                self.a_prev2 = self.a_prev
             self.a_prev = a
             if self.w is not None:
                 alpha = T * self.inv_I[:, None]
                 self.w += dt * alpha
+                if linear:
+                    self.alpha_prev2 = self.alpha_prev
                 self.alpha_prev = alpha
             if (s + 1) % m.check_every == 0 or s == nsteps - 1:
                 self._check_finite(self.step + 1)
@@ -342,7 +348,8 @@ class NumpyBackend:
 
     # ---- reading the state back -----------------------------------------------------------------
     def state(self) -> dict:
-        """Host arrays ordered by id; velocities are the second-order estimate at time t."""
+        """Host arrays ordered by id. Velocities are v(t - dt/2) + dt/2 a(t - dt), second order and, unlike
+        the two-step extrapolation the forces may use, free of overshoot right after a contact ends."""
         o = np.argsort(self.id)
         half = 0.5 * self.model.dt
         out = dict(id=self.id[o], position=self.x[o].astype(np.float64),
