@@ -1,4 +1,5 @@
-"""Numerical stability under stress (issue 4), NumPy backend on the CPU.
+"""Numerical stability under stress (issue 4): every test runs on the NumPy backend (CI) and, marked
+`gpu`, on the CUDA backend on a GPU machine (the `backend` fixture).
 
 Every test asserts a number against an independent value (analytic, brute force, a conservation law).
 Tests marked slow have a reduced CI variant with the same assertions over fewer steps.
@@ -15,12 +16,20 @@ from pydem.config import Domain, Material, Options, Particles, Scene, Wall
 from pydem.errors import ConfigError, InstabilityError
 from pydem.physics import beta_from_restitution, contact_time
 from pydem.simulation import Simulation
+from gpu_util import require_gpu
 
 R = 5e-4
 RHO = 2500.0
 K = 1000.0
 M = RHO * 4.0 / 3.0 * math.pi * R ** 3
 G = 9.81
+
+
+@pytest.fixture(params=["numpy", pytest.param("cuda", marks=pytest.mark.gpu)])
+def backend(request):
+    if request.param == "cuda":
+        require_gpu()
+    return request.param
 
 
 def _quiet():
@@ -56,7 +65,7 @@ def test_guard_refuses_dt_past_tc_over_5():
 
 
 @pytest.mark.parametrize("factor, stable", [(0.5, True), (0.9, True), (1.3, False), (2.0, False)])
-def test_dt_sweep_past_limit_detects_blowup(factor, stable):
+def test_dt_sweep_past_limit_detects_blowup(factor, stable, backend):
     """dt = factor * 2/omega_max, leapfrog's limit for the lattice's top mode (undamped, e = 1).
 
     A periodic simple cubic lattice with central nearest-neighbour springs separates into 1-D chains
@@ -67,7 +76,7 @@ def test_dt_sweep_past_limit_detects_blowup(factor, stable):
     w_max = math.sqrt(2.0) * w0
     dt = factor * 2.0 / w_max
     scene = _lattice_scene(dt=dt, allow=True)
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
 
     def energy(s):
         st = s.state()
@@ -92,7 +101,7 @@ def test_dt_sweep_past_limit_detects_blowup(factor, stable):
 
 
 # ---- elastic gas in a periodic box --------------------------------------------------------------------
-def _gas(steps):
+def _gas(steps, backend):
     _quiet()
     L = 4.4e-3
     pos = _sc(3, L / 3)
@@ -101,7 +110,7 @@ def _gas(steps):
     vel -= vel.mean(0)
     scene = Scene(Particles(position=pos, radius=R, velocity=vel), materials=(Material(density=RHO, k=K, restitution=1.0),),
                   domain=Domain((0, 0, 0), (L, L, L), (True, True, True)))
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
 
     def energy():
         s = sim.state()
@@ -125,32 +134,32 @@ def _gas(steps):
     return np.max(np.abs(es)), drift, dp, sim
 
 
-def _check_gas(steps):
-    amp, drift, dp, sim = _gas(steps)
+def _check_gas(steps, backend):
+    amp, drift, dp, sim = _gas(steps, backend)
     assert amp < 2e-3, f"energy oscillation {amp:.3g} of E0"        # bounded (leapfrog at t_c/50)
     assert drift < 2e-3, f"energy drift {drift:.3g} of E0 between first and last tenth"
     assert dp < 1e-13, f"momentum change {dp:.3g} of sum m|v|"        # round-off
     assert sim.n == 27
 
 
-def test_elastic_gas_energy_and_momentum_ci():
-    _check_gas(20_000)
+def test_elastic_gas_energy_and_momentum_ci(backend):
+    _check_gas(20_000, backend)
 
 
 @pytest.mark.slow
-def test_elastic_gas_energy_and_momentum_1e5_steps():
-    _check_gas(100_000)
+def test_elastic_gas_energy_and_momentum_1e5_steps(backend):
+    _check_gas(100_000, backend)
 
 
 # ---- a pile at rest under gravity -------------------------------------------------------------------
-def _column(steps, n=5):
+def _column(steps, backend, n=5):
     _quiet()
     e = 0.5
     pos = np.array([[0.0, 0.0, R + 2 * R * j] for j in range(n)])
     scene = Scene(Particles(position=pos, radius=R), materials=(Material(density=RHO, k=K, restitution=e),),
                   walls=(Wall((0, 0, 0), (0, 0, 1)),), domain=Domain((-0.01, -0.01, 0), (0.01, 0.01, 0.02)),
                   gravity=(0, 0, -G))
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     kes = []
     chunk = steps // 20
     for _ in range(20):
@@ -160,9 +169,9 @@ def _column(steps, n=5):
 
 
 @pytest.mark.parametrize("steps", [40_000])
-def test_column_at_rest_decays_and_matches_static_overlaps(steps):
+def test_column_at_rest_decays_and_matches_static_overlaps(steps, backend):
     n = 5
-    sim, kes = _column(steps, n)
+    sim, kes = _column(steps, backend, n)
     scale = n * M * G * (M * G / K)            # gravitational energy over one static overlap
     assert kes[-1] < 1e-10 * scale
     assert np.all(kes[-5:] <= kes[-6] * (1 + 1e-9) + 1e-30)     # stays down, no growing jitter
@@ -175,7 +184,7 @@ def test_column_at_rest_decays_and_matches_static_overlaps(steps):
 
 
 # ---- hard cases ------------------------------------------------------------------------------------
-def test_impact_50_m_s_overlap_under_5_percent():
+def test_impact_50_m_s_overlap_under_5_percent(backend):
     _quiet()
     v0, e = 50.0, 0.5
     # stiffness so that the analytic maximum overlap is 4% of the radius
@@ -186,7 +195,7 @@ def test_impact_50_m_s_overlap_under_5_percent():
     scene = Scene(Particles(position=[[0, 0, R + 2e-5]], radius=R, velocity=[[0, 0, -v0]]),
                   materials=(Material(density=RHO, k=k, restitution=e),), walls=(Wall((0, 0, 0), (0, 0, 1)),),
                   domain=Domain((-0.01, -0.01, 0), (0.01, 0.01, 0.1)))
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     tc = contact_time(k, 2 * zeta * math.sqrt(M * k), M)
     peak_ov = 0.0
     for _ in range(int(1.5 * tc / scene.dt) + 20):
@@ -200,7 +209,7 @@ def test_impact_50_m_s_overlap_under_5_percent():
     assert vz / v0 == pytest.approx(e, rel=3e-3)
 
 
-def test_mass_ratio_1000_guard_uses_lightest_contact():
+def test_mass_ratio_1000_guard_uses_lightest_contact(backend):
     _quiet()
     mat = Material(density=RHO, k=K, restitution=0.5)
     heavy, light = 1000 * M, M
@@ -219,7 +228,7 @@ def test_mass_ratio_1000_guard_uses_lightest_contact():
     # the light particle rebounds off the heavy one with e relative to m_eff, momentum conserved
     # (at dt = t_c(heavy-light)/50; see notes/accuracy.md for a start phase with a larger error)
     scene = Scene(parts, materials=(mat,), domain=Domain((-0.01,) * 3, (0.01,) * 3), dt=tc_hl / 50)
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     sim.run(until=R / 1.0 + 2 * tc_hl)
     s = sim.state()
     v_rel = s["velocity"][1, 0] - s["velocity"][0, 0]
@@ -228,7 +237,7 @@ def test_mass_ratio_1000_guard_uses_lightest_contact():
     assert np.abs(p - np.array([-light, 0, 0])).max() < 1e-15
 
 
-def test_radius_ratio_10_no_missed_contact_vs_brute_force():
+def test_radius_ratio_10_no_missed_contact_vs_brute_force(backend):
     _quiet()
     rng = np.random.default_rng(7)
     big, small = 10 * R / 4, R / 4                # ratio 10
@@ -246,9 +255,8 @@ def test_radius_ratio_10_no_missed_contact_vs_brute_force():
     vel[0] = 0
     scene = Scene(Particles(position=pos, radius=radii, velocity=vel), materials=(Material(density=RHO, k=K, restitution=0.5),),
                   domain=Domain((0, 0, 0), (L, L, L), (True, True, True)))
-    sim = Simulation(scene)
-    grid = sim.backend.grid
-    assert np.all(grid.width >= 2 * big + sim.model.skin)
+    sim = Simulation(scene, backend=backend)
+    assert sim.model.cutoff >= 2 * big + sim.model.skin     # cells are at least this wide on every backend
     total, missed, extra = 0, 0, 0
     for _ in range(30):
         sim.run(steps=10)
@@ -269,27 +277,27 @@ def test_radius_ratio_10_no_missed_contact_vs_brute_force():
     assert missed == 0 and extra == 0
 
 
-def _far_pair_acceleration(precision, offset, delta0=5e-6):
+def _far_pair_acceleration(precision, offset, backend, delta0=5e-6):
     """Two spheres at rest overlapping by delta0 near `offset` [m]: acceleration after one step / k delta0/m."""
     lo = np.array([offset, offset, offset])
     c = lo + 0.01
     pos = [c - [R - delta0 / 2, 0, 0], c + [R - delta0 / 2, 0, 0]]
     scene = Scene(Particles(position=pos, radius=R), materials=(Material(density=RHO, k=K, restitution=1.0),),
                   domain=Domain(tuple(lo), tuple(lo + 0.02)), options=Options(precision=precision))
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     sim.run(steps=1)
     v = sim.state()["velocity"][1, 0]             # = dt a(0) + O(dt^2) from rest (state's estimate at t = dt)
     return v / sim.dt / (K * delta0 / M)
 
 
-def test_far_from_origin_float32_loses_overlap_mixed_keeps_it():
+def test_far_from_origin_float32_loses_overlap_mixed_keeps_it(backend):
     _quiet()
     ulp = float(np.spacing(np.float32(1000.01)))
     assert ulp == pytest.approx(6.1035e-5, rel=1e-4)      # 12 times the 5e-6 m overlap
-    a32 = _far_pair_acceleration("float32", 1000.0)
-    a_mixed = _far_pair_acceleration("mixed", 1000.0)
-    a64 = _far_pair_acceleration("float64", 1000.0)
-    a32_near = _far_pair_acceleration("float32", 0.0)
+    a32 = _far_pair_acceleration("float32", 1000.0, backend)
+    a_mixed = _far_pair_acceleration("mixed", 1000.0, backend)
+    a64 = _far_pair_acceleration("float64", 1000.0, backend)
+    a32_near = _far_pair_acceleration("float32", 0.0, backend)
     assert abs(a32 - 1) > 0.5                  # float32 at 1e3 m: the contact force is wrong by > 50%
     assert abs(a_mixed - 1) < 1e-3             # mixed keeps it (float64 positions, float32 offsets)
     assert abs(a64 - 1) < 1e-3
@@ -297,15 +305,16 @@ def test_far_from_origin_float32_loses_overlap_mixed_keeps_it():
 
 
 @pytest.mark.parametrize("what, value", [("x", np.nan), ("v", np.inf), ("v", np.nan)])
-def test_nan_injected_stops_within_one_step(what, value):
+def test_nan_injected_stops_within_one_step(what, value, backend):
     _quiet()
     scene = _lattice_scene(e=0.5)
-    sim = Simulation(scene)
+    sim = Simulation(scene, backend=backend)
     sim.run(steps=10)
-    b = sim.backend
+    raw = {k: np.array(v) for k, v in sim.raw_state().items()}     # id order
     k = 5
-    victim = int(b.id[k])
-    getattr(b, what)[k, 1] = value
+    victim = int(raw["id"][k])
+    raw["x" if what == "x" else "v_half"][k, 1] = value
+    sim.backend.load_raw_state(raw)
     seen = []
     with pytest.raises(InstabilityError) as exc:
         sim.run(steps=50, observers=[(1, lambda s: seen.append(np.isfinite(s.state()["position"]).all()))])
