@@ -31,6 +31,10 @@ def add_arguments(p):
     p.add_argument("--out", default="bench-out")
     p.add_argument("--work-precision", action="store_true", help="run time against error study (issue 4)")
     p.add_argument("--quick", action="store_true", help="work-precision: a reduced sweep")
+    p.add_argument("--snapshot-overhead", action="store_true",
+                   help="time a run writing a snapshot every 1,000 steps against one writing none (issue 5)")
+    p.add_argument("--peer-bundle", metavar="TAR_XZ",
+                   help="also run DEM-Engine from this bundle on the same scene and N; print the ratio")
 
 
 def bench_numpy(scene_name: str, n_side: int, precision: str, friction: bool, steps: int, warmup: int,
@@ -61,6 +65,8 @@ def main(args) -> int:
         backends = ("numpy",) if args.backend == "numpy" else ("numpy", "cuda")
         run_work_precision(str(out), backends=backends, quick=args.quick)
         return 0
+    if args.snapshot_overhead:
+        return _snapshot_overhead(args, out)
     results = []
     for n_side in args.n:
         if n_side < 2:
@@ -71,10 +77,40 @@ def main(args) -> int:
         else:
             from .bench_gpu import run_gpu_bench
             res = run_gpu_bench(args.scene, n_side, args.precision, not args.frictionless, args.steps,
-                                args.warmup, str(out), all_features=args.all_features, after=args.after)
+                                args.warmup, str(out), all_features=args.all_features, pre_steps=args.after)
         results.append(res)
         print(f"{res['backend']:6s} {res['scene']:9s} N={res['n']:<10d} {'friction' if res['friction'] else 'frictionless':12s}"
               f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)",
               flush=True)
+        if args.peer_bundle:
+            from .bench_peers import run_deme
+            peer = run_deme(args.peer_bundle, n_side, args.steps)
+            res["peer"] = peer
+            if "particle_steps_per_s" in peer:
+                ratio = res["particle_steps_per_s"] / peer["particle_steps_per_s"]
+                res["ratio_to_peer"] = ratio
+                print(f"{peer['peer']:14s} N={peer['N']:<10d} {peer['particle_steps_per_s']:.3e} particle-steps/s; "
+                      f"pydem / peer = {ratio:.2f}", flush=True)
+            else:
+                print(f"peer: {peer.get('error')}", flush=True)
     (out / "bench.json").write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def _snapshot_overhead(args, out: Path) -> int:
+    """Snapshot every 1,000 steps against none, sc-dense at each --n, the chosen backend (issue 5)."""
+    from . import bench_scenes
+    from .io.bench import snapshot_overhead_bench
+    from .simulation import Simulation
+    results = []
+    for n_side in args.n:
+        factory = lambda: Simulation(bench_scenes.sc_dense(n_side, friction=not args.frictionless,
+                                                           precision=args.precision, backend=args.backend))
+        r = snapshot_overhead_bench(factory, every=1000, steps=args.steps, warmup=args.warmup,
+                                    out_dir=str(out / f"snapshots_{n_side}"))
+        results.append(r)
+        print(f"snapshot overhead {r['backend']} N={r['n']}: {r['seconds_without']:.2f} s without, "
+              f"{r['seconds_with']:.2f} s with {r['snapshots']} snapshots -> {100 * r['overhead']:.1f}% "
+              f"({r['compression']})", flush=True)
+    (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
     return 0
