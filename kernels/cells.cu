@@ -1,7 +1,7 @@
 // cells.cu: linked cells in Hilbert order (DESIGN.md section 2).
 // cell_keys   reads x[N] real4 (wraps periodic axes in place: writes x), writes packed[N] uint64 =
 //             (Hilbert key of the particle's cell << 32) | current index, for one cupy sort.
-// cell_ranges reads packed[N] (sorted) and x[N] (already permuted), writes cells[NCX*NCY*NCZ] int2
+// cell_ranges reads x[N] (already permuted into the sorted order), writes cells[NCX*NCY*NCZ] int2
 //             = (first, one past last) sorted position of each linear cell (zeroed by the host first).
 #include "common.cuh"
 #include "hilbert.cuh"
@@ -41,16 +41,18 @@ extern "C" __global__ void cell_keys(real4* __restrict__ x, unsigned long long* 
     packed[i] = (key << 32) | (unsigned long long)(unsigned)i;
 }
 
-extern "C" __global__ void cell_ranges(const unsigned long long* __restrict__ packed, const real4* __restrict__ x,
-                                       int2* __restrict__ cells, int n)
+extern "C" __global__ void cell_ranges(const real4* __restrict__ x, int2* __restrict__ cells, int n)
 {
     const int p = blockIdx.x * blockDim.x + threadIdx.x;
     if (p >= n) return;
-    const unsigned long long key = packed[p] >> 32;
-    const bool first = p == 0 || (packed[p - 1] >> 32) != key;
-    const bool last = p == n - 1 || (packed[p + 1] >> 32) != key;
-    if (!(first || last)) return;
+    // sorted by (Hilbert key of the cell, index): a cell's particles are one run; compare neighbours' cells
     const int3 c = cell3(x[p]);
+    int3 a = c, b = c;
+    if (p > 0) a = cell3(x[p - 1]);
+    if (p < n - 1) b = cell3(x[p + 1]);
+    const bool first = p == 0 || a.x != c.x || a.y != c.y || a.z != c.z;
+    const bool last = p == n - 1 || b.x != c.x || b.y != c.y || b.z != c.z;
+    if (!(first || last)) return;
     int2* cell = cells + ((size_t)c.z * NCY + c.y) * NCX + c.x;
     if (first) cell->x = p;
     if (last) cell->y = p + 1;

@@ -3,7 +3,7 @@
 // with nvcc under the -D sets of the shipped scenes; the loader passes the scene's own values).
 //
 // Feature switches (from pydem.model.Features):  FRICTION ROTATION POLY NWALLS=W PERIODIC_X/Y/Z
-//   GRAVITY DAMPING MATERIALS=M CLAMP EXTRAP HAS_BETA ; layout: REAL_DOUBLE (state in double),
+//   GRAVITY DAMPING MATERIALS=M CLAMP EXTRAP EXTRAP2 HAS_BETA ; layout: REAL_DOUBLE (state in double),
 //   CREAL_DOUBLE (contact math in double), ID64 (64-bit ids on the device), SLOTS (history slots).
 #pragma once
 
@@ -120,6 +120,9 @@ typedef int pid_t_;
 #ifndef P_SKIN
 #define P_SKIN 1.0e-4
 #endif
+#ifndef P_STALE               // largest path since the list build that keeps the list valid (skin/2)
+#define P_STALE 5.0e-5
+#endif
 #ifndef P_MAXOV
 #define P_MAXOV 0.5
 #endif
@@ -147,6 +150,13 @@ __device__ __forceinline__ void report(unsigned long long* err, unsigned long lo
         err[3 + 2 * k] = (unsigned long long)idx;
     }
 }
+
+// ---- neighbour-list slot entries (history.cuh): bit 31 = touching at the last step; low 31 bits =
+// the partner's sorted index, or a wall code WALL_CODE(w) (walls are listed in frictional builds only)
+#define SLOT_TOUCH 0x80000000u
+#define SLOT_MASK  0x7FFFFFFFu
+#define WALL_CODE(w) (SLOT_MASK - (unsigned)(w))
+#define IS_WALL(code) ((code) > SLOT_MASK - 64u)
 
 struct c3 { creal x, y, z; };
 struct r3 { real x, y, z; };

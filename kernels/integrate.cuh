@@ -1,14 +1,17 @@
 // integrate.cuh: leapfrog of one particle (DESIGN.md section 1), as numpy_backend `advance`:
-//   a = F/m + g;  v_half += dt a;  x += dt v_half;  v_est(next) = v_half + dt/2 a  (EXTRAP; else v_half)
-// prime: v_half = v0 - (dt/2) a, x unchanged. Also the per-step checks (finite, inside the box,
-// path length since the last sort below the skin).
-// Reads: vh[i] (v_half, w = path length). Writes: xn[i], vn[i] (next ping-pong), vh[i],
-//        wn[i], wh[i] (rotation), maxpath (atomicMax), err (flags).
+//   a = F/m + g;  v_half += dt a;  x += dt v_half;  then the estimate of v at the next step:
+//   EXTRAP2 (extrapolated2): v_est = v_half + dt a - dt/2 a_prev   (= v_half + dt/2 (2 a(t) - a(t-dt)))
+//   EXTRAP  (extrapolated):  v_est = v_half + dt/2 a
+//   neither (half_step):     v_est = v_half
+// prime: v_half = v0 - (dt/2) a, x unchanged (and a_prev := a, so extrapolated2's first estimate is v0).
+// Also the per-step checks (finite, inside the box, path length since the last list build < P_STALE).
+// Reads: vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA). Writes: xn[i], vn[i]
+//        (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation: wn, wh, alp; maxpath, err.
 #pragma once
 #include "common.cuh"
 
-__device__ __forceinline__ void integrate_particle(int i, real4 x4, real2 v2, c3 F, real inv_m,
-        real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, bool prime,
+__device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2 v2, c3 F, real inv_m,
+        real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, real* __restrict__ ap, bool prime,
         unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err, long long step)
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
@@ -27,7 +30,13 @@ __device__ __forceinline__ void integrate_particle(int i, real4 x4, real2 v2, c3
         x.x += dt * v.x; x.y += dt * v.y; x.z += dt * v.z;
         v.w += dt * sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
     }
-#ifdef EXTRAP
+#if defined(EXTRAP2)
+    real px = ax, py = ay, pz = az;
+    if (!prime) { px = ap[i]; py = ap[n + i]; pz = ap[2 * (size_t)n + i]; }
+    x.w = (v.x + dt * ax) - half * px;
+    const real2 ve = {(v.y + dt * ay) - half * py, (v.z + dt * az) - half * pz};
+    ap[i] = ax; ap[n + i] = ay; ap[2 * (size_t)n + i] = az;
+#elif defined(EXTRAP)
     x.w = v.x + half * ax;
     const real2 ve = {v.y + half * ay, v.z + half * az};
 #else
@@ -37,7 +46,7 @@ __device__ __forceinline__ void integrate_particle(int i, real4 x4, real2 v2, c3
     xn[i] = x;
     vn[i] = ve;
     vh[i] = v;
-    // checks: finite, inside closed axes, path below the skin (else contacts could be missed)
+    // checks: finite, inside closed axes, path below the list's limit (else contacts could be missed)
     const long long s1 = prime ? step : step + 1;
     if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) && isfinite(v.z)))
         report(err, ERR_NONFINITE, s1, i);
@@ -51,16 +60,18 @@ __device__ __forceinline__ void integrate_particle(int i, real4 x4, real2 v2, c3
     if (x.z < (real)P_LOZ || x.z > (real)P_HIZ) report(err, ERR_LEFT_Z, s1, i);
 #endif
     const float path = (float)v.w;
-    if (path > (float)P_SKIN) report(err, ERR_STALE, s1, i);
+    if (path > (float)P_STALE) report(err, ERR_STALE, s1, i);
+    // warp max, then one atomic per warp only where it raises the value already there (most skip)
     const unsigned int bits = __float_as_uint(path > 0.f ? path : 0.f);
     const unsigned int mask = __activemask();
     const unsigned int wmax = __reduce_max_sync(mask, bits);
-    if ((int)(threadIdx.x & 31) == __ffs(mask) - 1 && wmax > 0) atomicMax(maxpath, wmax);
+    if ((int)(threadIdx.x & 31) == __ffs(mask) - 1 && wmax > *(volatile unsigned int*)maxpath)
+        atomicMax(maxpath, wmax);
 }
 
 #ifdef ROTATION
-__device__ __forceinline__ void integrate_rotation(int i, real4 west, c3 T, real inv_I,
-        real4* __restrict__ wn, real4* __restrict__ wh, bool prime)
+__device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 T, real inv_I,
+        real4* __restrict__ wn, real4* __restrict__ wh, real* __restrict__ alp, bool prime)
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
     const real ax = (real)T.x * inv_I, ay = (real)T.y * inv_I, az = (real)T.z * inv_I;
@@ -72,7 +83,12 @@ __device__ __forceinline__ void integrate_rotation(int i, real4 west, c3 T, real
         w.x += dt * ax; w.y += dt * ay; w.z += dt * az;
     }
     real4 e;
-#ifdef EXTRAP
+#if defined(EXTRAP2)
+    real px = ax, py = ay, pz = az;
+    if (!prime) { px = alp[i]; py = alp[n + i]; pz = alp[2 * (size_t)n + i]; }
+    e.x = (w.x + dt * ax) - half * px; e.y = (w.y + dt * ay) - half * py; e.z = (w.z + dt * az) - half * pz;
+    alp[i] = ax; alp[n + i] = ay; alp[2 * (size_t)n + i] = az;
+#elif defined(EXTRAP)
     e.x = w.x + half * ax; e.y = w.y + half * ay; e.z = w.z + half * az;
 #else
     e.x = w.x; e.y = w.y; e.z = w.z;

@@ -1,6 +1,6 @@
 // permute.cu: carry particle data through a re-sort: out[k] = in[perm[k]] for elements of 1, 4, 8,
-// 16 and 32 bytes. History slots (hcount, hpart rows, hxi rows) move with their particle row by
-// row; partners are ids, not indices, so no slot needs remapping (DESIGN.md section 2).
+// 16 and 32 bytes. History slots (hcount, hidx rows, hxi rows) move with their particle row by row;
+// their partner indices stay OLD indices, which nlist.cu matches through perm when it rebuilds the list.
 // Reads: in[N], perm[N] (int). Writes: out[N].
 #include "common.cuh"
 

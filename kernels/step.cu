@@ -1,32 +1,51 @@
-// step.cu: one thread per particle (sorted order), gather: each thread sums the forces on its own
-// particle over the 27 cells around it (no atomics on forces: bit-reproducible), adds walls and
-// gravity, and integrates its own particle (leapfrog), writing the next ping-pong buffers.
+// step.cu: one thread per particle (sorted order), gather over the particle's neighbour list: each
+// thread sums the forces on its own particle over its listed partners (no atomics on forces:
+// bit-reproducible), adds walls and gravity, and integrates its own particle (leapfrog), writing the
+// next ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
+// within r_i + r_j + skin, so it stays complete while no particle's path exceeds skin/2 (P_STALE).
 // Reads:  xc[N] real4 (x, y, z, v_est.x at t), vc[N] real2 (v_est.y, v_est.z),
-//         vh[N] real4 (v_half at t - dt/2, w = path length since the last sort),
-//         cells[NCX*NCY*NCZ] int2 (start, end of each linear cell in sorted order, from cells.cu),
-//         ROTATION: wc[N] real4 (omega_est at t), wh[N] real4 (omega_half);
-//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[6*M*M] creal;
-//         FRICTION (and mode 2): ids[N]; FRICTION: hcount[N], hpart[S*N], hxi[3*S*N] (history.cuh).
-// Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place),
-//         ROTATION: wn, wh; FRICTION: hcount, hpart, hxi (in place, own rows only);
+//         vh[N] real4 (v_half at t - dt/2, w = path length since the last build),
+//         hcount[N], hidx[S*N] (the list); ROTATION: wc[N] real4 (omega_est at t), wh[N] real4;
+//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[6*M*M] creal; mode 2: ids[N];
+//         EXTRAP2: ap[3N], alp[3N] (a and alpha at t - dt).
+// Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place), EXTRAP2: ap, alp,
+//         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);
 //         maxpath[1] (atomicMax of the path length, as float bits), err[32] (common.cuh flags);
-//         mode 2 only: lpart[S*N], lcount[N] (partners in contact, for contacts()).
-// mode 0: step; mode 1: prime (forces at v(0), no history, x unchanged, v_half = v0 - dt/2 a);
-// mode 2: list contacts at xc (no state change).
+//         mode 2 only: lpart[(S+NWALLS)*N], lcount[N] (partner ids in contact, for contacts()).
+// mode 0: step; mode 1: prime (forces at v(0), zero history, nothing of the list written, x unchanged,
+// v_half = v0 - dt/2 a); mode 2: list contacts at xc (no state change).
 #include "common.cuh"
 #include "contact_laws.cuh"
 #include "history.cuh"
 #include "walls.cuh"
 #include "integrate.cuh"
 
-extern "C" __global__ void __launch_bounds__(128)
+#define LSLOTS (SLOTS + NWALLS)   // capacity of the mode-2 contact listing (pairs + walls)
+
+#ifndef STEP_MINBLOCKS
+#ifdef FRICTION
+#define STEP_MINBLOCKS 4
+#else
+#define STEP_MINBLOCKS 8
+#endif
+#endif
+
+// minimum-image offset on a periodic axis (the list was built within one image shift)
+__device__ __forceinline__ real image(real d, real L)
+{
+    if (d > (real)0.5 * L) return d - L;
+    if (d < (real)-0.5 * L) return d + L;
+    return d;
+}
+
+extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS)
 dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __restrict__ xn,
          real2* __restrict__ vn, real4* __restrict__ vh,
          const real4* __restrict__ wc, real4* __restrict__ wn, real4* __restrict__ wh,
+         real* __restrict__ ap, real* __restrict__ alp,
          const real* __restrict__ rad, const real* __restrict__ mass,
-         const int* __restrict__ mat, const creal* __restrict__ tab,
-         const int2* __restrict__ cells, const pid_t_* __restrict__ ids,
-         unsigned char* __restrict__ hcount, pid_t_* __restrict__ hpart, creal* __restrict__ hxi,
+         const int* __restrict__ mat, const creal* __restrict__ tab, const pid_t_* __restrict__ ids,
+         const unsigned char* __restrict__ hcount, unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
          unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err,
          pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount,
          int n, long long step, int mode)
@@ -53,141 +72,149 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
     const real4 wi4 = wc[i];
     w_i = mk3((creal)wi4.x, (creal)wi4.y, (creal)wi4.z);
 #endif
-#ifdef FRICTION
-    Slots S;
-    slots_load(S, hcount, hpart, hxi, i, n, prime);
-#endif
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
+    const int cnt = hcount[i];
+    unsigned int ent[SLOTS];
+#pragma unroll
+    for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
 
-#ifdef PERIODIC_X
-    const int cx = cell_of(xi4.x, P_LOX, P_CWX, NCX, true);
-#else
-    const int cx = cell_of(xi4.x, P_LOX, P_CWX, NCX, false);
-#endif
-#ifdef PERIODIC_Y
-    const int cy = cell_of(xi4.y, P_LOY, P_CWY, NCY, true);
-#else
-    const int cy = cell_of(xi4.y, P_LOY, P_CWY, NCY, false);
-#endif
-#ifdef PERIODIC_Z
-    const int cz = cell_of(xi4.z, P_LOZ, P_CWZ, NCZ, true);
-#else
-    const int cz = cell_of(xi4.z, P_LOZ, P_CWZ, NCZ, false);
-#endif
-
-    for (int dz = -1; dz <= 1; ++dz) {
-        int z = cz + dz;
-        real sz = 0;
-#ifdef PERIODIC_Z
-        { int im = (z >= 0) ? z / NCZ : -((-z + NCZ - 1) / NCZ); z -= im * NCZ; sz = (real)im * (real)P_LZ; }
-#else
-        if (z < 0 || z >= NCZ) continue;
-#endif
-        for (int dy = -1; dy <= 1; ++dy) {
-            int y = cy + dy;
-            real sy = 0;
-#ifdef PERIODIC_Y
-            { int im = (y >= 0) ? y / NCY : -((-y + NCY - 1) / NCY); y -= im * NCY; sy = (real)im * (real)P_LY; }
-#else
-            if (y < 0 || y >= NCY) continue;
-#endif
-            for (int dx = -1; dx <= 1; ++dx) {
-                int x = cx + dx;
-                real sx = 0;
-#ifdef PERIODIC_X
-                { int im = (x >= 0) ? x / NCX : -((-x + NCX - 1) / NCX); x -= im * NCX; sx = (real)im * (real)P_LX; }
-#else
-                if (x < 0 || x >= NCX) continue;
-#endif
-                const int2 cr = cells[(z * NCY + y) * NCX + x];
-                for (int j = cr.x; j < cr.y; ++j) {
-                    if (j == i) continue;
-                    const real4 xj4 = xc[j];
-                    // d = x_j - x_i (+ image shift) in the state precision, then contact precision
-                    const c3 d = mk3((creal)((xj4.x - xi4.x) + sx), (creal)((xj4.y - xi4.y) + sy),
-                                     (creal)((xj4.z - xi4.z) + sz));
-                    const creal dist2 = dot(d, d);
+#pragma unroll
+    for (int s = 0; s < SLOTS; ++s) {
+        if (s >= cnt) break;
+        const unsigned int e = ent[s];
+        const unsigned int code = e & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+        if (IS_WALL(code)) {
+            const int w = (int)(SLOT_MASK - code);
+            if (mode == 2) {
+                const bool touch = ((double)r_i - (((double)xi4.x - WALLS[w][0]) * WALLS[w][3]
+                                   + ((double)xi4.y - WALLS[w][1]) * WALLS[w][4]
+                                   + ((double)xi4.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
+                if (touch) {
+                    if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
+                    else overflow = true;
+                    ++listed;
+                }
+                continue;
+            }
 #ifdef POLY
-                    const real r_j = rad[j];
+            const creal m_w = (creal)m_i;
 #else
-                    const real r_j = (real)P_R;
+            const creal m_w = (creal)(real)P_M;
 #endif
-                    const creal rsum = (creal)(r_i + r_j);
-                    if (!(dist2 < rsum * rsum)) continue;
-                    if (mode == 2) {
-                        if (listed < SLOTS) lpart[(size_t)listed * n + i] = ids[j];
-                        else overflow = true;
-                        ++listed;
-                        continue;
-                    }
-                    const creal dist = sqrt(dist2);
-                    const c3 nrm = mk3(d.x / dist, d.y / dist, d.z / dist);
-                    const creal delta = rsum - dist;
-                    const real rmin = r_i < r_j ? r_i : r_j;
-                    if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
-                    const real2 vj2 = vc[j];
-                    const c3 dv = mk3((creal)(xi4.w - xj4.w), (creal)(vi2.x - vj2.x), (creal)(vi2.y - vj2.y));
-                    const creal ddot = dot(dv, nrm);
-#if MATERIALS > 1
-                    const Law L = law_for(tab, mat_i, mat[j]);
-#else
-                    const Law L = law_for(tab, 0, 0);
-#endif
-#ifdef POLY
-                    const real m_j = mass[j];
-                    const creal m_eff = (creal)(m_i * m_j / (m_i + m_j));
-#else
-                    const creal m_eff = (creal)P_MEFF;
-#endif
-                    const creal fn = normal_fn(L, delta, ddot, m_eff);
-                    c3 f = scale(nrm, -push_part(fn));
-#ifdef FRICTION
-                    c3 vcon = dv;
-#ifdef ROTATION
-                    const real4 wj4 = wc[j];
-                    const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
-                    vcon = add(dv, cross(add(scale(w_i, (creal)r_i), scale(w_j, (creal)r_j)), nrm));
-#endif
-                    const c3 vt = tangential_velocity(vcon, nrm);
-                    const pid_t_ pj = ids[j];
-                    c3 xi = advance_history(slots_find(S, pj), vt, nrm);
-                    const c3 ft = coulomb(L, xi, vt, fn);
-                    f = add(f, ft);
-#ifdef ROTATION
-                    T = add(T, scale(cross(nrm, ft), (creal)r_i));
-#endif
-                    if (!prime && !slots_put(S, hpart, hxi, i, n, pj, xi)) overflow = true;
-#endif
-                    F = add(F, f);
+            c3 xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+            creal delta = 0;
+            const bool touch = wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, xi, 0);
+            if (touch && delta > (creal)((real)P_MAXOV * r_i)) report(err, ERR_OVERLAP, step, i);
+            if (mode == 0) {
+                if (touch) {
+                    xi_store(hxi, s, i, n, xi);
+                    if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+                } else if (e & SLOT_TOUCH) {
+                    xi_store(hxi, s, i, n, mk3(0, 0, 0));
+                    hidx[slot_at(s, i, n)] = code;
                 }
             }
+            continue;
         }
+#endif
+        const int j = (int)code;
+        const real4 xj4 = xc[j];
+        real ddx = xj4.x - xi4.x, ddy = xj4.y - xi4.y, ddz = xj4.z - xi4.z;
+#ifdef PERIODIC_X
+        ddx = image(ddx, (real)P_LX);
+#endif
+#ifdef PERIODIC_Y
+        ddy = image(ddy, (real)P_LY);
+#endif
+#ifdef PERIODIC_Z
+        ddz = image(ddz, (real)P_LZ);
+#endif
+        const c3 d = mk3((creal)ddx, (creal)ddy, (creal)ddz);
+        const creal dist2 = dot(d, d);
+#ifdef POLY
+        const real r_j = rad[j];
+#else
+        const real r_j = (real)P_R;
+#endif
+        const creal rsum = (creal)(r_i + r_j);
+        if (!(dist2 < rsum * rsum)) {
+#ifdef FRICTION
+            if (mode == 0 && (e & SLOT_TOUCH)) {          // contact ended: its history goes
+                xi_store(hxi, s, i, n, mk3(0, 0, 0));
+                hidx[slot_at(s, i, n)] = code;
+            }
+#endif
+            continue;
+        }
+        if (mode == 2) {
+            if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = ids[j];
+            else overflow = true;
+            ++listed;
+            continue;
+        }
+        const creal dist = sqrt(dist2);
+        const c3 nrm = mk3(d.x / dist, d.y / dist, d.z / dist);
+        const creal delta = rsum - dist;
+        const real rmin = r_i < r_j ? r_i : r_j;
+        if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
+        const real2 vj2 = vc[j];
+        const c3 dv = mk3((creal)(xi4.w - xj4.w), (creal)(vi2.x - vj2.x), (creal)(vi2.y - vj2.y));
+        const creal ddot = dot(dv, nrm);
+#if MATERIALS > 1
+        const Law L = law_for(tab, mat_i, mat[j]);
+#else
+        const Law L = law_for(tab, 0, 0);
+#endif
+#ifdef POLY
+        const real m_j = mass[j];
+        const creal m_eff = (creal)(m_i * m_j / (m_i + m_j));
+#else
+        const creal m_eff = (creal)P_MEFF;
+#endif
+        const creal fn = normal_fn(L, delta, ddot, m_eff);
+        c3 f = scale(nrm, -push_part(fn));
+#ifdef FRICTION
+        c3 vcon = dv;
+#ifdef ROTATION
+        const real4 wj4 = wc[j];
+        const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
+        vcon = add(dv, cross(add(scale(w_i, (creal)r_i), scale(w_j, (creal)r_j)), nrm));
+#endif
+        const c3 vt = tangential_velocity(vcon, nrm);
+        const c3 xi0 = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+        c3 xi = advance_history(xi0, vt, nrm);
+        const c3 ft = coulomb(L, xi, vt, fn);
+        f = add(f, ft);
+#ifdef ROTATION
+        T = add(T, scale(cross(nrm, ft), (creal)r_i));
+#endif
+        if (mode == 0) {
+            xi_store(hxi, s, i, n, xi);
+            if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+        }
+#endif
+        F = add(F, f);
     }
 
-#if NWALLS > 0
-#ifdef POLY
-    const creal m_w = (creal)m_i;
-#else
-    const creal m_w = (creal)(real)P_M;
-#endif
+#if NWALLS > 0 && !defined(FRICTION)
+    // frictionless builds list no walls: every wall is tested (no history to keep)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
         creal delta = 0;
-#ifdef FRICTION
-        const pid_t_ pw = (pid_t_)(-1 - w);
-        c3 xi = slots_find(S, pw);
-        const bool touch = wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, xi, 0);
-        if (touch && !prime && mode == 0 && !slots_put(S, hpart, hxi, i, n, pw, xi)) overflow = true;
+#ifdef POLY
+        const creal m_w = (creal)m_i;
 #else
+        const creal m_w = (creal)(real)P_M;
+#endif
         const bool touch = (mode == 2) ? (((double)r_i - (((double)xi4.x - WALLS[w][0]) * WALLS[w][3]
                                           + ((double)xi4.y - WALLS[w][1]) * WALLS[w][4]
                                           + ((double)xi4.z - WALLS[w][2]) * WALLS[w][5])) > 0.0)
                                        : wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, 0);
-#endif
         if (touch && mode == 2) {
-            if (listed < SLOTS) lpart[(size_t)listed * n + i] = (pid_t_)(-1 - w);
+            if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
             else overflow = true;
             ++listed;
         }
@@ -195,27 +222,24 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
     }
 #endif
 
-    if (overflow) report(err, ERR_SLOTS, step, i);
     if (mode == 2) {
-        lcount[i] = (unsigned char)(listed < SLOTS ? listed : SLOTS);
+        if (overflow) report(err, ERR_SLOTS, step, i);
+        lcount[i] = (unsigned char)(listed < LSLOTS ? listed : LSLOTS);
         return;
     }
-#ifdef FRICTION
-    if (!prime) hcount[i] = (unsigned char)S.out;
-#endif
 
 #ifdef POLY
     const real inv_m = (real)1 / m_i;
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    integrate_particle(i, xi4, vi2, F, inv_m, xn, vn, vh, prime, maxpath, err, step);
+    integrate_particle(i, n, xi4, vi2, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
     const real inv_I = (real)1 / ((real)0.4 * m_i * r_i * r_i);
 #else
     const real inv_I = (real)P_INVI;
 #endif
-    integrate_rotation(i, wi4, T, inv_I, wn, wh, prime);
+    integrate_rotation(i, n, wi4, T, inv_I, wn, wh, alp, prime);
 #endif
 }

@@ -79,16 +79,38 @@ def copy_bandwidth():
     return 2 * (1 << 28) / t
 
 
+def live_contacts(be) -> float:
+    """Mean touching list entries per particle (frictional lists keep the touching bit)."""
+    if not be.f.friction or be.hidx is None:
+        return 0.0
+    cnt = be.hcount.astype(np.int32)
+    s = be.cp.arange(be.slots, dtype=np.int32)[:, None]
+    live = (s < cnt[None, :]) & ((be.hidx >> 31) != 0)
+    return float(live.sum(0).mean().get())
+
+
 def min_bytes_per_step(be) -> float:
-    """Fewest bytes a step must move per particle: own state read and written once, live slots."""
+    """Fewest bytes a step of this design must move per particle: own state read and written once
+    (neighbours' from cache), the list entries read, xi of touching slots read and written."""
     r = np.dtype(be.rdt).itemsize
     b = 6 * r + 6 * r + 8 * r          # X,V read + written; VH read + written
+    if be.AP is not None:
+        b += 6 * r                     # a_prev read + written
     if be.f.rotation:
-        b += 4 * r * 2 + 4 * r * 2
+        b += 4 * r * 2 + 4 * r * 2 + (6 * r if be.ALP is not None else 0)
+    listed = float(be.hcount.mean().get())
+    b += 1 + 4 * listed
     if be.f.friction:
-        live = float(be.hcount.mean().get())
-        per = np.dtype(be.idt).itemsize + 3 * np.dtype(be.cdt).itemsize
-        b += 2 + 2 * live * per
+        b += 2 * live_contacts(be) * 3 * np.dtype(be.cdt).itemsize
+    return b
+
+
+def issue_min_bytes(be) -> float:
+    """The issue's count: own state read and written, six history slots read and written (friction)."""
+    r = np.dtype(be.rdt).itemsize
+    b = 2 * (6 * r) + 2 * (3 * r) + 2 * r  # x, v_est read + written, v_half read + written, path
+    if be.f.friction:
+        b += 2 * (6 * r) + 2 * 6 * 16
     return b
 
 
@@ -151,8 +173,11 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                bytes_per_particle=peak / n, state_bytes_per_particle=be.bytes_per_particle(),
                step_kernel_ms=float(np.median(ks)), resort_ms=resort_ms, n_rebuilds=rebuilds,
                slots=be.slots if be.f.friction else 0,
-               mean_live_slots=float(be.hcount.mean().get()) if be.f.friction else 0.0,
-               min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall)
+               mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
+               min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
+               issue_min_bytes=issue_min_bytes(be), issue_bw=issue_min_bytes(be) * n * steps / wall,
+               velocity_estimate=model.features.extrapolate_linear and "extrapolated2" or
+               ("extrapolated" if model.features.extrapolate_velocity else "half_step"))
     del be
     pool.free_all_blocks()
     if out_dir:
@@ -193,7 +218,8 @@ def main(argv=None):
                               f"{r['particle_steps_per_s']:.3e} p-steps/s  {r['bytes_per_particle']:.0f} B/p  "
                               f"kernel {r['step_kernel_ms']:.3f} ms  resort {r['resort_ms']:.2f} ms  "
                               f"rebuilds {r['n_rebuilds']}  bw {r['achieved_bw'] / bw * 100:.0f}% of copy "
-                              f"(min {r['min_bytes_per_step']:.0f} B/p)", flush=True)
+                              f"(min {r['min_bytes_per_step']:.0f} B/p; issue's {r['issue_min_bytes']:.0f} B/p: "
+                              f"{r['issue_bw'] / bw * 100:.0f}%)  slots {r['slots']} listed {r['mean_listed']:.1f}", flush=True)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "bench_gpu.json"), "w") as fh:

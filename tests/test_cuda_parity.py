@@ -23,7 +23,7 @@ def _box(hi):
             Wall((0, hy, 0), (0, -1, 0)), Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hz), (0, 0, -1)))
 
 
-def dense_frictional(n=6, precision="float64", seed=3, friction=True):
+def dense_frictional(n=6, precision="float64", seed=3, friction=True, estimate=None):
     """sc lattice, overlapping neighbours and walls, random velocities and spins: friction works."""
     a = 0.995e-3
     i = (np.arange(n) + 0.5) * a
@@ -37,7 +37,7 @@ def dense_frictional(n=6, precision="float64", seed=3, friction=True):
                    mu=0.5 if friction else 0)
     return Scene(Particles(pos, np.full(len(pos), 0.5e-3), velocity=vel, angular_velocity=ang),
                  materials=(mat,), walls=_box(hi), domain=Domain((0, 0, 0), hi), gravity=(0, 0, -9.81),
-                 dt=1.6e-6, options=Options(precision=precision))
+                 dt=1.6e-6, options=Options(precision=precision, **({"velocity_estimate": estimate} if estimate else {})))
 
 
 def poly_periodic(precision="float64", seed=5):
@@ -91,6 +91,35 @@ def test_dense_frictional_float64_parity(gpu):
     assert np.allclose(ca["xi"], cb["xi"], rtol=1e-5, atol=1e-12)
     assert np.abs(ca["xi"]).max() > 0
     assert np.allclose(ca["wall_xi"], cb["wall_xi"], rtol=1e-5, atol=1e-12)
+
+
+@pytest.mark.parametrize("estimate", ["extrapolated2", "extrapolated", "half_step"])
+def test_velocity_estimates_parity(gpu, estimate):
+    """Each run.velocity_estimate (extrapolated2 is the default) against the reference, float64 dense."""
+    scene = dense_frictional(n=5, estimate=estimate)
+    assert Simulation(scene, backend="cuda").backend.f.extrapolate_linear == (estimate == "extrapolated2")
+    sn, sc = _run_both(scene, 200, 50)
+    a, b = sc.state(), sn.state()
+    assert _rel(a["position"], b["position"]) < 1e-9
+    if estimate != "half_step":          # half_step: CUDA reports v(t - dt/2), the reference v + dt/2 a
+        assert _rel(a["velocity"], b["velocity"]) < 1e-6
+        assert _rel(a["angular_velocity"], b["angular_velocity"]) < 1e-6
+    assert np.allclose(sc.contacts()["xi"], sn.contacts()["xi"], rtol=1e-5, atol=1e-12)
+
+
+def test_extrapolated2_raw_state_roundtrip_with_reference(gpu):
+    """raw_state carries a_prev2 / alpha_prev2: the reference continues a CUDA run and vice versa."""
+    scene = dense_frictional(n=4)
+    c = Simulation(scene, backend="cuda").run(steps=50)
+    raw = c.raw_state()
+    for k in ("a_prev", "a_prev2", "alpha_prev", "alpha_prev2"):
+        assert k in raw and raw[k].shape == (64, 3)
+    n = Simulation(scene, backend="numpy").run(steps=50)
+    rn = n.raw_state()
+    assert np.allclose(raw["a_prev2"], rn["a_prev2"], rtol=1e-5, atol=1e-6 * np.abs(rn["a_prev2"]).max())
+    c2 = Simulation(scene, backend="cuda", _raw=rn, _step=50).run(steps=50)
+    n.run(steps=50)
+    assert _rel(c2.state()["position"], n.state()["position"]) < 1e-9
 
 
 def test_poly_periodic_materials_parity(gpu):
@@ -162,10 +191,45 @@ def test_slot_overflow_is_an_error(gpu):
     from pydem.backends.cuda_backend import CudaBackend
     from pydem.model import Model, initial_arrays
     scene = dense_frictional(n=4)
-    be = CudaBackend(Model.from_scene(scene), initial_arrays(scene), slots=2)
-    be.prime()
-    with pytest.raises(pydem.CapacityError):
+    with pytest.raises(pydem.CapacityError):     # the list build finds more partners than 2 slots
+        be = CudaBackend(Model.from_scene(scene), initial_arrays(scene), slots=2)
+        be.prime()
         be.advance(2, 0)
+
+
+def test_loose_collisional_parity(gpu):
+    """A loose, fast packing: contacts are made and broken and lists rebuilt many times; the contact
+    sets stay equal to the reference's at every check."""
+    base = dense_frictional(n=5)
+    pos = base.particles.position * 1.08
+    hi = tuple(np.array(base.domain.hi) * 1.08)
+    scene = Scene(Particles(pos, base.particles.radius, velocity=base.particles.velocity * 20),
+                  materials=base.materials, walls=_box(hi), domain=Domain((0, 0, 0), hi),
+                  gravity=(0, 0, -9.81), dt=base.dt, options=Options(precision="float64"))
+    sn, sc = _run_both(scene, 400, 50)
+    assert sc.backend.n_rebuilds > 2
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9
+
+
+def test_list_capacity_grows(gpu):
+    """Growing the list (what a build that needs more slots does) keeps every row and its xi."""
+    scene = dense_frictional(n=4)
+    sn, sc = Simulation(scene, backend="numpy"), Simulation(scene, backend="cuda")
+    sn.run(steps=30)
+    sc.run(steps=30)
+    be = sc.backend
+    s0 = be.slots
+    be._resize(s0 + 3)
+    assert be.slots == s0 + 3 and be.hidx.shape[0] == s0 + 3
+    for _ in range(2):
+        sn.run(steps=30)
+        sc.run(steps=30)
+        assert _pairs(sn.contacts()) == _pairs(sc.contacts())
+    be._resort()
+    sn.run(steps=30)
+    sc.run(steps=30)
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9
+    assert np.allclose(sc.contacts()["xi"], sn.contacts()["xi"], rtol=1e-5, atol=1e-12)
 
 
 def test_hilbert_kernel_matches_python(gpu):

@@ -1,20 +1,24 @@
 """CUDA backend: the physics of numpy_backend.py in hand-written kernels (kernels/*.cu via CuPy).
 
-Device layout (sorted by the Hilbert key of each particle's cell; N particles, S history slots):
+Device layout (sorted by the Hilbert key of each particle's cell; N particles, S list slots):
   X[2]  (N, 4) real   x, y, z, v_est.x at t         ping-pong: the step reads X[cur], writes X[nxt]
   V[2]  (N, 2) real   v_est.y, v_est.z               ping-pong
-  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last sort (own thread only)
-  W[2], WH            the same for angular velocity (rotation only)
+  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build (own thread only)
+  AP    (3, N) real   a(t - dt) (velocity estimate extrapolated2 only: v_est = v_half + dt a - dt/2 a_prev)
+  W[2], WH, ALP       the same for angular velocity (rotation only)
   rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (6, M, M) (several materials only)
   ids (N,) int32 (int64 when ids need it); cells (NCX*NCY*NCZ, 2) int32 (first, end) per cell
-  hcount (N,) uint8, hpart (S, N) ids, hxi (3, S, N) creal   (friction only: per-particle slots)
-One kernel launch per step (step.cu): gather forces over 27 cells (no atomics on forces, so runs are
-bit-reproducible), walls, gravity, leapfrog. v_est = v_half + dt/2 a_prev is stored (the extrapolated
-estimate of DESIGN.md; half_step stores v_half), so a_prev need not be.
-Re-sort (cells.cu, permute.cu): when the largest path length since the last sort exceeds skin/2; the
-host reads that maximum every few steps, the interval chosen from its growth rate, and the kernels
-flag (ERR_STALE) any particle whose path exceeds the full skin (the point where a contact could be
-missed: the search is around the particle's current cell), so a late check can never go unnoticed.
+  hcount (N,) uint8, hidx (S, N) uint32, hxi (3, S, N) creal (friction only): the neighbour list
+One kernel launch per step (step.cu): gather forces over the particle's neighbour list (no atomics on
+forces, so runs are bit-reproducible), walls, gravity, leapfrog. The list (history.cuh) holds every
+partner within r_i + r_j + skin (and walls within r + skin when friction keeps their history), built at
+each re-sort by nlist.cu, which carries xi by partner from the old rows; S is sized from the build's
+count (grown, with a recompile, when a later build needs more; fixed when given).
+The estimate of v(t) for the next step is stored in X.w/V (v_est), so neighbours read it directly.
+Re-sort (cells.cu, permute.cu, nlist.cu): when the largest path length since the last build exceeds
+0.4 skin; the host reads that maximum every few steps, the interval chosen from its growth rate, and
+the kernels flag (ERR_STALE) any particle whose path exceeds skin/2 (where the list could miss a
+contact), so a late check can never go unnoticed. The sort scratch reuses the dead ping-pong buffers.
 Precision: float32 (all float), float64 (all double), mixed (state in double, contact math in
 float32 on double differences, as the NumPy reference's "mixed"; notes/gpu.md).
 """
@@ -37,14 +41,17 @@ BLOCK = 128
 
 
 def history_capacity(radius: np.ndarray, walls: int) -> int:
-    """Slots per particle: 12 for monodisperse spheres, more for wide size distributions."""
-    env = os.environ.get("PYDEM_HISTORY_SLOTS")
-    if env:
-        return int(env)
+    """First guess of list slots per particle (the first build's count then sets the capacity)."""
     q = float(radius.max() / radius.min())
     if q == 1.0:
         return 12
     return int(min(255, math.ceil(12 * ((1 + q) / 2) ** 2) + min(walls, 3)))
+
+
+def fixed_capacity(slots):
+    """A capacity the caller fixed (argument or PYDEM_HISTORY_SLOTS): overflow is then an error."""
+    env = os.environ.get("PYDEM_HISTORY_SLOTS")
+    return slots or (int(env) if env else None)
 
 
 class CudaBackend:
@@ -55,10 +62,6 @@ class CudaBackend:
         self.cp = cp
         self.model = model
         f = self.f = features or model.features
-        if f.extrapolate_linear:
-            from ..errors import ConfigError
-            raise ConfigError("run.velocity_estimate", "extrapolated2", "not implemented on the CUDA backend yet; "
-                              "use 'extrapolated' there")
         prec = model.precision
         self.rdt = np.float32 if prec == "float32" else np.float64
         self.cdt = np.float32 if prec in ("float32", "mixed") else np.float64
@@ -74,18 +77,15 @@ class CudaBackend:
             raise ValueError("a monodisperse build needs one radius and one mass")
         self.id64 = bool(ids.min() < -(2 ** 31) + 64 or ids.max() >= 2 ** 31 - 1)
         self.idt = np.int64 if self.id64 else np.int32
-        self.slots = slots or history_capacity(rad, f.walls)
+        self.fixed_slots = fixed_capacity(slots)
+        self.slots = self.fixed_slots or history_capacity(rad, f.walls)
+        if self.slots > 255:
+            raise CapacityError(f"{self.slots} list slots: at most 255")
         self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
         self.ncells = int(np.prod(self.grid.ncell))
-        self.flags = kl.defines(model, float(rad[0]), float(mass[0]), self.slots, self.id64, f)
+        self._r0, self._m0 = float(rad[0]), float(mass[0])
+        self._compile()
         self._check_memory()
-        step_mod = kl.module("step.cu", self.flags)
-        cells_mod = kl.module("cells.cu", self.flags)
-        perm_mod = kl.module("permute.cu", self.flags)
-        self.k_step = step_mod.get_function("dem_step")
-        self.k_keys = cells_mod.get_function("cell_keys")
-        self.k_ranges = cells_mod.get_function("cell_ranges")
-        self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
         try:
             self._allocate(pos, vel, host("angular_velocity", self.rdt), rad, mass, host("material", np.int32), ids)
         except cp.cuda.memory.OutOfMemoryError as e:
@@ -95,20 +95,32 @@ class CudaBackend:
         self._stepped = False
         self._resort()
 
+    def _compile(self):
+        """Kernels for the current list capacity (memoised per flag set by the loader)."""
+        self.flags = kl.defines(self.model, self._r0, self._m0, self.slots, self.id64, self.f)
+        step_mod = kl.module("step.cu", self.flags)
+        cells_mod = kl.module("cells.cu", self.flags)
+        perm_mod = kl.module("permute.cu", self.flags)
+        self.k_step = step_mod.get_function("dem_step")
+        self.k_build = kl.module("nlist.cu", self.flags).get_function("build_list")
+        self.k_keys = cells_mod.get_function("cell_keys")
+        self.k_ranges = cells_mod.get_function("cell_ranges")
+        self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
+
     # ---- memory ---------------------------------------------------------------------------------
     def bytes_per_particle(self) -> int:
         """Bytes of device state per particle (without cell ranges and sort scratch)."""
         r, c, i = np.dtype(self.rdt).itemsize, np.dtype(self.cdt).itemsize, np.dtype(self.idt).itemsize
         f = self.f
-        b = 4 * r * 2 + 2 * r * 2 + 4 * r + i
+        lin = 3 * r if f.extrapolate_linear else 0
+        b = 4 * r * 2 + 2 * r * 2 + 4 * r + i + lin
         if f.rotation:
-            b += 4 * r * 3
+            b += 4 * r * 3 + lin
         if f.polydisperse:
             b += 2 * r
         if f.materials > 1:
             b += 4
-        if f.friction:
-            b += 1 + self.slots * (i + 3 * c)
+        b += 1 + self.slots * (4 + (3 * c if f.friction else 0))
         return b
 
     def _oom_message(self):
@@ -148,6 +160,9 @@ class CudaBackend:
             self.WH = cp.asarray(w4)
         else:
             self.W, self.WH = [None, None], None
+        lin = f.extrapolate_linear
+        self.AP = cp.zeros((3, n), rdt) if lin else None
+        self.ALP = cp.zeros((3, n), rdt) if (lin and f.rotation) else None
         self.rad = cp.asarray(rad) if f.polydisperse else None
         self.mass = cp.asarray(mass) if f.polydisperse else None
         self.mat = cp.asarray(mat) if f.materials > 1 else None
@@ -162,13 +177,11 @@ class CudaBackend:
             self.tab = None
         self.ids = cp.asarray(ids.astype(self.idt))
         self.host_ids = ids
-        if f.friction:
-            self.hcount = cp.zeros(n, np.uint8)
-            self.hpart = cp.zeros((self.slots, n), self.idt)
-            self.hxi = cp.zeros((3, self.slots, n), self.cdt)
-        else:
-            self.hcount = self.hpart = self.hxi = None
+        self.hcount = cp.zeros(n, np.uint8)
+        self.hidx = None                          # allocated at the first build, sized by its count
+        self.hxi = None
         self.cells = cp.zeros((self.ncells, 2), np.int32)
+        self.need = cp.zeros(1, np.uint32)
         self.maxpath = cp.zeros(1, np.uint32)
         self._null = cp.zeros(8, np.uint64)        # stands for buffers a build does not use
         self.err = cp.zeros(32, np.uint64)
@@ -177,52 +190,121 @@ class CudaBackend:
     def _grid(self):
         return ((self.n + BLOCK - 1) // BLOCK,), (BLOCK,)
 
-    def _gather(self, a, perm):
-        cp = self.cp
-        out = cp.empty_like(a)
+    def _gather_into(self, a, perm, out):
         per = a.nbytes // self.n
         self.k_gather[per](*self._grid(), (a, perm, out, np.int32(self.n)))
         return out
 
+    def _gather_row(self, a, perm, scratch):
+        """a[:] = a[perm] through a byte scratch (no allocation)."""
+        tmp = scratch[:a.nbytes].view(a.dtype)
+        self._gather_into(a, perm, tmp)
+        a[...] = tmp
+
     def _resort(self):
-        """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges."""
-        cp, n = self.cp, self.n
-        packed = cp.empty(n, np.uint64)
-        X = self.X[self.cur]
-        self.k_keys(*self._grid(), (X, packed, np.int32(n)))
+        """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges and
+        the neighbour list. Scratch: the sort keys live in the dead X[nxt] buffer, the (N, 4) arrays
+        rotate through the dead ping-pong buffers, 1-D rows gather through a dead buffer; only the
+        permutation (4 B) and the sort's own temporary are allocated."""
+        cp, n, f = self.cp, self.n, self.f
+        c, nx = self.cur, 1 - self.cur
+        packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
+        self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n)))
         packed.sort()
-        perm = packed.view(np.uint32)[0::2].astype(np.int32)      # low word: the old index
-        c = self.cur
-        self.X[c] = self._gather(self.X[c], perm)
-        self.V[c] = self._gather(self.V[c], perm)
-        self.VH = self._gather(self.VH, perm)
-        if self.f.rotation:
-            self.W[c] = self._gather(self.W[c], perm)
-            self.WH = self._gather(self.WH, perm)
-        for name in ("rad", "mass", "mat", "ids", "hcount"):
+        perm = cp.empty(n, np.int32)
+        perm[...] = packed.view(np.uint32)[0::2]                 # low word: the old index
+        del packed
+        spare = [self.X[nx]] + ([self.W[nx]] if f.rotation else [])
+
+        def rot(a):
+            dst = spare.pop()
+            self._gather_into(a, perm, dst)
+            spare.append(a)
+            return dst
+        self.X[c] = rot(self.X[c])
+        self.VH = rot(self.VH)
+        if f.rotation:
+            self.W[c] = rot(self.W[c])
+            self.WH = rot(self.WH)
+        self.X[nx] = spare.pop()
+        if f.rotation:
+            self.W[nx] = spare.pop()
+        self._gather_into(self.V[c], perm, self.V[nx])
+        self.V[c], self.V[nx] = self.V[nx], self.V[c]
+        scratch = self.X[nx].view(np.uint8).ravel()               # dead until the next step writes it
+        for name in ("rad", "mass", "mat", "ids"):
             a = getattr(self, name)
             if a is not None:
-                setattr(self, name, self._gather(a, perm))
-        if self.f.friction:
-            for s in range(self.slots):
-                self.hpart[s] = self._gather(self.hpart[s], perm)
+                self._gather_row(a, perm, scratch)
+        for a in (self.AP, self.ALP):
+            if a is not None:
+                for q in range(3):
+                    self._gather_row(a[q], perm, scratch)
+        if f.friction and self.hidx is not None:
+            self._gather_row(self.hcount, perm, scratch)
+            for q in range(self.slots):
+                self._gather_row(self.hidx[q], perm, scratch)
                 for comp in range(3):
-                    self.hxi[comp, s] = self._gather(self.hxi[comp, s], perm)
+                    self._gather_row(self.hxi[comp, q], perm, scratch)
         self.cells.fill(0)
-        self.k_ranges(*self._grid(), (packed, self.X[c], self.cells, np.int32(n)))
-        del packed
+        self.k_ranges(*self._grid(), (self.X[c], self.cells, np.int32(n)))
+        self._build(perm)
+        del perm
         self.VH[:, 3] = 0
         self.maxpath.fill(0)
         self.n_rebuilds += 1
         self._path_prev, self._since_check = 0.0, 0
+
+    def _build_args(self, perm, mode):
+        return (self.X[self.cur], self.rad, self.cells, perm, self.hcount, self.hidx, self.hxi, self.need,
+                self.err, np.int32(self.n), np.int32(mode))
+
+    def _build(self, perm):
+        """Count the list, size it (first build) or grow it (later builds; an error when fixed), write it."""
+        cp = self.cp
+        self.need.fill(0)
+        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 0)))
+        need = int(self.need.get()[0])
+        if self.hidx is None:
+            if self.fixed_slots and need > self.fixed_slots:
+                raise CapacityError(self._overflow_message(need))
+            cap = self.fixed_slots or max(1, need + 1)
+            self._resize(cap)
+        elif need > self.slots:
+            if self.fixed_slots:
+                raise CapacityError(self._overflow_message(need))
+            self._resize(max(need + 2, int(math.ceil(self.slots * 1.25))))
+        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 1)))
+
+    def _overflow_message(self, need):
+        return (f"neighbour list overflow: a particle has {need} partners within the contact distance plus "
+                f"skin, more than the {self.fixed_slots} slots given; set PYDEM_HISTORY_SLOTS to a larger capacity")
+
+    def _resize(self, cap):
+        """(Re)allocate the list with `cap` slots, keeping the rows already there; recompile for it."""
+        cp, n = self.cp, self.n
+        if cap > 255:
+            raise CapacityError(f"neighbour list needs {cap} slots per particle: at most 255")
+        old_idx, old_xi, old = self.hidx, self.hxi, self.slots if self.hidx is not None else 0
+        self.hidx = cp.zeros((cap, n), np.uint32)
+        if old_idx is not None:
+            self.hidx[:old] = old_idx
+        if self.f.friction:
+            self.hxi = cp.zeros((3, cap, n), self.cdt)
+            if old_xi is not None:
+                self.hxi[:, :old] = old_xi
+        del old_idx, old_xi
+        if cap != self.slots:
+            self.slots = cap
+            self._compile()
 
     # ---- the step kernel ------------------------------------------------------------------------
     def _launch(self, mode: int, step: int, xbuf=None, lpart=None, lcount=None):
         c, nx = self.cur, 1 - self.cur
         X = self.X[c] if xbuf is None else xbuf
         args = (X, self.V[c], self.X[nx], self.V[nx], self.VH,
-                self.W[c], self.W[nx], self.WH, self.rad, self.mass, self.mat, self.tab,
-                self.cells, self.ids, self.hcount, self.hpart, self.hxi, self.maxpath, self.err,
+                self.W[c], self.W[nx], self.WH, self.AP, self.ALP, self.rad, self.mass, self.mat, self.tab,
+                self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(mode))
         self.k_step(*self._grid(), tuple(self._null if a is None else a for a in args))
 
@@ -240,7 +322,7 @@ class CudaBackend:
         return float(self.maxpath.get().view(np.float32)[0])
 
     def advance(self, nsteps: int, step0: int):
-        half_skin = 0.5 * self.model.skin
+        half_skin = 0.4 * self.model.skin      # re-sort trigger; the list holds up to skin/2 (ERR_STALE)
         s = 0
         interval = 1
         while s < nsteps:
@@ -281,10 +363,10 @@ class CudaBackend:
         ids_now = self.ids.get().astype(np.int64)
         ids = sorted({int(ids_now[r[2]]) for r in first if r[1] == flag})
         if flag == 32:
-            raise CapacityError(f"contact history overflow at step {step}: particle ids {ids} have more than "
-                                f"{self.slots} contacts; set PYDEM_HISTORY_SLOTS to a larger capacity")
+            raise CapacityError(f"contact list overflow at step {step}: particle ids {ids} have more than "
+                                f"{self.slots} partners; set PYDEM_HISTORY_SLOTS to a larger capacity")
         if flag == 64:
-            raise InstabilityError(step, ids, f"moved more than the skin ({self.model.skin:.3g} m) between "
+            raise InstabilityError(step, ids, f"moved more than half the skin ({self.model.skin:.3g} m) between "
                                    "neighbour checks (contacts could be missed)")
         if flag == 16:
             raise InstabilityError(step, ids, f"overlap beyond {self.model.max_overlap} of the smaller radius")
@@ -299,8 +381,12 @@ class CudaBackend:
     def state(self) -> dict:
         ids, o = self._host_order()
         X = self.X[self.cur].get()
-        V = self.V[self.cur].get()
-        vel = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)
+        if self.AP is not None:          # as the reference: v(t - dt/2) + dt/2 a(t - dt)
+            half = self.rdt(0.5 * self.model.dt)
+            vel = self.VH.get()[:, :3] + half * self.AP.get().T
+        else:
+            V = self.V[self.cur].get()
+            vel = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)
         out = dict(id=ids[o], position=X[o, :3].astype(np.float64), velocity=vel[o].astype(np.float64))
         if self.f.polydisperse:
             out["radius"] = self.rad.get()[o].astype(np.float64)
@@ -310,7 +396,12 @@ class CudaBackend:
             out["mass"] = np.full(self.n, float(self.rdt(self._mono("m"))))
         out["material"] = self.mat.get()[o] if self.mat is not None else np.zeros(self.n, np.int32)
         if self.f.rotation:
-            out["angular_velocity"] = self.W[self.cur].get()[o, :3].astype(np.float64)
+            if self.ALP is not None:
+                half = self.rdt(0.5 * self.model.dt)
+                wv = self.WH.get()[:, :3] + half * self.ALP.get().T
+            else:
+                wv = self.W[self.cur].get()[:, :3]
+            out["angular_velocity"] = wv[o].astype(np.float64)
         else:
             out["angular_velocity"] = np.zeros_like(out["position"])
         return out
@@ -327,21 +418,27 @@ class CudaBackend:
             return ids, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
         if self.f.friction:
             cnt = self.hcount.get().astype(np.int64)
-            part = self.hpart.get().astype(np.int64)
-            xi = self.hxi.get().astype(np.float64)
-        else:
-            cp = self.cp
-            lpart = cp.zeros((S, n), self.idt)
-            lcount = cp.zeros(n, np.uint8)
-            xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
-            self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount)
-            self._raise_errors()
-            cnt, part, xi = lcount.get().astype(np.int64), lpart.get().astype(np.int64), None
-        live = np.arange(S)[:, None] < cnt[None, :]
+            ent = self.hidx.get()
+            live = (np.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(0x80000000)) != 0)
+            s_idx, p_idx = np.nonzero(live)
+            code = (ent[s_idx, p_idx] & np.uint32(0x7FFFFFFF)).astype(np.int64)
+            wall = code > 0x7FFFFFFF - 64
+            rpart = np.where(wall, -1 - (0x7FFFFFFF - code), ids[np.where(wall, 0, code)])
+            rxi = self.hxi.get()[:, s_idx, p_idx].T.astype(np.float64)
+            return ids, ids[p_idx], rpart, rxi
+        cp = self.cp
+        L = S + self.f.walls
+        lpart = cp.zeros((L, n), self.idt)
+        lcount = cp.zeros(n, np.uint8)
+        xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
+        self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount)
+        self._raise_errors()
+        cnt, part = lcount.get().astype(np.int64), lpart.get().astype(np.int64)
+        del lpart, lcount
+        live = np.arange(L)[:, None] < cnt[None, :]
         s_idx, p_idx = np.nonzero(live)
         rid, rpart = ids[p_idx], part[s_idx, p_idx]
-        rxi = xi[:, s_idx, p_idx].T if xi is not None else np.zeros((len(rid), 3))
-        return ids, rid, rpart, rxi
+        return ids, rid, rpart, np.zeros((len(rid), 3))
 
     def history_rows(self) -> dict:
         _, rid, rpart, rxi = self._rows()
@@ -378,14 +475,26 @@ class CudaBackend:
         X, V, VH = self.X[self.cur].get(), self.V[self.cur].get(), self.VH.get()
         ve = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)[o]
         vh = VH[o, :3]
-        half = self.rdt(0.5 * self.model.dt)
+        rdt = self.rdt
+        dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
         st = self.state()
-        out = dict(id=ids[o], x=X[o, :3], v_half=vh, a_prev=((ve - vh) / half).astype(self.rdt), x_ref=X[o, :3],
-                   radius=st["radius"].astype(self.rdt), mass=st["mass"].astype(self.rdt),
+        out = dict(id=ids[o], x=X[o, :3], v_half=vh, x_ref=X[o, :3],
+                   radius=st["radius"].astype(rdt), mass=st["mass"].astype(rdt),
                    material=st["material"], cuda_v_est=ve)
+        if self.AP is not None:
+            # the kernel keeps a(t - dt) and v_est; a(t - 2dt) follows from v_est = v + dt a1 - dt/2 a2
+            ap = self.AP.get().T[o]
+            out.update(a_prev=ap, a_prev2=((vh + dt * ap - ve) / half).astype(rdt))
+        else:
+            out.update(a_prev=((ve - vh) / half).astype(rdt))
         if self.f.rotation:
             W, WH = self.W[self.cur].get()[o, :3], self.WH.get()[o, :3]
-            out.update(w_half=WH, alpha_prev=((W - WH) / half).astype(self.rdt), cuda_w_est=W)
+            out.update(w_half=WH, cuda_w_est=W)
+            if self.ALP is not None:
+                alp = self.ALP.get().T[o]
+                out.update(alpha_prev=alp, alpha_prev2=((WH + dt * alp - W) / half).astype(rdt))
+            else:
+                out.update(alpha_prev=((W - WH) / half).astype(rdt))
         out.update({f"history_{k}": v for k, v in self.history_rows().items()})
         return out
 
@@ -396,10 +505,21 @@ class CudaBackend:
         ids = np.asarray(raw["id"], np.int64)[o]
         if len(ids) != self.n:
             raise ValueError("raw state has a different particle count")
-        half = rdt(0.5 * self.model.dt)
+        dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
+        lin = self.f.extrapolate_linear
+
+        def estimate(vkey, akey):
+            """v_est of the next step from the reference's arrays (older checkpoints: a_prev2 = a_prev)."""
+            v = np.asarray(raw[vkey], rdt)[o]
+            a1 = np.asarray(raw[akey], rdt)[o]
+            if lin:
+                a2 = np.asarray(raw.get(akey + "2", raw[akey]), rdt)[o]
+                return v + dt * a1 - half * a2
+            return v + half * a1 if self.f.extrapolate_velocity else v
         vh = np.asarray(raw["v_half"], rdt)[o]
-        ve = np.asarray(raw["cuda_v_est"], rdt)[o] if "cuda_v_est" in raw else \
-            (vh + half * np.asarray(raw["a_prev"], rdt)[o] if self.f.extrapolate_velocity else vh)
+        ve = np.asarray(raw["cuda_v_est"], rdt)[o] if "cuda_v_est" in raw else estimate("v_half", "a_prev")
+        if lin:
+            self.AP = cp.asarray(np.ascontiguousarray(np.asarray(raw["a_prev"], rdt)[o].T))
         x = np.empty((self.n, 4), rdt)
         x[:, :3] = np.asarray(raw["x"], rdt)[o]
         x[:, 3] = ve[:, 0]
@@ -411,8 +531,9 @@ class CudaBackend:
         self.VH = cp.asarray(v4)
         if self.f.rotation:
             wh = np.asarray(raw["w_half"], rdt)[o]
-            we = np.asarray(raw["cuda_w_est"], rdt)[o] if "cuda_w_est" in raw else \
-                (wh + half * np.asarray(raw["alpha_prev"], rdt)[o] if self.f.extrapolate_velocity else wh)
+            we = np.asarray(raw["cuda_w_est"], rdt)[o] if "cuda_w_est" in raw else estimate("w_half", "alpha_prev")
+            if lin:
+                self.ALP = cp.asarray(np.ascontiguousarray(np.asarray(raw["alpha_prev"], rdt)[o].T))
             w4 = np.zeros((self.n, 4), rdt)
             w4[:, :3] = we
             self.W[0] = cp.asarray(w4)
@@ -428,18 +549,28 @@ class CudaBackend:
         hxi = np.asarray(raw.get("history_xi", np.zeros((0, 3))))
         self._stepped = "cur" if len(hid) > 0 else False
         if self.f.friction:
-            cnt = np.zeros(self.n, np.int64)
-            part = np.zeros((self.slots, self.n), self.idt)
-            xi = np.zeros((3, self.slots, self.n), self.cdt)
+            # rows as list entries (touching) in the current (id) order; the re-sort's build carries them
             idx = np.searchsorted(ids, hid)
+            counts = np.bincount(idx, minlength=self.n) if len(idx) else np.zeros(self.n, np.int64)
+            need = int(counts.max()) if len(idx) else 0
+            if need > self.slots:
+                if self.fixed_slots:
+                    raise CapacityError(f"a particle has {need} contacts in the restart, more than {self.slots} slots")
+                self._resize(need + 2)
+            elif self.hidx is None:
+                self._resize(max(1, self.slots))
+            S = self.slots
+            cnt = np.zeros(self.n, np.int64)
+            ent = np.zeros((S, self.n), np.uint32)
+            xi = np.zeros((3, S, self.n), self.cdt)
             for a, p, v in zip(idx, hpart, hxi):
-                if cnt[a] >= self.slots:
-                    raise CapacityError(f"particle id {ids[a]} has more than {self.slots} contacts in the restart")
-                part[cnt[a], a] = p
+                p = int(p)
+                code = (0x7FFFFFFF - (-1 - p)) if p < 0 else int(np.searchsorted(ids, p))
+                ent[cnt[a], a] = np.uint32(code) | np.uint32(0x80000000)
                 xi[:, cnt[a], a] = v
                 cnt[a] += 1
             self.hcount = cp.asarray(cnt.astype(np.uint8))
-            self.hpart = cp.asarray(part)
+            self.hidx = cp.asarray(ent)
             self.hxi = cp.asarray(xi)
         self.err.fill(0)
         self._resort()

@@ -78,6 +78,7 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
     out = []
     sw = dict(FRICTION=f.friction, ROTATION=f.rotation, POLY=f.polydisperse, GRAVITY=f.gravity,
               DAMPING=f.damping, CLAMP=f.clamp_normal, EXTRAP=f.extrapolate_velocity,
+              EXTRAP2=getattr(f, "extrapolate_linear", False),
               PERIODIC_X=f.periodic[0], PERIODIC_Y=f.periodic[1], PERIODIC_Z=f.periodic[2],
               REAL_DOUBLE=rdt is np.float64, CREAL_DOUBLE=cdt is np.float64, ID64=id64)
     out += [f"-D{k}" for k, v in sw.items() if v]
@@ -104,7 +105,8 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
         out += [f"-DP_LO{a}={_lit(model.lo[ax])}", f"-DP_HI{a}={_lit(model.hi[ax])}",
                 f"-DP_L{a}={_lit(model.hi[ax] - model.lo[ax])}", f"-DP_CW{a}={_lit(grid.width[ax])}",
                 f"-DNC{a}={int(grid.ncell[ax])}"]
-    out += [f"-DHBITS={int(grid.bits)}", f"-DP_SKIN={_lit(model.skin)}", f"-DP_MAXOV={R(model.max_overlap)}"]
+    out += [f"-DHBITS={int(grid.bits)}", f"-DP_SKIN={_lit(model.skin)}", f"-DP_STALE={_lit(0.5 * model.skin)}",
+            f"-DP_MAXOV={R(model.max_overlap)}"]
     if f.walls:
         rows = ["{" + ",".join([_lit(v) for v in model.walls_point[w]] + [_lit(v) for v in model.walls_normal[w]]
                                + [str(int(model.walls_material[w]))]) + "}" for w in range(f.walls)]
