@@ -94,7 +94,9 @@ def test_dt_sweep_past_limit_detects_blowup(factor, stable, backend):
             sim.run(steps=2000, observers=obs)
         err = exc.value
         assert 0 < err.step < 2000 and len(err.ids) > 0
-        assert "overlap" in err.reason or "non-finite" in err.reason
+        # a blow-up shows as an overlap, a NaN, or (CUDA, whose neighbour list is built at re-sorts) a particle
+        # outrunning its list between two checks
+        assert "overlap" in err.reason or "non-finite" in err.reason or "half the skin" in err.reason
         assert np.all(np.isfinite(seen))          # every state an observer saw was finite ...
         if seen:                                  # ... and within a modest factor of the start
             assert max(seen) < 1e6 * seen[0]

@@ -335,10 +335,12 @@ class CudaBackend:
             else:
                 k = self._since_check
                 rate = (p - self._path_prev) / k if k else 0.0
+                # the path may speed up (collisions, gravity): a 4x margin on its recent rate, and never
+                # more than 16 steps unchecked (8 when nothing moved, which says little about the next steps)
                 if k and rate > 0:
-                    interval = int(max(1, min(64, (half_skin - p) / (2.0 * rate))))
+                    interval = int(max(1, min(16, (half_skin - p) / (4.0 * rate))))
                 elif k:
-                    interval = 64
+                    interval = 8
                 self._path_prev, self._since_check = p, 0
             todo = min(interval, nsteps - s)
             for q in range(todo):
