@@ -78,6 +78,8 @@ def main(args) -> int:
             from .bench_gpu import run_gpu_bench
             res = run_gpu_bench(args.scene, n_side, args.precision, not args.frictionless, args.steps,
                                 args.warmup, str(out), all_features=args.all_features, pre_steps=args.after)
+            res.setdefault("backend", "cuda")
+            res.setdefault("wall_s", res.get("seconds", float("nan")))
         results.append(res)
         print(f"{res['backend']:6s} {res['scene']:9s} N={res['n']:<10d} {'friction' if res['friction'] else 'frictionless':12s}"
               f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)",
@@ -110,7 +112,8 @@ def _snapshot_overhead(args, out: Path) -> int:
                                     out_dir=str(out / f"snapshots_{n_side}"))
         results.append(r)
         print(f"snapshot overhead {r['backend']} N={r['n']}: {r['seconds_without']:.2f} s without, "
-              f"{r['seconds_with']:.2f} s with {r['snapshots']} snapshots -> {100 * r['overhead']:.1f}% "
-              f"({r['compression']})", flush=True)
+              f"{r['stepping_with']:.2f} s stepping with {r['snapshots']} snapshots (stall "
+              f"{100 * r['stall']:.1f}%), {r['seconds_with']:.2f} s until the last file is on disk "
+              f"({100 * r['overhead']:.1f}%); {r['compression']}", flush=True)
     (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
     return 0

@@ -318,6 +318,10 @@ class CudaBackend:
         self._stepped = False
         self._raise_errors()
 
+    def synchronize(self):
+        """Wait for the device (timings)."""
+        self.cp.cuda.Device().synchronize()
+
     def _path_max(self) -> float:
         return float(self.maxpath.get().view(np.float32)[0])
 

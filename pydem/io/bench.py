@@ -6,8 +6,9 @@
     r = snapshot_overhead_bench(lambda: Simulation(sc_dense(100, backend="cuda")), every=1000, steps=2000)
 
 Both runs start from a fresh simulation built by `sim_factory` and take 200 warm-up steps first
-(DESIGN.md section 6 timing rule); the timed part includes waiting for the background writer to
-finish, so a writer that can't keep up shows as overhead. Compression: gzip level 1 + shuffle.
+(DESIGN.md section 6 timing rule). Two figures: `stall`, the stepping time added by taking the
+snapshots (host copies and queueing on the stepping thread, and any wait for a full queue), and
+`overhead`, the time until the last file is on disk as well. Compression: gzip level 1 + shuffle.
 """
 from __future__ import annotations
 
@@ -17,14 +18,16 @@ import time
 
 
 def _timed(sim, steps, observers, writer=None):
+    """(seconds until stepping is done, seconds until the writer has also finished)"""
+    sync = getattr(sim.backend, "synchronize", None)
     t0 = time.perf_counter()
     sim.run(steps=steps, observers=observers)
-    if writer is not None:
-        writer.close()
-    sync = getattr(sim.backend, "synchronize", None)
     if sync:
         sync()
-    return time.perf_counter() - t0
+    t_step = time.perf_counter() - t0
+    if writer is not None:
+        writer.close()
+    return t_step, time.perf_counter() - t0
 
 
 def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, warmup: int = 200,
@@ -34,14 +37,15 @@ def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, w
     try:
         base = sim_factory()
         base.run(steps=warmup)
-        t_none = _timed(base, steps, [])
+        t_none, _ = _timed(base, steps, [])
         sim = sim_factory()
         sim.run(steps=warmup)
         w = RunWriter(tmp, contacts=contacts)
-        t_snap = _timed(sim, steps, [(every, w.snapshot)], w)
+        t_stepping, t_snap = _timed(sim, steps, [(every, w.snapshot)], w)
         n = sim.n
         return dict(n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
                     seconds_with=t_snap, overhead=t_snap / t_none - 1.0, writer_seconds=w.write_seconds,
+                    stepping_with=t_stepping, stall=t_stepping / t_none - 1.0,
                     particle_steps_per_s_without=n * steps / t_none, particle_steps_per_s_with=n * steps / t_snap,
                     compression="gzip level 1 + shuffle", backend=sim.backend_name)
     finally:

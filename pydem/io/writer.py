@@ -19,10 +19,33 @@ import queue
 import threading
 import time
 
+import numpy as np
+
 from .checkpoint import capture_checkpoint, snapshot_meta, write_checkpoint_data
 from .forces import contact_data
 from .h5md import value_dtype, write_snapshot
 from .xdmf import entries_from_run, write_xdmf
+
+
+class _Frozen:
+    """What `contact_data` reads from a simulation, copied to the host at one step."""
+
+    def __init__(self, sim, state):
+        f = sim.model.features
+        self.model = sim.model
+        self._state = state
+        self._contacts = sim.contacts()
+        needs_raw = getattr(f, "extrapolate_linear", False) or not f.extrapolate_velocity
+        self._raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw else None
+
+    def state(self):
+        return self._state
+
+    def contacts(self):
+        return self._contacts
+
+    def raw_state(self):
+        return self._raw
 
 
 def snapshot_name(step: int) -> str:
@@ -55,12 +78,13 @@ class RunWriter:
         """Observer: queue a snapshot of `sim` at its current step."""
         state = sim.state()
         state["step"], state["time"] = sim.step, sim.time
-        cdata = None
+        frozen = None
         if self.contacts or sim.model.features.walls:
-            cdata = contact_data(sim, state, pairs=self.contacts)
+            # the device reads happen here; the contact forces are worked out on the writer thread
+            frozen = _Frozen(sim, state)
         meta = {**snapshot_meta(sim), "write_contacts": self.contacts}
         path = self.dir / snapshot_name(sim.step)
-        self._submit(("snapshot", path, state, meta, cdata, sim.scene.options.precision))
+        self._submit(("snapshot", path, state, meta, frozen, sim.scene.options.precision))
 
     def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False) -> Path:
         path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
@@ -111,7 +135,8 @@ class RunWriter:
     def _do(self, job):
         t0 = time.perf_counter()
         if job[0] == "snapshot":
-            _, path, state, meta, cdata, precision = job
+            _, path, state, meta, frozen, precision = job
+            cdata = None if frozen is None else contact_data(frozen, state, pairs=self.contacts)
             write_snapshot(path, state, meta, cdata, fsync=self.fsync)
             self.entries[int(state["step"])] = dict(file=path.name, step=int(state["step"]), time=float(state["time"]),
                                                     n=len(state["id"]), float_bytes=value_dtype(precision)().itemsize)
