@@ -79,7 +79,7 @@ class RunWriter:
         state = sim.state()
         state["step"], state["time"] = sim.step, sim.time
         frozen = None
-        if self.contacts or sim.model.features.walls:
+        if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
             # the device reads happen here; the contact forces are worked out on the writer thread
             frozen = _Frozen(sim, state)
         meta = {**snapshot_meta(sim), "write_contacts": self.contacts}
