@@ -331,7 +331,10 @@ class CudaBackend:
         interval = 1
         while s < nsteps:
             p = self._path_max()
-            if p > half_skin:
+            # re-sort at 0.4 skin, or sooner when the next check could already find the path past the list's
+            # limit (skin/2): fast particles move a good part of the skin in one step
+            step_rate = (p - self._path_prev) / self._since_check if self._since_check else 0.0
+            if p > half_skin or p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
                 self._raise_errors()      # before the re-sort: recorded indices are in the old order
                 self._resort()
                 p = 0.0
