@@ -74,6 +74,12 @@ class Driver:
                 bar.close()
         return self
 
+    def state_deferred(self):
+        """A function returning state() as it is now; backends that can copy now and finish later (on
+        the snapshot writer's thread) do so, the others compute it at once."""
+        st = self.state()
+        return lambda: st
+
     def kinetic_energy(self) -> float:
         s = self.state()
         ke = 0.5 * np.sum(s["mass"] * np.einsum("ij,ij->i", s["velocity"], s["velocity"]))
@@ -102,6 +108,18 @@ class Simulation(Driver):
         out = self.backend.state()
         out["step"], out["time"] = self.step, self.time
         return out
+
+    def state_deferred(self):
+        finish = getattr(self.backend, "state_deferred", None)
+        if finish is None:
+            return super().state_deferred()
+        finish, step, time = finish(), self.step, self.time
+
+        def done():
+            out = finish()
+            out["step"], out["time"] = step, time
+            return out
+        return done
 
     def contacts(self) -> dict:
         return self.backend.contacts()

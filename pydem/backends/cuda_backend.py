@@ -388,29 +388,56 @@ class CudaBackend:
         return ids, np.argsort(ids, kind="stable")
 
     def state(self) -> dict:
-        ids, o = self._host_order()
-        X = self.X[self.cur].get()
-        if self.AP is not None:          # as the reference: v(t - dt/2) + dt/2 a(t - dt)
-            half = self.rdt(0.5 * self.model.dt)
-            vel = self.VH.get()[:, :3] + half * self.AP.get().T
+        return self._state_from(self._state_copy())
+
+    def state_deferred(self):
+        """Copy the state to the host now; return a function that finishes it (id order, float64) later,
+        on another thread (the snapshot writer's), so the stepping thread only waits for the copies."""
+        copy = self._state_copy()
+        return lambda: self._state_from(copy)
+
+    def _state_copy(self) -> dict:
+        """Device -> host copies of what state() reports, in the device's (sorted) order."""
+        c = dict(ids=self.ids.get(), X=self.X[self.cur].get())
+        if self.AP is not None:
+            c["VH"], c["AP"] = self.VH.get(), self.AP.get()
         else:
-            V = self.V[self.cur].get()
+            c["V"] = self.V[self.cur].get()
+        if self.f.polydisperse:
+            c["rad"], c["mass"] = self.rad.get(), self.mass.get()
+        if self.mat is not None:
+            c["mat"] = self.mat.get()
+        if self.f.rotation:
+            if self.ALP is not None:
+                c["WH"], c["ALP"] = self.WH.get(), self.ALP.get()
+            else:
+                c["W"] = self.W[self.cur].get()
+        return c
+
+    def _state_from(self, c: dict) -> dict:
+        """state() from host copies (NumPy only: safe on another thread)."""
+        ids = c["ids"].astype(np.int64)
+        o = np.argsort(ids, kind="stable")
+        X = c["X"]
+        if "AP" in c:                    # as the reference: v(t - dt/2) + dt/2 a(t - dt)
+            half = self.rdt(0.5 * self.model.dt)
+            vel = c["VH"][:, :3] + half * c["AP"].T
+        else:
+            V = c["V"]
             vel = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)
         out = dict(id=ids[o], position=X[o, :3].astype(np.float64), velocity=vel[o].astype(np.float64))
-        if self.f.polydisperse:
-            out["radius"] = self.rad.get()[o].astype(np.float64)
-            out["mass"] = self.mass.get()[o].astype(np.float64)
+        if "rad" in c:
+            out["radius"] = c["rad"][o].astype(np.float64)
+            out["mass"] = c["mass"][o].astype(np.float64)
         else:
             out["radius"] = np.full(self.n, float(self.rdt(self._mono("r"))))
             out["mass"] = np.full(self.n, float(self.rdt(self._mono("m"))))
-        out["material"] = self.mat.get()[o] if self.mat is not None else np.zeros(self.n, np.int32)
-        if self.f.rotation:
-            if self.ALP is not None:
-                half = self.rdt(0.5 * self.model.dt)
-                wv = self.WH.get()[:, :3] + half * self.ALP.get().T
-            else:
-                wv = self.W[self.cur].get()[:, :3]
-            out["angular_velocity"] = wv[o].astype(np.float64)
+        out["material"] = c["mat"][o] if "mat" in c else np.zeros(self.n, np.int32)
+        if "WH" in c:
+            half = self.rdt(0.5 * self.model.dt)
+            out["angular_velocity"] = (c["WH"][:, :3] + half * c["ALP"].T)[o].astype(np.float64)
+        elif "W" in c:
+            out["angular_velocity"] = c["W"][:, :3][o].astype(np.float64)
         else:
             out["angular_velocity"] = np.zeros_like(out["position"])
         return out

@@ -76,12 +76,14 @@ class RunWriter:
     # ---- called by the stepping thread --------------------------------------------------------------
     def snapshot(self, sim):
         """Observer: queue a snapshot of `sim` at its current step."""
-        state = sim.state()
-        state["step"], state["time"] = sim.step, sim.time
         frozen = None
         if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
+            state = sim.state()
+            state["step"], state["time"] = sim.step, sim.time
             # the device reads happen here; the contact forces are worked out on the writer thread
             frozen = _Frozen(sim, state)
+        else:                       # copies now; id order and float64 on the writer thread
+            state = sim.state_deferred()
         meta = {**snapshot_meta(sim), "write_contacts": self.contacts}
         path = self.dir / snapshot_name(sim.step)
         self._submit(("snapshot", path, state, meta, frozen, sim.scene.options.precision))
@@ -136,6 +138,8 @@ class RunWriter:
         t0 = time.perf_counter()
         if job[0] == "snapshot":
             _, path, state, meta, frozen, precision = job
+            if callable(state):
+                state = state()
             cdata = None if frozen is None else contact_data(frozen, state, pairs=self.contacts)
             write_snapshot(path, state, meta, cdata, fsync=self.fsync)
             self.entries[int(state["step"])] = dict(file=path.name, step=int(state["step"]), time=float(state["time"]),
