@@ -27,32 +27,20 @@ def agitated_box(n=5, precision="float64", speed=0.2, spin=200.0, seed=3):
                  options=Options(precision=precision), name="agitated-box")
 
 
-AGITATED_TOML = """
-name = "agitated"
-gravity = [0.0, 0.0, -9.81]
-[domain]
-lo = [0.0, 0.0, 0.0]
-hi = [0.0135, 0.0135, 0.03]
-box_walls = true
-[[materials]]
-density = 2500.0
-k = 1000.0
-restitution = 0.5
-kt = 285.7
-mu = 0.5
-[[particles]]
-generator = "lattice"
-counts = [8, 8, 16]
-spacing = 0.0015
-origin = [0.0006, 0.0006, 0.0006]
-jitter = 0.00005
-radius = 0.0005
-velocity = [0.0, 0.0, -0.3]
-[time]
-dt = 2e-6
-steps = {steps}
-[output]
-dir = "{out}"
-every = {every}
-checkpoint_every = {checkpoint_every}
-"""
+def pile_toml(steps, every, counts=(8, 8, 16), checkpoint_every=None, out=None, periodic_x=False) -> str:
+    """A frictional lattice dropped into a closed box (TOML): the scene the file-level tests run."""
+    nx, ny, nz = counts
+    s = 0.0015
+    hi = (nx * s + 0.0015, ny * s + 0.0015, nz * s + 0.006)
+    lines = ['name = "pile"', "gravity = [0.0, 0.0, -9.81]", "[domain]", "lo = [0.0, 0.0, 0.0]",
+             f"hi = [{hi[0]:.6g}, {hi[1]:.6g}, {hi[2]:.6g}]", "box_walls = true",
+             f"periodic = [{'true' if periodic_x else 'false'}, false, false]",
+             "[[materials]]", "density = 2500.0", "k = 1000.0", "restitution = 0.5", "kt = 285.7", "mu = 0.5",
+             "[[particles]]", 'generator = "lattice"', f"counts = [{nx}, {ny}, {nz}]", f"spacing = {s}",
+             "origin = [0.0006, 0.0006, 0.0006]", "jitter = 0.00005", "radius = 0.0005",
+             "velocity = [0.3, 0.0, -0.3]", "[time]", "dt = 2e-6", f"steps = {steps}", "[output]", f"every = {every}"]
+    if checkpoint_every:
+        lines.append(f"checkpoint_every = {checkpoint_every}")
+    if out:
+        lines.append(f'dir = "{out}"')
+    return "\n".join(lines) + "\n"

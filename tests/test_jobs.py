@@ -10,32 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from io_scenes import pile_toml
+
 ROOT = Path(__file__).resolve().parents[1]
 
-SCENE = """
-name = "job"
-gravity = [0.0, 0.0, -9.81]
-[domain]
-lo = [0.0, 0.0, 0.0]
-hi = [0.01, 0.01, 0.02]
-box_walls = true
-[[materials]]
-density = 2500.0
-k = 1000.0
-restitution = 0.5
-kt = 285.7
-mu = 0.4
-[[particles]]
-generator = "lattice"
-counts = [6, 6, 10]
-spacing = 0.0015
-origin = [0.0005, 0.0005, 0.0005]
-radius = 0.0005
-[time]
-steps = 40000
-[output]
-every = 20000
-"""
+
 
 
 def _bin(tmp_path):
@@ -51,7 +30,7 @@ def _bin(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
 def test_slurm_script_checkpoints_requeues_and_continues(tmp_path):
-    (tmp_path / "scene.toml").write_text(SCENE)
+    (tmp_path / "scene.toml").write_text(pile_toml(steps=40000, every=20000, counts=(6, 6, 10)))
     env = dict(os.environ, PATH=f"{_bin(tmp_path)}:{os.environ['PATH']}", SLURM_JOB_ID="42", PYDEM_OUT="out",
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     job = subprocess.Popen(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from io_scenes import pile_toml
+
 pytestmark = pytest.mark.mpi
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -41,35 +43,7 @@ def test_mpi_ranks_match_single_domain(ranks, part):
     assert sum(rep["owned"]) == 125 and min(rep["ghosts"]) > 0
 
 
-MPI_SCENE = """
-name = "mpi-pile"
-gravity = [0.0, 0.0, -9.81]
-[domain]
-lo = [0.0, 0.0, 0.0]
-hi = [0.008, 0.008, 0.012]
-periodic = [true, false, false]
-box_walls = true
-[[materials]]
-density = 2500.0
-k = 1000.0
-restitution = 0.5
-kt = 285.7
-mu = 0.5
-[[particles]]
-generator = "lattice"
-counts = [6, 6, 8]
-spacing = 0.00125
-origin = [0.0001, 0.0002, 0.0002]
-jitter = 0.0001
-radius = 0.0005
-velocity = [0.3, 0.0, -0.2]
-[time]
-dt = 2e-6
-steps = 600
-[output]
-every = 300
-checkpoint_every = 300
-"""
+
 
 
 def _snap_positions(path):
@@ -88,7 +62,7 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     import numpy as np
     exe = _mpiexec()
     scene = tmp_path / "pile.toml"
-    scene.write_text(MPI_SCENE)
+    scene.write_text(pile_toml(steps=600, every=300, counts=(6, 6, 8), checkpoint_every=300, periodic_x=True))
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     run = lambda args, n: subprocess.run(([exe, "-n", str(n)] if n > 1 else []) + [sys.executable, "-m", "pydem", "run"]
                                          + args + ["--quiet"], capture_output=True, text=True, timeout=300, env=env,

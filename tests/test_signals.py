@@ -15,7 +15,7 @@ import pytest
 from pydem.io import list_snapshots, read_checkpoint, read_snapshot
 from pydem.run_loop import EXIT_SIGNAL, execute
 
-from io_scenes import AGITATED_TOML
+from io_scenes import pile_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_signal_writes_checkpoint_and_exits_75(tmp_path, signame):
     out = tmp_path / "run"
     scene = tmp_path / "agitated.toml"
-    scene.write_text(AGITATED_TOML.format(steps=10_000_000, out=out.as_posix(), every=20, checkpoint_every=10_000_000))
+    scene.write_text(pile_toml(steps=10_000_000, every=20, checkpoint_every=10_000_000, out=out.as_posix()))
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "pydem", "run", str(scene), "--quiet"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
