@@ -48,3 +48,49 @@ def test_state_from_without_stored_acceleration_uses_the_stored_estimate():
     o = np.argsort(ids)
     assert np.array_equal(out["velocity"], np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)[o].astype(np.float64))
     assert np.all(out["angular_velocity"] == 0)
+
+
+class _PathSim:
+    """Stands in for the device in CudaBackend.advance: a path that grows by `rate(step)` per step, the
+    kernel's stale check (path > skin/2), and a re-sort that resets the path."""
+
+    def __init__(self, be, rate):
+        self.be, self.rate, self.path, self.worst, self.resorts = be, rate, 0.0, 0.0, 0
+
+    def install(self):
+        be = self.be
+        be._path_max = lambda: self.path
+        be._launch = self._launch
+        be._swap = lambda: None
+        be._resort = self._resort
+        be._raise_errors = lambda: None
+        be._path_prev, be._since_check, be.step, be.n_rebuilds = 0.0, 0, 0, 0
+
+    def _launch(self, mode, step):
+        self.path += self.rate(step)
+        self.worst = max(self.worst, self.path)
+
+    def _resort(self):
+        self.path = 0.0
+        self.resorts += 1
+        self.be._path_prev, self.be._since_check = 0.0, 0
+
+
+def test_host_check_keeps_fast_particles_inside_the_list_limit():
+    """The re-sort comes before any particle's path passes skin/2 (the list's limit), for particles
+    moving a large part of the skin per step, accelerating ones, and one step per advance() call."""
+    be = _fake(10)
+    skin = be.model.skin
+    cases = {
+        "0.13 skin per step": lambda s: 0.13 * skin,
+        "accelerating": lambda s: skin * min(0.2, 1e-3 * (1.02 ** s)),
+        "slow": lambda s: 1e-4 * skin,
+    }
+    for name, rate in cases.items():
+        for per_call in (1, 100):
+            sim = _PathSim(be, rate)
+            sim.install()
+            for k in range(0, 2000, per_call):
+                be.advance(per_call, k)
+            assert sim.worst <= 0.5 * skin, (name, per_call, sim.worst / skin)
+            assert sim.resorts > 0 or name == "slow"
