@@ -28,23 +28,23 @@ def _flag_sets():
                 m = Model.from_scene(fn(4, friction=fr, precision=prec))
                 sets[f"{name}-{'fric' if fr else 'nofric'}-{prec}"] = kl.defines(m, 5e-4, 1.3e-6)
     for p in sorted((Path(kl.__file__).resolve().parents[1] / "scenes").glob("*.toml")):
-        try:
-            from pydem.scene_file import load_scene       # written elsewhere; optional here
-            m = Model.from_scene(load_scene(p))
-            r = m.r_max
-            sets[f"scene-{p.stem}"] = kl.defines(m, r, 1.0)
-        except ImportError:
-            break
+        from pydem.scene_file import load_scene_file
+        m = Model.from_scene(load_scene_file(p)[0])
+        sets[f"scene-{p.stem}"] = kl.defines(m, m.r_max, 1.0)
     on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
                  periodic=(True, True, True), gravity=True, damping=True, materials=3, clamp_normal=True,
-                 extrapolate_velocity=True)
+                 extrapolate_velocity=False, extrapolate_linear=True)
     off = replace(base.features, friction=False, rotation=False, polydisperse=False, walls=0,
                   periodic=(False, False, False), gravity=False, damping=False, materials=1,
-                  clamp_normal=False, extrapolate_velocity=False)
+                  clamp_normal=False, extrapolate_velocity=False, extrapolate_linear=False)
     for prec in ("float32", "float64", "mixed"):
         m = replace(base, precision=prec)
         sets[f"all-on-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=on, id64=True, slots=24)
         sets[f"all-off-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=off)
+        # the one-step "extrapolated" estimate (the scenes default to "extrapolated2", all-off is "half_step")
+        sets[f"all-on-extrapolated-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, id64=True, slots=24,
+                                                         features=replace(on, extrapolate_velocity=True,
+                                                                          extrapolate_linear=False))
     return sets
 
 
@@ -60,6 +60,12 @@ def _dedupe(sets):
 
 
 FLAG_SETS = _dedupe(_flag_sets())
+
+
+def test_flag_sets_cover_the_shipped_scenes():
+    names = set(_flag_sets())
+    assert {"scene-settle", "scene-collision", "scene-bounce"} <= names
+    assert "all-on-float32" in names and "all-off-float32" in names
 
 
 def _compile(args):
