@@ -17,6 +17,15 @@ def dot_rows(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
+def cross_rows(a, b):
+    """Row-wise a x b of (n, 3) arrays (np.cross without its axis handling)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
 def damping_coefficient(gamma, beta, m_eff, k):
     """gamma_ij + 2 beta_ij sqrt(m_eff k): a pair gives either gamma or beta (from e)."""
     return gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma

@@ -167,57 +167,73 @@ class NumpyBackend:
         fd = self.fdtype
         n = len(self.x)
         pi, pj = self.pi, self.pj
+        mono = not f.polydisperse                  # one radius and mass: scalars instead of gathers
         d = self.x[pj] - self.x[pi]
         if self.shift is not None:
             d += self.shift
         d = d.astype(fd, copy=False)
-        dist2 = np.einsum("ij,ij->i", d, d)
-        rsum = (self.r[pi] + self.r[pj]).astype(fd)
+        dist2 = law.dot_rows(d, d)
+        rsum = fd(2 * self.r[0]) if mono else (self.r[pi] + self.r[pj]).astype(fd)
         touch = dist2 < rsum * rsum
-        c = np.flatnonzero(touch)
-        ci, cj = pi[c], pj[c]
-        d, rsum = d[c], rsum[c]
-        dist = np.sqrt(dist2[c])
+        if touch.all():                            # dense packings: skip the copies of a selection
+            c, ci, cj = slice(None), pi, pj
+        else:
+            c = np.flatnonzero(touch)
+            ci, cj = pi[c], pj[c]
+            d, dist2 = d[c], dist2[c]
+            rsum = rsum if mono else rsum[c]
+        dist = np.sqrt(dist2)
         nrm = d / dist[:, None]
         delta = rsum - dist
-        self._check_overlap(delta, ci, cj)
+        self._check_overlap(delta, ci, cj, rmin=self.r[0] if mono else None)
         dv = (v[ci] - v[cj]).astype(fd)
         k, gamma, beta, kt, gamma_t, mu = self._law(self.mat[ci], self.mat[cj])
         if f.damping:
-            mi, mj = self.m[ci], self.m[cj]
-            gam = law.damping_coefficient(gamma, beta, (mi * mj / (mi + mj)).astype(fd), k)
+            if mono:
+                m_eff = fd(self.m[0] * self.m[0] / (self.m[0] + self.m[0]))
+            else:
+                mi, mj = self.m[ci], self.m[cj]
+                m_eff = (mi * mj / (mi + mj)).astype(fd)
+            gam = law.damping_coefficient(gamma, beta, m_eff, k)
             fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm))
         else:
             fn = law.normal_magnitude(k, delta)
         fpair = law.normal_force(nrm, fn, f.clamp_normal)          # force on i
         torque_i = torque_j = None
         if f.friction:
-            ri, rj = self.r[ci].astype(fd), self.r[cj].astype(fd)
+            if mono:
+                ri = rj = fd(self.r[0])
+            else:
+                ri, rj = self.r[ci].astype(fd)[:, None], self.r[cj].astype(fd)[:, None]
             vc = dv
             if f.rotation:
-                vc = dv + np.cross(ri[:, None] * w[ci].astype(fd) + rj[:, None] * w[cj].astype(fd), nrm)
+                vc = dv + law.cross_rows(ri * w[ci].astype(fd) + rj * w[cj].astype(fd), nrm)
             vt = law.tangential_velocity(vc, nrm)
             xi = law.advance_history(self.pair_xi[c], vt, nrm, fd(dt))
             ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
             fpair = fpair + ft
             if f.rotation:
-                nxf = np.cross(nrm, ft)
-                torque_i, torque_j = ri[:, None] * nxf, rj[:, None] * nxf
+                nxf = law.cross_rows(nrm, ft)
+                torque_i, torque_j = ri * nxf, rj * nxf
             if commit:
-                self.pair_xi[:] = 0
-                self.pair_xi[c] = xi
+                if isinstance(c, slice):
+                    self.pair_xi = xi.astype(self.pair_xi.dtype, copy=False)
+                else:
+                    self.pair_xi[:] = 0
+                    self.pair_xi[c] = xi
         if commit:
             self.pair_contact[:] = touch
-        idx = np.concatenate([ci, cj])
+        # gather: the force on each particle is the sum of its pairs' (i side +f, j side -f)
         F = np.empty((n, 3), self.dtype)
         for ax in range(3):
-            F[:, ax] = np.bincount(idx, np.concatenate([fpair[:, ax], -fpair[:, ax]]), minlength=n)
+            F[:, ax] = np.bincount(ci, fpair[:, ax], minlength=n) - np.bincount(cj, fpair[:, ax], minlength=n)
         T = None
         if f.rotation:
             T = np.zeros((n, 3), self.dtype)
             if torque_i is not None:
                 for ax in range(3):
-                    T[:, ax] = np.bincount(idx, np.concatenate([torque_i[:, ax], torque_j[:, ax]]), minlength=n)
+                    T[:, ax] = np.bincount(ci, torque_i[:, ax], minlength=n) + np.bincount(cj, torque_j[:, ax],
+                                                                                            minlength=n)
         if f.walls:
             self._wall_forces(v, w, F, T, commit)
         return F, T
@@ -255,20 +271,21 @@ class NumpyBackend:
                 ri = self.r[c].astype(fd)
                 vc = vi
                 if f.rotation:
-                    vc = vi + np.cross(ri[:, None] * w[c].astype(fd), nrm)
+                    vc = vi + law.cross_rows(ri[:, None] * w[c].astype(fd), nrm)
                 vt = law.tangential_velocity(vc, nrm)
                 xi = law.advance_history(self.wall_xi[c, iw], vt, nrm, fd(m.dt))
                 ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
                 fw = fw + ft
                 if f.rotation:
-                    T[c] += ri[:, None] * np.cross(nrm, ft)
+                    T[c] += ri[:, None] * law.cross_rows(nrm, ft)
                 if commit:
                     self.wall_xi[cand, iw] = 0
                     self.wall_xi[c, iw] = xi
             F[c] += fw
 
-    def _check_overlap(self, delta, ci, cj):
-        rmin = self.r[ci] if cj is None else np.minimum(self.r[ci], self.r[cj])
+    def _check_overlap(self, delta, ci, cj, rmin=None):
+        if rmin is None:
+            rmin = self.r[ci] if cj is None else np.minimum(self.r[ci], self.r[cj])
         bad = delta > self.model.max_overlap * rmin
         if np.any(bad):
             ids = self.id[ci[bad]] if cj is None else np.stack([self.id[ci[bad]], self.id[cj[bad]]], 1).ravel()
