@@ -38,20 +38,8 @@ def build(scene_name, n_side, precision, friction):
     fn = {"sc-dense": bench_scenes.sc_dense, "pour": bench_scenes.pour}[scene_name]
     small = fn(4, friction=friction, precision=precision)
     m = Model.from_scene(small)
-    if scene_name == "sc-dense":
-        a = 0.995e-3
-        i = (np.arange(n_side) + 0.5) * a
-        hi = np.array([n_side * a] * 3)
-        jitter = None
-    else:
-        a = 1.1e-3
-        i = (np.arange(n_side) + 0.5) * a
-        hi = np.array([n_side * a, n_side * a, 2 * n_side * a])
-        jitter = np.random.default_rng(1).uniform(-0.05e-3, 0.05e-3, size=(n_side ** 3, 3))
-    z, y, x = np.meshgrid(i, i, i, indexing="ij")
-    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
-    if jitter is not None:
-        pos += jitter
+    pos, hi = bench_scenes.positions(scene_name, n_side)
+    hi = np.asarray(hi, float)
     n = len(pos)
     pts = np.array([w.point for w in bench_scenes._box_walls(tuple(hi))], float)
     model = replace(m, hi=hi, walls_point=pts)

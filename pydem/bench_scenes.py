@@ -45,11 +45,20 @@ def _options(precision, backend, **kw) -> Options:
     return Options(backend=backend, precision=precision, **kw)
 
 
+def positions(scene_name: str, n_side: int, seed: int = 1):
+    """(positions, box hi) of a benchmark scene: sc-dense's touching lattice or pour's loose, jittered one."""
+    if scene_name == "sc-dense":
+        a = 0.995 * D
+        return _lattice(n_side, a), (n_side * a,) * 3
+    s = 1.1 * D
+    rng = np.random.default_rng(seed)
+    pos = _lattice(n_side, s) + rng.uniform(-0.05 * D, 0.05 * D, size=(n_side ** 3, 3))
+    return pos, (n_side * s, n_side * s, 2 * n_side * s)
+
+
 def sc_dense(n_side: int, friction: bool = True, precision: str = "float32", backend: str = "cuda",
              **options) -> Scene:
-    a = 0.995 * D
-    pos = _lattice(n_side, a)
-    hi = (n_side * a,) * 3
+    pos, hi = positions("sc-dense", n_side)
     return Scene(particles=Particles(position=pos, radius=np.full(len(pos), 0.5 * D)),
                  materials=(_material(friction),), walls=_box_walls(hi),
                  domain=Domain((0.0, 0.0, 0.0), hi), gravity=(0.0, 0.0, -9.81), dt=DT,
@@ -59,10 +68,7 @@ def sc_dense(n_side: int, friction: bool = True, precision: str = "float32", bac
 
 def pour(n_side: int, friction: bool = True, precision: str = "float32", backend: str = "cuda",
          seed: int = 1, **options) -> Scene:
-    s = 1.1 * D
-    rng = np.random.default_rng(seed)
-    pos = _lattice(n_side, s) + rng.uniform(-0.05 * D, 0.05 * D, size=(n_side ** 3, 3))
-    hi = (n_side * s, n_side * s, 2 * n_side * s)
+    pos, hi = positions("pour", n_side, seed)
     return Scene(particles=Particles(position=pos, radius=np.full(len(pos), 0.5 * D)),
                  materials=(_material(friction),), walls=_box_walls(hi),
                  domain=Domain((0.0, 0.0, 0.0), hi), gravity=(0.0, 0.0, -9.81), dt=DT,
