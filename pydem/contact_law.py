@@ -17,6 +17,17 @@ def dot_rows(a, b):
     return np.einsum("ij,ij->i", a, b)
 
 
+def velocity_estimate(features, v_half, a_prev, a_prev2, dt, half):
+    """v(t) the damping and friction terms use (run.velocity_estimate), from the leapfrog state:
+    extrapolated2  v(t-dt/2) + dt/2 (2 a(t-dt) - a(t-2dt))   (default; second order, smallest error)
+    extrapolated   v(t-dt/2) + dt/2 a(t-dt)                   (second order)
+    half_step      v(t-dt/2)                                  (first order)
+    dt and half = dt/2 are passed in the caller's precision."""
+    if features.extrapolate_linear:
+        return v_half + dt * a_prev - half * a_prev2
+    return v_half + half * a_prev if features.extrapolate_velocity else v_half
+
+
 def cross_rows(a, b):
     """Row-wise a x b of (n, 3) arrays (np.cross without its axis handling)."""
     out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))

@@ -310,19 +310,13 @@ class NumpyBackend:
             self.w = self.w - 0.5 * self.model.dt * alpha
 
     def velocity_estimate(self):
-        """(v(t), w(t)) the damping and friction terms use (run.velocity_estimate):
-        extrapolated2  v(t-dt/2) + dt/2 (2 a(t-dt) - a(t-2dt))   (default; second order, smallest error)
-        extrapolated   v(t-dt/2) + dt/2 a(t-dt)                   (second order)
-        half_step      v(t-dt/2)                                  (first order)"""
+        """(v(t), w(t)) the damping and friction terms use (`contact_law.velocity_estimate`)."""
         f = self.model.features
         dt, half = self.dtype(self.model.dt), self.dtype(0.5 * self.model.dt)
-
-        def est(v, a1, a2):
-            if f.extrapolate_linear:
-                return v + dt * a1 - half * a2
-            return v + half * a1 if f.extrapolate_velocity else v
-        w_est = None if self.w is None else est(self.w, self.alpha_prev, getattr(self, "alpha_prev2", None))
-        return est(self.v, self.a_prev, getattr(self, "a_prev2", None)), w_est
+        v_est = law.velocity_estimate(f, self.v, self.a_prev, getattr(self, "a_prev2", None), dt, half)
+        w_est = None if self.w is None else law.velocity_estimate(
+            f, self.w, self.alpha_prev, getattr(self, "alpha_prev2", None), dt, half)
+        return v_est, w_est
 
     def advance(self, nsteps: int, step0: int):
         m = self.model

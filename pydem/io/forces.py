@@ -41,18 +41,14 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     ids = st["id"]
     x = st["position"].astype(np.float64).copy()
     v, w = st["velocity"], st["angular_velocity"]
-    linear = getattr(f, "extrapolate_linear", False)
-    if linear or not f.extrapolate_velocity:     # the backend's v(t) is not state()'s v + dt/2 a
+    if f.extrapolate_linear or not f.extrapolate_velocity:    # v(t) is not state()'s v + dt/2 a
         raw = sim.raw_state()
         o = np.argsort(raw["id"])
-        get = lambda k: np.asarray(raw[k], np.float64)[o]
-        if linear:                               # "extrapolated2": v + dt/2 (2 a(t-dt) - a(t-2dt))
-            v = get("v_half") + model.dt * get("a_prev") - 0.5 * model.dt * get("a_prev2")
-            if "w_half" in raw:
-                w = get("w_half") + model.dt * get("alpha_prev") - 0.5 * model.dt * get("alpha_prev2")
-        else:                                    # "half_step": v(t - dt/2) itself
-            v = get("v_half")
-            w = get("w_half") if "w_half" in raw else w
+        get = lambda k: np.asarray(raw[k], np.float64)[o] if k in raw else None
+        v = law.velocity_estimate(f, get("v_half"), get("a_prev"), get("a_prev2"), model.dt, 0.5 * model.dt)
+        if "w_half" in raw:
+            w = law.velocity_estimate(f, get("w_half"), get("alpha_prev"), get("alpha_prev2"), model.dt,
+                                      0.5 * model.dt)
     r, m, mat = st["radius"], st["mass"], st["material"].astype(np.int64)
     n = len(ids)
     hist = sim.contacts()
