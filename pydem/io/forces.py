@@ -33,6 +33,11 @@ def _match(keys_want, keys_have, values, width):
     return out
 
 
+def needs_raw_state(features) -> bool:
+    """Whether v(t) of the forces differs from state()'s velocity, so raw_state() is needed."""
+    return bool(features.extrapolate_linear or not features.extrapolate_velocity)
+
+
 def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     """Contacts and wall forces of `sim` at its current step (see the module docstring); with
     pairs=False only the wall contacts and wall forces (no neighbour search)."""
@@ -41,7 +46,7 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     ids = st["id"]
     x = st["position"].astype(np.float64).copy()
     v, w = st["velocity"], st["angular_velocity"]
-    if f.extrapolate_linear or not f.extrapolate_velocity:    # v(t) is not state()'s v + dt/2 a
+    if needs_raw_state(f):
         raw = sim.raw_state()
         o = np.argsort(raw["id"])
         get = lambda k: np.asarray(raw[k], np.float64)[o] if k in raw else None

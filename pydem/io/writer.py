@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 from .checkpoint import capture_checkpoint, snapshot_meta, write_checkpoint_data
-from .forces import contact_data
+from .forces import contact_data, needs_raw_state
 from .h5md import value_dtype, write_snapshot
 from .xdmf import entries_from_run, write_xdmf
 
@@ -35,8 +35,7 @@ class _Frozen:
         self.model = sim.model
         self._state = state
         self._contacts = sim.contacts()
-        needs_raw = getattr(f, "extrapolate_linear", False) or not f.extrapolate_velocity
-        self._raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw else None
+        self._raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw_state(f) else None
 
     def state(self):
         return self._state
