@@ -96,3 +96,18 @@ def test_frictionless_build_has_no_friction_code():
     m = Model.from_scene(sc_dense(4, friction=False))
     fl = kl.defines(m, 5e-4, 1.3e-6)
     assert "-DFRICTION" not in fl and "-DROTATION" not in fl and "-DPOLY" not in fl
+
+
+def test_kernel_sources_found_in_an_installed_layout(tmp_path):
+    """A wheel puts kernels/ at pydem/kernels (no checkout beside it): the loader must find it there."""
+    import sys
+    root = Path(kl.__file__).resolve().parents[2]
+    shutil.copytree(root / "pydem", tmp_path / "pydem", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(root / "kernels", tmp_path / "pydem" / "kernels")
+    code = ("from pydem.backends import kernel_loader as kl; import sys; "
+            "assert 'kernels' in str(kl.kernel_dir()) and str(kl.kernel_dir()).startswith(sys.argv[1]); "
+            "assert 'dem_step' in kl.source('step.cu'); print(kl.kernel_dir())")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], cwd=tmp_path, capture_output=True,
+                       text=True, env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == str(tmp_path / "pydem" / "kernels")

@@ -21,11 +21,12 @@ _PRAGMA_ONCE = re.compile(r"^\s*#\s*pragma\s+once\s*$")
 
 
 def kernel_dir() -> Path:
-    here = Path(__file__).resolve().parents[2] / "kernels"
-    if here.is_dir():
-        return here
-    from importlib.resources import files
-    return Path(str(files("pydem.kernels")))
+    """kernels/ beside the package in a checkout, or pydem/kernels in an installed wheel."""
+    pkg = Path(__file__).resolve().parents[1]
+    for here in (pkg.parent / "kernels", pkg / "kernels"):
+        if (here / "step.cu").is_file():
+            return here
+    raise FileNotFoundError(f"no CUDA kernel sources under {pkg.parent / 'kernels'} or {pkg / 'kernels'}")
 
 
 def kernel_files() -> list[str]:
