@@ -44,7 +44,8 @@ __device__ __forceinline__ c3 coulomb(const Law& L, c3& xi, c3 vt, creal fn)
         ft = scale(ft, s);
         if (L.kt > (creal)0) {
             c3 num = add(ft, scale(vt, L.gamma_t));
-            xi = mk3(-num.x / L.kt, -num.y / L.kt, -num.z / L.kt);
+            xi = scale(num, (creal)-1 / L.kt);           // a constant for one material
+
         } else {
             xi = mk3(0, 0, 0);
         }

@@ -12,10 +12,14 @@
 __device__ __forceinline__ size_t slot_at(int s, int i, int n) { return (size_t)s * n + i; }
 
 #ifdef FRICTION
+// Read through the read-only (non-coherent) path: every xi element is read by its owner thread once,
+// before that thread writes it, and by no other thread, so no load can see a stale line. This lets the
+// compiler issue the loads of later slots ahead of the stores of earlier ones (a plain load may not
+// pass a store that could alias it), which takes the history's latency off the per-slot chain.
 __device__ __forceinline__ c3 xi_load(const creal* __restrict__ hxi, int s, int i, int n)
 {
-    return mk3(hxi[((size_t)0 * SLOTS + s) * n + i], hxi[((size_t)1 * SLOTS + s) * n + i],
-               hxi[((size_t)2 * SLOTS + s) * n + i]);
+    return mk3(__ldg(hxi + ((size_t)0 * SLOTS + s) * n + i), __ldg(hxi + ((size_t)1 * SLOTS + s) * n + i),
+               __ldg(hxi + ((size_t)2 * SLOTS + s) * n + i));
 }
 __device__ __forceinline__ void xi_store(creal* __restrict__ hxi, int s, int i, int n, c3 xi)
 {

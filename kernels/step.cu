@@ -12,8 +12,9 @@
 //         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);
 //         maxpath[1] (atomicMax of the path length, as float bits), err[32] (common.cuh flags);
 //         mode 2 only: lpart[(S+NWALLS)*N], lcount[N] (partner ids in contact, for contacts()).
-// mode 0: step; mode 1: prime (forces at v(0), zero history, nothing of the list written, x unchanged,
-// v_half = v0 - dt/2 a); mode 2: list contacts at xc (no state change).
+// Kernels (same arguments; the trailing int mode is unused, kept for one host call signature):
+// dem_step = mode 0: step; dem_prime = mode 1: prime (forces at v(0), zero history, nothing of the list written, x unchanged,
+// v_half = v0 - dt/2 a); dem_contacts = mode 2: list contacts at xc (no state change).
 #include "common.cuh"
 #include "contact_laws.cuh"
 #include "history.cuh"
@@ -38,21 +39,56 @@ __device__ __forceinline__ real image(real d, real L)
     return d;
 }
 
-extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS)
-dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __restrict__ xn,
-         real2* __restrict__ vn, real4* __restrict__ vh,
-         const real4* __restrict__ wc, real4* __restrict__ wn, real4* __restrict__ wh,
-         real* __restrict__ ap, real* __restrict__ alp,
-         const real* __restrict__ rad, const real* __restrict__ mass,
-         const int* __restrict__ mat, const creal* __restrict__ tab, const pid_t_* __restrict__ ids,
-         const unsigned char* __restrict__ hcount, unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
-         unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err,
-         pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount,
-         int n, long long step, int mode)
+// Partner data of list slot s (a wall slot loads the particle's own row: in cache, never used).
+// The step loop loads slot s+1 through this before it computes slot s: the kernel is bound by load
+// latency (each slot's loads wait on the previous slot's stores otherwise), so two slots' loads are
+// kept in flight at once.
+struct Partner { real4 x; real2 v; real4 w; c3 xi; };
+
+__device__ __forceinline__ void fetch_partner(Partner& p, int s, int cnt, const unsigned int* ent, int i, int n,
+                                              bool prime, const real4* __restrict__ xc, const real2* __restrict__ vc,
+                                              const real4* __restrict__ wc, const creal* __restrict__ hxi)
+{
+    if (s >= cnt) return;
+    const unsigned int e = ent[s];
+    const unsigned int code = e & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+    const int j = IS_WALL(code) ? i : (int)code;
+#else
+    const int j = (int)code;
+#endif
+    p.x = xc[j];
+    p.v = vc[j];
+#ifdef ROTATION
+    p.w = wc[j];
+#endif
+#ifdef FRICTION
+    p.xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+#endif
+}
+
+// The kernels' parameters, one list for the body and its three entry points (one body, three
+// kernels: the mode is a template constant, so the step kernel carries no code of the prime or listing
+// paths: fewer registers, no runtime mode branches).
+#define STEP_PARAMS                                                                                  \
+    const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __restrict__ xn,            \
+    real2* __restrict__ vn, real4* __restrict__ vh,                                                \
+    const real4* __restrict__ wc, real4* __restrict__ wn, real4* __restrict__ wh,                  \
+    real* __restrict__ ap, real* __restrict__ alp,                                                 \
+    const real* __restrict__ rad, const real* __restrict__ mass,                                   \
+    const int* __restrict__ mat, const creal* __restrict__ tab, const pid_t_* __restrict__ ids,    \
+    const unsigned char* __restrict__ hcount, unsigned int* __restrict__ hidx, creal* __restrict__ hxi, \
+    unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err,                      \
+    pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount, int n, long long step
+#define STEP_ARGS \
+    xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, step
+
+template <int mode>
+__device__ __forceinline__ void step_body(STEP_PARAMS)
 {
     const int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
-    const bool prime = mode == 1;
+    constexpr bool prime = mode == 1;
     const real4 xi4 = xc[i];
     const real2 vi2 = vc[i];
     const c3 v_i = mk3((creal)xi4.w, (creal)vi2.x, (creal)vi2.y);
@@ -80,9 +116,13 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
 #pragma unroll
     for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
 
+    Partner next;
+    fetch_partner(next, 0, cnt, ent, i, n, prime, xc, vc, wc, hxi);
 #pragma unroll
     for (int s = 0; s < SLOTS; ++s) {
         if (s >= cnt) break;
+        const Partner cur = next;
+        if (s + 1 < SLOTS) fetch_partner(next, s + 1, cnt, ent, i, n, prime, xc, vc, wc, hxi);
         const unsigned int e = ent[s];
         const unsigned int code = e & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
@@ -104,7 +144,7 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
 #else
             const creal m_w = (creal)(real)P_M;
 #endif
-            c3 xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+            c3 xi = cur.xi;
             creal delta = 0;
             const bool touch = wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, xi, 0);
             if (touch && delta > (creal)((real)P_MAXOV * r_i)) report(err, ERR_OVERLAP, step, i);
@@ -121,7 +161,7 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
         }
 #endif
         const int j = (int)code;
-        const real4 xj4 = xc[j];
+        const real4 xj4 = cur.x;
         real ddx = xj4.x - xi4.x, ddy = xj4.y - xi4.y, ddz = xj4.z - xi4.z;
 #ifdef PERIODIC_X
         ddx = image(ddx, (real)P_LX);
@@ -156,11 +196,12 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
             continue;
         }
         const creal dist = sqrt(dist2);
-        const c3 nrm = mk3(d.x / dist, d.y / dist, d.z / dist);
+        const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
+        const c3 nrm = scale(d, inv_dist);
         const creal delta = rsum - dist;
         const real rmin = r_i < r_j ? r_i : r_j;
         if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
-        const real2 vj2 = vc[j];
+        const real2 vj2 = cur.v;
         const c3 dv = mk3((creal)(xi4.w - xj4.w), (creal)(vi2.x - vj2.x), (creal)(vi2.y - vj2.y));
         const creal ddot = dot(dv, nrm);
 #if MATERIALS > 1
@@ -179,12 +220,12 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
 #ifdef FRICTION
         c3 vcon = dv;
 #ifdef ROTATION
-        const real4 wj4 = wc[j];
+        const real4 wj4 = cur.w;
         const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
         vcon = add(dv, cross(add(scale(w_i, (creal)r_i), scale(w_j, (creal)r_j)), nrm));
 #endif
         const c3 vt = tangential_velocity(vcon, nrm);
-        const c3 xi0 = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+        const c3 xi0 = cur.xi;
         c3 xi = advance_history(xi0, vt, nrm);
         const c3 ft = coulomb(L, xi, vt, fn);
         f = add(f, ft);
@@ -242,4 +283,17 @@ dem_step(const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __re
 #endif
     integrate_rotation(i, n, wi4, T, inv_I, wn, wh, alp, prime);
 #endif
+}
+
+extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_step(STEP_PARAMS, int mode)
+{
+    step_body<0>(STEP_ARGS);
+}
+extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_prime(STEP_PARAMS, int mode)
+{
+    step_body<1>(STEP_ARGS);
+}
+extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS, int mode)
+{
+    step_body<2>(STEP_ARGS);
 }

@@ -134,7 +134,18 @@ def module(name: str, flags):
     """Compiled RawModule of kernels/<name> with -D flags, memoised per device."""
     import cupy as cp
     dev = cp.cuda.Device().id
-    return _module_cached(dev, name, tuple(flags), source(name))
+    return _module_cached(dev, name, tuple(flags) + tuning_defines(), source(name))
+
+
+def tuning_defines() -> tuple:
+    """Extra -D flags from PYDEM_KERNEL_DEFINES (tuning knobs such as -DSTEP_MINBLOCKS=8; see
+    notes/gpu.md). Only -D flags are accepted."""
+    import os
+    extra = tuple(os.environ.get("PYDEM_KERNEL_DEFINES", "").split())
+    bad = [f for f in extra if not f.startswith("-D")]
+    if bad:
+        raise ValueError(f"PYDEM_KERNEL_DEFINES = {' '.join(extra)!r}: only -D flags are allowed, not {bad[0]!r}")
+    return extra
 
 
 def defines_header(flags) -> str:
