@@ -149,6 +149,25 @@ def test_bit_reproducible(gpu):
     assert np.array_equal(runs[0].contacts()["xi"], runs[1].contacts()["xi"])
 
 
+def test_deferred_state_is_the_state_when_taken(gpu):
+    """The snapshot copies (device staging, then pinned copies on their own stream) hold the state
+    of the step they were taken at, however many steps and re-sorts run before they are read."""
+    base = dense_frictional(n=5, precision="float32")
+    scene = Scene(base.particles, materials=base.materials, walls=base.walls, domain=base.domain,
+                  gravity=base.gravity, dt=base.dt, options=Options(precision="float32", skin=0.002))
+    sim = Simulation(scene, backend="cuda").run(steps=40)
+    now = sim.state()
+    later = sim.state_deferred()
+    r0 = sim.backend.n_rebuilds
+    sim.run(steps=60)
+    assert sim.backend.n_rebuilds > r0                 # the device order changed meanwhile
+    got = later()
+    assert got["step"] == now["step"] == 40
+    for k in ("id", "position", "velocity", "angular_velocity", "radius", "mass"):
+        assert np.array_equal(got[k], now[k]), k
+    assert not np.array_equal(sim.state()["position"], now["position"])
+
+
 def test_resort_carries_history(gpu):
     """Force a re-sort every few steps (tiny skin): results equal the reference all the same."""
     base = dense_frictional(n=5)

@@ -391,28 +391,53 @@ class CudaBackend:
         return self._state_from(self._state_copy())
 
     def state_deferred(self):
-        """Copy the state to the host now; return a function that finishes it (id order, float64) later,
-        on another thread (the snapshot writer's), so the stepping thread only waits for the copies."""
-        copy = self._state_copy()
-        return lambda: self._state_from(copy)
+        """A snapshot that does not stall stepping. On the compute stream, device copies of the state
+        (tens of microseconds at 1M particles); on a copy stream of its own, device-to-host copies of
+        those into pinned memory, overlapping the steps that follow. Returns a function that waits for
+        the copies and finishes the state (id order, float64): the snapshot writer's thread calls it."""
+        cp = self.cp
+        import cupyx
+        staged = {k: a.copy() for k, a in self._state_arrays().items()}   # in stream order with the steps
+        ready = cp.cuda.Event(disable_timing=True)
+        ready.record()
+        if getattr(self, "_copy_stream", None) is None:
+            self._copy_stream = cp.cuda.Stream(non_blocking=True)
+        stream = self._copy_stream
+        stream.wait_event(ready)
+        host = {k: cupyx.empty_pinned(a.shape, a.dtype) for k, a in staged.items()}
+        for k, a in staged.items():
+            cp.asnumpy(a, stream=stream, out=host[k], blocking=False)
+        copied = stream.record()
+        device = cp.cuda.Device().id
 
-    def _state_copy(self) -> dict:
-        """Device -> host copies of what state() reports, in the device's (sorted) order."""
-        c = dict(ids=self.ids.get(), X=self.X[self.cur].get())
+        def finish():
+            with cp.cuda.Device(device):
+                copied.synchronize()
+                staged.clear()                  # staging memory goes back only once its copies are done
+            return self._state_from(host)
+        return finish
+
+    def _state_arrays(self) -> dict:
+        """The device arrays state() reads, in the device's (sorted) order."""
+        c = dict(ids=self.ids, X=self.X[self.cur])
         if self.AP is not None:
-            c["VH"], c["AP"] = self.VH.get(), self.AP.get()
+            c["VH"], c["AP"] = self.VH, self.AP
         else:
-            c["V"] = self.V[self.cur].get()
+            c["V"] = self.V[self.cur]
         if self.f.polydisperse:
-            c["rad"], c["mass"] = self.rad.get(), self.mass.get()
+            c["rad"], c["mass"] = self.rad, self.mass
         if self.mat is not None:
-            c["mat"] = self.mat.get()
+            c["mat"] = self.mat
         if self.f.rotation:
             if self.ALP is not None:
-                c["WH"], c["ALP"] = self.WH.get(), self.ALP.get()
+                c["WH"], c["ALP"] = self.WH, self.ALP
             else:
-                c["W"] = self.W[self.cur].get()
+                c["W"] = self.W[self.cur]
         return c
+
+    def _state_copy(self) -> dict:
+        """Device -> host copies of what state() reports (synchronous)."""
+        return {k: a.get() for k, a in self._state_arrays().items()}
 
     def _state_from(self, c: dict) -> dict:
         """state() from host copies (NumPy only: safe on another thread)."""

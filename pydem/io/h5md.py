@@ -22,6 +22,7 @@ a virtual dataset); /particles/all/id says who is who and `read_snapshot` return
 Compression: gzip (deflate) level 1 with the shuffle filter, chunks of up to 65,536 particles.
 Deflate ships with every HDF5 build, so ParaView, h5py and any HDF5 tool read the files without
 plugins; level 1 gets most of the gain of higher levels at a fraction of the time (notes/io.md).
+Datasets of several chunks are deflated on a thread pool (pydem/io/deflate.py), same bytes format.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ import h5py
 import numpy as np
 
 from .atomic import atomic_path
+from .deflate import create_deflated
 
 H5MD_VERSION = (1, 1)
 FORMAT_VERSION = 1
@@ -64,7 +66,10 @@ def _create(g, name, data, compress: bool):
         chunks = list(data.shape)
         if len(chunks) >= 2:
             chunks[1] = min(chunks[1], CHUNK_PARTICLES)
-        kw = dict(chunks=tuple(max(c, 1) for c in chunks), **COMPRESSION)
+        chunks = tuple(max(c, 1) for c in chunks)
+        if data.size >= 2 * int(np.prod(chunks)):      # several chunks: deflate them on all cores
+            return create_deflated(g, name, data, chunks, COMPRESSION["compression_opts"])
+        kw = dict(chunks=chunks, **COMPRESSION)
     return g.create_dataset(name, data=data, **kw)
 
 

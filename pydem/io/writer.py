@@ -6,11 +6,16 @@ index up to date. The queue is bounded (`max_pending`, default 2): if the disk i
 snapshot cadence the run waits instead of piling up copies in memory. An error in the writer thread
 is raised in the stepping thread at the next snapshot or at close(), never swallowed.
 
-h5py serialises its calls with one lock and holds the GIL while HDF5 compresses, so on the CPU
-backend the writer thread shares the interpreter with stepping; what it buys there is overlap with
-NumPy's GIL-free kernels. On the GPU the stepping thread mostly waits on the device, which is where
-the overlap pays (the CUDA backend's device-to-host copies run on their own stream and hand host
-arrays to the same queue). `pydem.io.bench.snapshot_overhead_bench` measures the cost.
+Where the time goes, and why it does not stall stepping:
+- CUDA: state_deferred() copies the state device-to-device in stream order (microseconds), then
+  device-to-host into pinned memory on a copy stream of its own; stepping carries on at once. The
+  writer thread waits for those copies, puts the particles in id order and writes.
+- Compression: HDF5 deflates on the calling thread, one chunk after another; datasets of several
+  chunks are instead deflated on a thread pool (pydem/io/deflate.py, zlib releases the GIL) and
+  stored with direct chunk writes, the same gzip level 1 + shuffle format.
+- NumPy backend: the copies are plain host copies; the writer thread then shares the CPU with
+  stepping, so the overlap is what NumPy's GIL-free kernels leave.
+`pydem.io.bench.snapshot_overhead_bench` (`pydem bench --snapshot-overhead`) measures the cost.
 """
 from __future__ import annotations
 
