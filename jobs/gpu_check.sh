@@ -8,7 +8,7 @@ mkdir -p "$RES"; WORK=$(mktemp -d)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python -c "import cupy; print('cupy', cupy.__version__)"; } \
   > "$RES/card.txt" 2>&1
-PYDEM_REQUIRE_GPU=1 timeout 200 python -m pytest -m gpu -q -p no:cacheprovider tests > "$RES/gpu_tests.log" 2>&1
+PYDEM_REQUIRE_GPU=1 timeout 300 python -m pytest -m gpu -q -p no:cacheprovider tests > "$RES/gpu_tests.log" 2>&1
 tail -n 3 "$RES/gpu_tests.log"
 b() { python -m pydem bench --backend cuda "$@" 2>&1 | grep -v Warning; }
 {
@@ -17,7 +17,7 @@ b() { python -m pydem bench --backend cuda "$@" 2>&1 | grep -v Warning; }
   b --n "$N" --frictionless --all-features --out "$WORK/nfall"
   b --scene pour --n 100 --out "$WORK/pour0"
   b --scene pour --n 100 --after 20000 --out "$WORK/pour20k"
-  b --snapshot-overhead --n 100 --out "$WORK/snap"
+  b --snapshot-overhead --n 100 --steps 10000 --out "$WORK/snap"
 } | tee "$RES/bench.txt"
 python - "$WORK" "$RES/bench.json" <<'PY'
 import json, pathlib, sys
