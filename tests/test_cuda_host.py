@@ -94,3 +94,20 @@ def test_host_check_keeps_fast_particles_inside_the_list_limit():
                 be.advance(per_call, k)
             assert sim.worst <= 0.5 * skin, (name, per_call, sim.worst / skin)
             assert sim.resorts > 0 or name == "slow"
+
+
+def test_state_from_copies_already_in_id_order_equals_the_sorting_path():
+    """state_deferred hands over copies sorted by id on the device; the host then skips its sort.
+    Same result as sorting the device-order copies on the host."""
+    rng = np.random.default_rng(4)
+    n = 64
+    be = _fake(n)
+    ids = rng.choice(10 * n, n, replace=False).astype(np.int32)
+    c = dict(ids=ids, X=rng.normal(size=(n, 4)).astype(np.float32), VH=rng.normal(size=(n, 4)).astype(np.float32),
+             AP=rng.normal(size=(3, n)).astype(np.float32), WH=rng.normal(size=(n, 4)).astype(np.float32),
+             ALP=rng.normal(size=(3, n)).astype(np.float32))
+    o = np.argsort(ids)
+    ordered = {k: (v[:, o] if k in ("AP", "ALP") else v[o]) for k, v in c.items()}
+    a, b = be._state_from(c), be._state_from(ordered)
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k

@@ -391,13 +391,22 @@ class CudaBackend:
         return self._state_from(self._state_copy())
 
     def state_deferred(self):
-        """A snapshot that does not stall stepping. On the compute stream, device copies of the state
-        (tens of microseconds at 1M particles); on a copy stream of its own, device-to-host copies of
-        those into pinned memory, overlapping the steps that follow. Returns a function that waits for
-        the copies and finishes the state (id order, float64): the snapshot writer's thread calls it."""
+        """A snapshot that does not stall stepping. On the compute stream, in order with the steps:
+        sort by id and gather the state into staging arrays (well under a millisecond at 1M particles,
+        and the host then has no sorting to do). On a copy stream of its own: device-to-host copies
+        of those into pinned memory, overlapping the steps that follow. Returns a function that waits
+        for the copies and finishes the state: the snapshot writer's thread calls it. Without room
+        for the staging arrays it falls back to plain copies made now."""
         cp = self.cp
         import cupyx
-        staged = {k: a.copy() for k, a in self._state_arrays().items()}   # in stream order with the steps
+        try:
+            order = cp.argsort(self.ids)
+            staged = {k: (a[:, order] if k in ("AP", "ALP") else a[order])    # AP, ALP: (3, N) rows
+                      for k, a in self._state_arrays().items()}
+            del order
+        except cp.cuda.memory.OutOfMemoryError:
+            copy = self._state_copy()
+            return lambda: self._state_from(copy)
         ready = cp.cuda.Event(disable_timing=True)
         ready.record()
         if getattr(self, "_copy_stream", None) is None:
@@ -442,7 +451,8 @@ class CudaBackend:
     def _state_from(self, c: dict) -> dict:
         """state() from host copies (NumPy only: safe on another thread)."""
         ids = c["ids"].astype(np.int64)
-        o = np.argsort(ids, kind="stable")
+        # already in id order (state_deferred sorts on the device): no host sort, no gathers
+        o = slice(None) if bool(np.all(ids[1:] > ids[:-1])) else np.argsort(ids, kind="stable")
         X = c["X"]
         if "AP" in c:                    # as the reference: v(t - dt/2) + dt/2 a(t - dt)
             half = self.rdt(0.5 * self.model.dt)
@@ -457,7 +467,7 @@ class CudaBackend:
         else:
             out["radius"] = np.full(self.n, float(self.rdt(self._mono("r"))))
             out["mass"] = np.full(self.n, float(self.rdt(self._mono("m"))))
-        out["material"] = c["mat"][o] if "mat" in c else np.zeros(self.n, np.int32)
+        out["material"] = np.array(c["mat"][o]) if "mat" in c else np.zeros(self.n, np.int32)
         if "WH" in c:
             half = self.rdt(0.5 * self.model.dt)
             out["angular_velocity"] = (c["WH"][:, :3] + half * c["ALP"].T)[o].astype(np.float64)

@@ -7,7 +7,7 @@ then zlib deflate at the dataset's level) on a thread pool (zlib releases the GI
 chunks are handed to HDF5 with `write_direct_chunk`. The file is an ordinary gzip + shuffle dataset:
 h5py, ParaView and any HDF5 tool decode it with the filters built into every HDF5 library.
 
-Threads: PYDEM_WRITER_THREADS, else the CPUs this process may run on (at most 8).
+Threads: PYDEM_WRITER_THREADS, else the CPUs this process may run on less one (for stepping), at most 16.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def writer_threads() -> int:
         cpus = len(os.sched_getaffinity(0))      # the cores a batch scheduler gave this process
     except AttributeError:                       # pragma: no cover (not Linux)
         cpus = os.cpu_count() or 1
-    return max(1, min(8, cpus))
+    return max(1, min(16, cpus - 1))
 
 
 def _executor() -> ThreadPoolExecutor:

@@ -70,6 +70,7 @@ class RunWriter:
         self.entries = {e["step"]: e for e in entries_from_run(self.dir, resume_step)} if resume_step is not None else {}
         self.error: BaseException | None = None
         self.write_seconds = 0.0
+        self.phase_seconds = dict(state=0.0, file=0.0, index=0.0)   # where the writer's time goes
         self.written: list[Path] = []
         self.background = background
         if background:
@@ -144,11 +145,15 @@ class RunWriter:
             _, path, state, meta, frozen, precision = job
             if callable(state):
                 state = state()
+            t1 = time.perf_counter()
             cdata = None if frozen is None else contact_data(frozen, state, pairs=self.contacts)
             write_snapshot(path, state, meta, cdata, fsync=self.fsync)
+            t2 = time.perf_counter()
             self.entries[int(state["step"])] = dict(file=path.name, step=int(state["step"]), time=float(state["time"]),
                                                     n=len(state["id"]), float_bytes=value_dtype(precision)().itemsize)
             write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+            for k, dt in (("state", t1 - t0), ("file", t2 - t1), ("index", time.perf_counter() - t2)):
+                self.phase_seconds[k] += dt
         else:
             _, path, data = job
             write_checkpoint_data(path, data, fsync=self.fsync)
