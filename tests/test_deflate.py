@@ -37,7 +37,7 @@ def test_shuffle_is_hdf5s_shuffle(tmp_path):
     assert mask == 0
     planes = np.frombuffer(zlib.decompress(raw), np.uint8).reshape(4, -1)    # byte k of every element
     assert np.array_equal(planes.T.copy().view(np.float32).reshape(a.shape), a)
-    assert shuffle(a) == zlib.decompress(raw)
+    assert shuffle(a).tobytes() == zlib.decompress(raw)
 
 
 def test_snapshot_of_many_chunks_roundtrips(tmp_path):

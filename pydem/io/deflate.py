@@ -45,10 +45,11 @@ def _executor() -> ThreadPoolExecutor:
         return _pool
 
 
-def shuffle(block: np.ndarray) -> bytes:
-    """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1."""
+def shuffle(block: np.ndarray) -> np.ndarray:
+    """HDF5's shuffle filter: byte k of every element together, for k = 0 .. itemsize - 1 (a
+    contiguous uint8 array, handed to zlib as a buffer without a further copy)."""
     b = np.ascontiguousarray(block).reshape(-1).view(np.uint8).reshape(-1, block.dtype.itemsize)
-    return b.T.tobytes()
+    return np.ascontiguousarray(b.T)
 
 
 def encode_chunk(block: np.ndarray, level: int) -> bytes:
