@@ -115,6 +115,7 @@ def _snapshot_overhead(args, out: Path) -> int:
               f"{r['stepping_with']:.2f} s stepping with {r['snapshots']} snapshots (stall "
               f"{100 * r['stall']:.1f}%), {r['seconds_with']:.2f} s until the last file is on disk "
               f"({100 * r['overhead']:.1f}%); {r['compression']}; writer "
-              + ", ".join(f"{k} {v:.2f} s" for k, v in r["writer_phase_seconds"].items()), flush=True)
+              + ", ".join(f"{k} {v:.2f} s" for k, v in r["writer_phase_seconds"].items())
+              + f"; stepping thread in snapshot calls {r['stepping_thread_snapshot_seconds']:.2f} s", flush=True)
     (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
     return 0

@@ -44,7 +44,7 @@ def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, w
         t_stepping, t_snap = _timed(sim, steps, [(every, w.snapshot)], w)
         n = sim.n
         return dict(n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
-                    seconds_with=t_snap, overhead=t_snap / t_none - 1.0, writer_seconds=w.write_seconds, writer_phase_seconds=dict(w.phase_seconds),
+                    seconds_with=t_snap, overhead=t_snap / t_none - 1.0, writer_seconds=w.write_seconds, writer_phase_seconds=dict(w.phase_seconds), stepping_thread_snapshot_seconds=w.queue_seconds,
                     stepping_with=t_stepping, stall=t_stepping / t_none - 1.0,
                     particle_steps_per_s_without=n * steps / t_none, particle_steps_per_s_with=n * steps / t_snap,
                     compression="gzip level 1 + shuffle", backend=sim.backend_name)

@@ -71,6 +71,7 @@ class RunWriter:
         self.error: BaseException | None = None
         self.write_seconds = 0.0
         self.phase_seconds = dict(state=0.0, file=0.0, index=0.0)   # where the writer's time goes
+        self.queue_seconds = 0.0            # time the stepping thread spent taking and queueing snapshots
         self.written: list[Path] = []
         self.background = background
         if background:
@@ -81,6 +82,13 @@ class RunWriter:
     # ---- called by the stepping thread --------------------------------------------------------------
     def snapshot(self, sim):
         """Observer: queue a snapshot of `sim` at its current step."""
+        t0 = time.perf_counter()
+        try:
+            self._snapshot(sim)
+        finally:
+            self.queue_seconds += time.perf_counter() - t0     # the stepping thread's own share
+
+    def _snapshot(self, sim):
         frozen = None
         if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
             state = sim.state()
