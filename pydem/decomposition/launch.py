@@ -53,7 +53,7 @@ def make_driver(scene, spec, backend: str | None = None, raw: dict | None = None
     name = backend or scene.options.backend
     if name != "numpy":
         raise ConfigError("run.backend", name, "several MPI ranks run the NumPy subdomain backend for now; the "
-                          "CUDA subdomain backend is not written yet (run one rank per GPU job, or backend = numpy)")
+                          "CUDA subdomain backend is not written yet (run a single process on one GPU, or backend = numpy)")
     from .driver import MultiDomainSimulation
     from .transport import MPITransport
     transport = MPITransport()
