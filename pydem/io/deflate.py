@@ -7,7 +7,8 @@ then zlib deflate at the dataset's level) on a thread pool (zlib releases the GI
 chunks are handed to HDF5 with `write_direct_chunk`. The file is an ordinary gzip + shuffle dataset:
 h5py, ParaView and any HDF5 tool decode it with the filters built into every HDF5 library.
 
-Threads: PYDEM_WRITER_THREADS, else the CPUs this process may run on less one (for stepping), at most 16.
+Threads: PYDEM_WRITER_THREADS, else the CPUs this process may run on less two (one for stepping, one
+for the writer thread), at most 16, at a lower OS priority than stepping.
 """
 from __future__ import annotations
 
@@ -34,14 +35,24 @@ def writer_threads() -> int:
         cpus = len(os.sched_getaffinity(0))      # the cores a batch scheduler gave this process
     except AttributeError:                       # pragma: no cover (not Linux)
         cpus = os.cpu_count() or 1
-    return max(1, min(16, cpus - 1))
+    return max(1, min(16, cpus - 2))            # one core each for stepping and the writer thread
+
+
+def _background_priority():
+    """Deflate threads yield to the stepping thread: a stepping thread that the OS preempts launches
+    no kernels, and the GPU idles (Linux sets niceness per thread; elsewhere this does nothing)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+    except (AttributeError, OSError):        # pragma: no cover (not Linux, or not permitted)
+        pass
 
 
 def _executor() -> ThreadPoolExecutor:
     global _pool
     with _lock:
         if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=writer_threads(), thread_name_prefix="pydem-deflate")
+            _pool = ThreadPoolExecutor(max_workers=writer_threads(), thread_name_prefix="pydem-deflate",
+                                       initializer=_background_priority)
         return _pool
 
 
