@@ -145,6 +145,7 @@ class RunWriter:
             except BaseException as exc:      # reported to the stepping thread
                 self.error = exc
             finally:
+                job = None              # let its host buffers (pinned, on the GPU) go back to their pool now
                 self.q.task_done()
 
     def _do(self, job):
