@@ -119,6 +119,8 @@ def build_pairs(grid: CellGrid, x, radius, ids, sorted_keys, cell, skin: float, 
 
     x, radius, ids and cell are in sorted-key order. Works through the particles `chunk` at a time so
     memory stays bounded at any N."""
+    if len(x) == 0:                       # an empty subdomain (a rank whose region holds no particle)
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3), np.float64)
     table = CellTable(grid, sorted_keys, cell)
     parts = [_pairs_from(grid, table, x, radius, ids, cell, skin, lo, min(lo + chunk, len(x)))
              for lo in range(0, len(x), chunk)]

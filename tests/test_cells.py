@@ -80,3 +80,12 @@ def test_backend_contacts_match_brute_force_after_motion():
         want = {(int(s["id"][a]), int(s["id"][b])) for a, b in brute_pairs(s["position"], s["radius"], L, (True,) * 3, 0.0)}
         assert got == want
     assert sim.backend.n_rebuilds > 1
+
+
+def test_no_particles_no_pairs():
+    """An empty subdomain (a rank whose region holds nobody) has an empty, well-typed pair list."""
+    from pydem.neighbors import CellGrid, build_pairs
+    g = CellGrid.build(np.zeros(3), np.full(3, 0.01), (True, False, False), 0.002)
+    cell = g.cell_coords(np.zeros((0, 3)))
+    i, j, shift = build_pairs(g, np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64), g.keys(cell), cell, 1e-4)
+    assert i.shape == j.shape == (0,) and shift.shape == (0, 3)

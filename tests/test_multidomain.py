@@ -151,3 +151,10 @@ def test_restart_from_gathered_raw_state_is_bit_identical(gas, part):
     single = Simulation(gas, _raw=raw, _step=170)
     single.run(steps=230)
     assert np.allclose(single.state()["position"], sr["position"], rtol=1e-9, atol=1e-12)
+    # and a driver with more or fewer subdomains than wrote it (a job resubmitted on other nodes)
+    for other in (2, 4):
+        c = MultiDomainSimulation(gas, other, partitioner=part, _raw=raw, _step=170)
+        c.run(steps=230)
+        sc = c.state()
+        assert np.array_equal(sc["id"], sr["id"])                       # nobody lost or duplicated
+        assert np.allclose(sc["position"], sr["position"], rtol=1e-9, atol=1e-12), other

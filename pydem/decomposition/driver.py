@@ -136,6 +136,7 @@ class MultiDomainSimulation(Driver):
             out[k] = out[k][ho]
         out["decomposition_owner"] = self.partitioner.owner.copy()
         out["decomposition_imbalance"] = np.array([self.achieved_imbalance])
+        out["decomposition_domains"] = np.array([self.n_domains])
         return out
 
     def _restore(self, arrays, raw, step):
@@ -145,8 +146,11 @@ class MultiDomainSimulation(Driver):
         self.step = step
         owner_table = raw.get("decomposition_owner")
         x_ref = np.asarray(raw["x_ref"], np.float64)
+        written_by = raw.get("decomposition_domains")       # older checkpoints: the table's largest rank
+        written_by = int(np.asarray(written_by).ravel()[0]) if written_by is not None else \
+            (int(np.max(owner_table)) + 1 if owner_table is not None else 0)
         if owner_table is not None and np.asarray(owner_table).shape == part.owner.shape \
-                and int(np.max(owner_table)) < self.n_domains:
+                and written_by == self.n_domains:
             part.owner = np.asarray(owner_table, np.int32).copy()
             part.version += 1
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])

@@ -76,7 +76,9 @@ def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync:
                 s.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
             d = f.create_group("decomposition")
             owner = data["raw"].get("decomposition_owner")
-            d.attrs["nranks"] = 1 if owner is None else int(np.max(owner)) + 1
+            ndom = data["raw"].get("decomposition_domains")
+            d.attrs["nranks"] = 1 if owner is None else int(np.asarray(ndom).ravel()[0]) if ndom is not None \
+                else int(np.max(owner)) + 1
             d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
             d.attrs["layout"] = "all particles in one file, id order (gathered from every rank)"
     return path
