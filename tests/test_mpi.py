@@ -87,3 +87,53 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     idsf, pf = _snap_positions(tmp_path / "more" / "snap_0000000600.h5")
     assert np.array_equal(idsf, ids3)
     assert np.max(np.abs(pf - p3)) <= 1e-9 * np.max(np.abs(p3))
+
+
+def _rank_pids(marker: str) -> list[int]:
+    """Pids of the python ranks whose command line holds `marker` (under mpiexec's proxy)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if any(marker.encode() in c for c in cmd) and any(b"python" in c for c in cmd[:1]):
+                pids.append(int(d.name))
+    return pids
+
+
+def test_signal_to_one_rank_stops_every_rank_at_one_step(tmp_path):
+    """SLURM signals every task, but not at the same instant: a SIGTERM that reaches one rank only
+    must still stop all ranks at the same step, with one gathered checkpoint, and exit 75."""
+    import signal
+    import time
+    from pydem.io import read_checkpoint
+    exe = _mpiexec()
+    if not Path("/proc/self/cmdline").exists():
+        pytest.skip("needs /proc to find the rank processes")
+    out = tmp_path / "run"
+    scene = tmp_path / "long_pile_signal.toml"
+    scene.write_text(pile_toml(steps=10_000_000, every=50, counts=(6, 6, 8), checkpoint_every=10_000_000,
+                               out=out.as_posix()))
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([exe, "-n", "2", sys.executable, "-m", "pydem", "run", str(scene), "--quiet"],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while not (out / "snap_0000000050.h5").exists():          # stepping has begun
+            assert proc.poll() is None, proc.communicate()
+            assert time.time() < deadline
+            time.sleep(0.05)
+        pids = _rank_pids(scene.name)
+        assert len(pids) == 2, pids
+        os.kill(max(pids), signal.SIGTERM)                          # one rank only
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 75, stderr + stdout
+    cks = sorted(out.glob("checkpoint_*.h5"))
+    assert len(cks) == 1
+    ck = read_checkpoint(cks[0])
+    assert ck["step"] % 100 == 0 and len(ck["raw"]["id"]) == 6 * 6 * 8     # every particle, from both ranks
