@@ -31,6 +31,45 @@
 #endif
 #endif
 
+#ifndef STEP_BLOCK
+#define STEP_BLOCK 128            // threads per block of the step kernels (the host reads it from the flags)
+#endif
+
+// STAGE_PARTNERS (a tuning variant, off by default; notes/gpu.md): every listed partner's data is
+// copied into shared memory with cp.async before any slot is computed, so all slots' loads are in
+// flight at once without holding registers (the pipelined default keeps two slots in flight).
+// Shared memory: SLOTS x STEP_BLOCK x (sizeof real4 + real2 [+ real4 with ROTATION]) per block.
+#ifdef STAGE_PARTNERS
+#ifdef ROTATION
+#define STAGE_BYTES (SLOTS * STEP_BLOCK * (2 * sizeof(real4) + sizeof(real2)))
+#else
+#define STAGE_BYTES (SLOTS * STEP_BLOCK * (sizeof(real4) + sizeof(real2)))
+#endif
+static_assert(STAGE_BYTES <= 48 * 1024, "STAGE_PARTNERS: SLOTS x STEP_BLOCK too large for 48 KB of static "
+                                        "shared memory; use a smaller STEP_BLOCK (e.g. -DSTEP_BLOCK=64)");
+
+// one asynchronous global -> shared copy of a whole object (its size a multiple of 8 bytes)
+template <typename T>
+__device__ __forceinline__ void copy_async(T* smem, const T* gmem)
+{
+    static_assert(sizeof(T) % 8 == 0, "copy_async copies 8- or 16-byte pieces");
+    const unsigned int dst = (unsigned int)__cvta_generic_to_shared(smem);
+    const char* src = reinterpret_cast<const char*>(gmem);
+#pragma unroll
+    for (int b = 0; b < (int)sizeof(T); b += (sizeof(T) % 16 == 0 ? 16 : 8)) {
+        if (sizeof(T) % 16 == 0)
+            asm volatile("cp.async.ca.shared.global [%0], [%1], 16;\n" ::"r"(dst + b), "l"(src + b));
+        else
+            asm volatile("cp.async.ca.shared.global [%0], [%1], 8;\n" ::"r"(dst + b), "l"(src + b));
+    }
+}
+
+__device__ __forceinline__ void copy_async_wait_all()
+{
+    asm volatile("cp.async.commit_group;\ncp.async.wait_group 0;\n" ::: "memory");
+}
+#endif
+
 // minimum-image offset on a periodic axis (the list was built within one image shift)
 __device__ __forceinline__ real image(real d, real L)
 {
@@ -116,13 +155,51 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
 
-    Partner next;
-    fetch_partner(next, 0, cnt, ent, i, n, prime, xc, vc, wc, hxi);
+#ifdef STAGE_PARTNERS
+    // each thread stages and later reads only its own column: no barrier is needed
+    __shared__ real4 s_x[SLOTS][STEP_BLOCK];
+    __shared__ real2 s_v[SLOTS][STEP_BLOCK];
+#ifdef ROTATION
+    __shared__ real4 s_w[SLOTS][STEP_BLOCK];
+#endif
+    const int t = threadIdx.x;
 #pragma unroll
     for (int s = 0; s < SLOTS; ++s) {
         if (s >= cnt) break;
+        const unsigned int code = ent[s] & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+        const int j = IS_WALL(code) ? i : (int)code;
+#else
+        const int j = (int)code;
+#endif
+        copy_async(&s_x[s][t], xc + j);
+        copy_async(&s_v[s][t], vc + j);
+#ifdef ROTATION
+        copy_async(&s_w[s][t], wc + j);
+#endif
+    }
+    copy_async_wait_all();
+#else
+    Partner next;
+    fetch_partner(next, 0, cnt, ent, i, n, prime, xc, vc, wc, hxi);
+#endif
+#pragma unroll
+    for (int s = 0; s < SLOTS; ++s) {
+        if (s >= cnt) break;
+#ifdef STAGE_PARTNERS
+        Partner cur;
+        cur.x = s_x[s][t];
+        cur.v = s_v[s][t];
+#ifdef ROTATION
+        cur.w = s_w[s][t];
+#endif
+#ifdef FRICTION
+        cur.xi = (!prime && (ent[s] & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+#endif
+#else
         const Partner cur = next;
         if (s + 1 < SLOTS) fetch_partner(next, s + 1, cnt, ent, i, n, prime, xc, vc, wc, hxi);
+#endif
         const unsigned int e = ent[s];
         const unsigned int code = e & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
@@ -285,15 +362,15 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
 }
 
-extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_step(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS, int mode)
 {
     step_body<0>(STEP_ARGS);
 }
-extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_prime(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS, int mode)
 {
     step_body<1>(STEP_ARGS);
 }
-extern "C" __global__ void __launch_bounds__(128, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS, int mode)
 {
     step_body<2>(STEP_ARGS);
 }

@@ -111,3 +111,16 @@ def test_state_from_copies_already_in_id_order_equals_the_sorting_path():
     a, b = be._state_from(c), be._state_from(ordered)
     for k in a:
         assert np.array_equal(a[k], b[k]), k
+
+
+def test_step_block_size_follows_the_kernel_flags(monkeypatch):
+    """The host launches the step kernels with the block size the kernels were built for
+    (STEP_BLOCK, 128 unless a tuning flag sets it), and refuses tuning input that is not -D."""
+    import pytest
+    from pydem.backends import kernel_loader as kl
+    assert kl.define_value(["-DFRICTION", "-DSLOTS=10"], "STEP_BLOCK", 128) == 128
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64")
+    assert kl.define_value(["-DSLOTS=10"] + list(kl.tuning_defines()), "STEP_BLOCK", 128) == 64
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-O3")
+    with pytest.raises(ValueError, match="only -D flags"):
+        kl.tuning_defines()

@@ -31,6 +31,10 @@ def _flag_sets():
         from pydem.scene_file import load_scene_file
         m = Model.from_scene(load_scene_file(p)[0])
         sets[f"scene-{p.stem}"] = kl.defines(m, m.r_max, 1.0)
+    for fr in (True, False):                  # the STAGE_PARTNERS tuning variant (notes/gpu.md)
+        m = Model.from_scene(sc_dense(4, friction=fr, precision="float32"))
+        sets[f"sc-dense-{'fric' if fr else 'nofric'}-float32-staged"] = \
+            kl.defines(m, 5e-4, 1.3e-6, slots=10) + ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"]
     on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
                  periodic=(True, True, True), gravity=True, damping=True, materials=3, clamp_normal=True,
                  extrapolate_velocity=False, extrapolate_linear=True)

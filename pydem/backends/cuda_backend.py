@@ -102,6 +102,7 @@ class CudaBackend:
         cells_mod = kl.module("cells.cu", self.flags)
         perm_mod = kl.module("permute.cu", self.flags)
         self.k_step = {m: step_mod.get_function(k) for m, k in enumerate(("dem_step", "dem_prime", "dem_contacts"))}
+        self.step_block = kl.define_value(self.flags + list(kl.tuning_defines()), "STEP_BLOCK", BLOCK)
         self.k_build = kl.module("nlist.cu", self.flags).get_function("build_list")
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
@@ -306,7 +307,8 @@ class CudaBackend:
                 self.W[c], self.W[nx], self.WH, self.AP, self.ALP, self.rad, self.mass, self.mat, self.tab,
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(mode))
-        self.k_step[mode](*self._grid(), tuple(self._null if a is None else a for a in args))
+        b = self.step_block
+        self.k_step[mode](((self.n + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):
         self.cur = 1 - self.cur

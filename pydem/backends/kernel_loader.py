@@ -137,6 +137,16 @@ def module(name: str, flags):
     return _module_cached(dev, name, tuple(flags) + tuning_defines(), source(name))
 
 
+def define_value(flags, name: str, default: int) -> int:
+    """The integer a -D flag sets (the last one wins, as in the compiler), or `default`."""
+    val = default
+    for f in flags:
+        key, _, v = f[2:].partition("=") if f.startswith("-D") else ("", "", "")
+        if key == name and v:
+            val = int(v)
+    return val
+
+
 def tuning_defines() -> tuple:
     """Extra -D flags from PYDEM_KERNEL_DEFINES (tuning knobs such as -DSTEP_MINBLOCKS=8; see
     notes/gpu.md). Only -D flags are accepted."""
