@@ -58,6 +58,9 @@ def bench_numpy(scene_name: str, n_side: int, precision: str, friction: bool, st
 
 
 def main(args) -> int:
+    if args.backend == "cuda":
+        from .backends import cuda_available
+        cuda_available()                      # a clear error before any work when CuPy or a GPU is missing
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.work_precision:

@@ -159,3 +159,21 @@ def test_guard_knows_the_velocity_estimate():
         scene = Scene(**kw, allow_large_dt=True)
     with pytest.raises(InstabilityError):
         Simulation(scene).run(steps=2000)
+
+
+def test_cuda_backend_without_cupy_or_device_is_a_clear_error(monkeypatch):
+    """backend = 'cuda' where CuPy is missing, or finds no device: a ConfigError saying what is missing
+    (and `pydem run` exits 2), not a traceback from deep inside the backend."""
+    import sys
+    import types
+    from pydem.backends import backend_class
+    monkeypatch.setitem(sys.modules, "cupy", None)                 # import cupy -> ImportError
+    with pytest.raises(ConfigError, match="needs CuPy"):
+        backend_class("cuda")
+
+    def no_device():
+        raise RuntimeError("cudaErrorNoDevice: no CUDA-capable device is detected")
+    fake = types.SimpleNamespace(cuda=types.SimpleNamespace(runtime=types.SimpleNamespace(getDeviceCount=no_device)))
+    monkeypatch.setitem(sys.modules, "cupy", fake)
+    with pytest.raises(ConfigError, match="no usable CUDA device.*cudaErrorNoDevice"):
+        backend_class("cuda")
