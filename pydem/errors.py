@@ -1,4 +1,5 @@
-"""Errors a user can act on. The CLI prints these as one line and exits with status 2 (or 3)."""
+"""Errors a user can act on. The CLI prints these as one line and exits with status 2 (bad input),
+3 (unstable) or 74 (output could not be written)."""
 
 
 class ConfigError(ValueError):
@@ -16,6 +17,15 @@ class InstabilityError(RuntimeError):
         self.step, self.ids, self.reason = int(step), [int(i) for i in list(ids)[:10]], reason
         more = "" if len(list(ids)) <= 10 else f" (+{len(list(ids)) - 10} more)"
         super().__init__(f"unstable at step {self.step}: {reason}; particle ids {self.ids}{more}")
+
+
+class OutputError(RuntimeError):
+    """A snapshot or checkpoint could not be written (full disk, quota, permissions): names the file
+    and the cause. Files written before it are intact, since every write is atomic."""
+
+    def __init__(self, path, cause: BaseException):
+        self.path, self.cause = str(path), cause
+        super().__init__(f"snapshot writer failed: cannot write {path}: {type(cause).__name__}: {cause}")
 
 
 class CapacityError(RuntimeError):

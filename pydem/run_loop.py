@@ -4,6 +4,8 @@ Exit statuses (the CLI returns what `execute` returns):
     0   the run reached its end; a final snapshot and checkpoint are on disk
     3   the run went unstable (InstabilityError): one line with the step, particle ids and reason;
         the snapshots on disk are the ones written before, all from checked states (no NaN)
+    74  a snapshot or checkpoint could not be written (full disk, quota, permissions): one line
+        naming the file and the cause; the files written before it are intact
     75  stopped by SIGTERM or SIGUSR1 (what SLURM sends before a job's time ends): a checkpoint of
         the current step was written and `pydem run --restart CHECKPOINT` continues the run exactly.
         75 is EX_TEMPFAIL of sysexits.h ("try again"), which a job script can test to requeue.
@@ -23,11 +25,12 @@ import sys
 import threading
 import time
 
-from .errors import InstabilityError
+from .errors import InstabilityError, OutputError
 
 EXIT_OK = 0
 EXIT_UNSTABLE = 3
 EXIT_SIGNAL = 75
+EXIT_OUTPUT = 74          # EX_IOERR of sysexits.h: a snapshot or checkpoint could not be written
 SIGNALS = ("SIGTERM", "SIGUSR1")
 
 
@@ -105,39 +108,53 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
                 previous[sig] = signal.signal(sig, on_signal)
     start_step, t0 = sim.step, time.perf_counter()
     try:
-        if not restart:
-            writer.snapshot(sim)
-        try:
-            if end > sim.step:
-                sim.run(steps=end - sim.step, observers=observers, progress=progress)
-        except _Stop:
-            path = writer.checkpoint(sim, spec, wait=True)
-            writer.close()
-            if ranks.root:
-                print(f"pydem: {caught[0]} at step {sim.step}: checkpoint written to {path}; "
-                      f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
-            return EXIT_SIGNAL
-        except InstabilityError as exc:
-            writer.close()
-            print(f"pydem: {exc}", file=sys.stderr, flush=True)
-            ranks.abort(EXIT_UNSTABLE)          # under MPI the other ranks cannot go on alone
-            return EXIT_UNSTABLE
-        except Exception:
-            if ranks.size > 1:                  # a failure on one rank would leave the others waiting
-                import traceback
-                traceback.print_exc()
-                ranks.abort(1)
-            raise
-        if not (every and sim.step % every == 0) or sim.step == start_step:
-            writer.snapshot(sim)
-        if not (spec.checkpoint_every and sim.step % int(spec.checkpoint_every) == 0 and sim.step != start_step):
-            writer.checkpoint(sim, spec)
-        writer.close()
+        return _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0,
+                      progress, out)
+    except OutputError as exc:
+        print(f"pydem: error: {exc}; stopped at step {sim.step}; the files written before are intact "
+              f"(every write is atomic); free space or fix the folder, then `pydem run --restart` the "
+              f"newest checkpoint (exit status {EXIT_OUTPUT})", file=sys.stderr, flush=True)
+        ranks.abort(EXIT_OUTPUT)
+        return EXIT_OUTPUT
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
         if writer.background and writer.thread.is_alive():
             writer.q.put(None)
+
+
+def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0, progress, out) -> int:
+    """The run proper: snapshots, stepping, the last files; the exit status."""
+    if not restart:
+        writer.snapshot(sim)
+    try:
+        if end > sim.step:
+            sim.run(steps=end - sim.step, observers=observers, progress=progress)
+    except _Stop:
+        path = writer.checkpoint(sim, spec, wait=True)
+        writer.close()
+        if ranks.root:
+            print(f"pydem: {caught[0]} at step {sim.step}: checkpoint written to {path}; "
+                  f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
+        return EXIT_SIGNAL
+    except InstabilityError as exc:
+        writer.close()
+        print(f"pydem: {exc}", file=sys.stderr, flush=True)
+        ranks.abort(EXIT_UNSTABLE)          # under MPI the other ranks cannot go on alone
+        return EXIT_UNSTABLE
+    except OutputError:
+        raise                               # execute() reports it (all ranks stop)
+    except Exception:
+        if ranks.size > 1:                  # a failure on one rank would leave the others waiting
+            import traceback
+            traceback.print_exc()
+            ranks.abort(1)
+        raise
+    if not (every and sim.step % every == 0) or sim.step == start_step:
+        writer.snapshot(sim)
+    if not (spec.checkpoint_every and sim.step % int(spec.checkpoint_every) == 0 and sim.step != start_step):
+        writer.checkpoint(sim, spec)
+    writer.close()
     wall = time.perf_counter() - t0
     steps = sim.step - start_step
     rate = sim.n * steps / sim.wall_time if sim.wall_time > 0 else float("nan")

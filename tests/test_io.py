@@ -202,6 +202,32 @@ def test_unstable_run_stops_with_status_3_and_clean_snapshots(tmp_path, capsys):
         assert all(np.all(np.isfinite(d[k])) for k in ("position", "velocity", "angular_velocity"))
 
 
+def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsys, monkeypatch):
+    """A write that fails (here: ENOSPC on the third snapshot) stops the run with one line naming the
+    file and the cause, exit status 74; the snapshots written before still read."""
+    import errno
+    from pydem.io import writer as writer_mod
+    real, calls = writer_mod.write_snapshot, []
+
+    def failing(path, *a, **k):
+        calls.append(path)
+        if len(calls) == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, *a, **k)
+    monkeypatch.setattr(writer_mod, "write_snapshot", failing)
+    out = tmp_path / "full"
+    rc = execute(agitated_box(), RunSpec(steps=400, output_dir=str(out), snapshot_every=50), progress=False,
+                 out=io.StringIO())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 74
+    assert len(err) == 1 and "No space left on device" in err[0] and "snap_0000000100.h5" in err[0]
+    snaps = list_snapshots(out)
+    assert [s.name for s in snaps] == ["snap_0000000000.h5", "snap_0000000050.h5"]
+    for s in snaps:
+        assert np.all(np.isfinite(read_snapshot(s)["position"]))
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]      # no temporary left behind
+
+
 # ---- clear errors -------------------------------------------------------------------------------
 def test_missing_and_not_hdf5(tmp_path):
     with pytest.raises(SnapshotError, match="no such file"):

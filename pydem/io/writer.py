@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from ..errors import OutputError
 from .checkpoint import capture_checkpoint, snapshot_meta, write_checkpoint_data
 from .forces import contact_data, needs_raw_state
 from .h5md import value_dtype, write_snapshot
@@ -68,7 +69,7 @@ class RunWriter:
         self.fsync = fsync
         self.xdmf_path = self.dir / xdmf_name
         self.entries = {e["step"]: e for e in entries_from_run(self.dir, resume_step)} if resume_step is not None else {}
-        self.error: BaseException | None = None
+        self.error: tuple | None = None           # (file, exception) of a failed write
         self.write_seconds = 0.0
         self.phase_seconds = dict(state=0.0, file=0.0, index=0.0)   # where the writer's time goes
         self.queue_seconds = 0.0            # time the stepping thread spent taking and queueing snapshots
@@ -115,7 +116,10 @@ class RunWriter:
         if self.background:
             self.q.put(job)
         else:
-            self._do(job)
+            try:
+                self._do(job)
+            except Exception as exc:
+                raise OutputError(job[1], exc) from exc
 
     def flush(self):
         if self.background:
@@ -130,8 +134,8 @@ class RunWriter:
 
     def _raise(self):
         if self.error is not None:
-            err, self.error = self.error, None
-            raise RuntimeError(f"snapshot writer failed: {err}") from err
+            (path, err), self.error = self.error, None
+            raise OutputError(path, err) from err
 
     # ---- the writer thread ------------------------------------------------------------------------
     def _loop(self):
@@ -143,7 +147,7 @@ class RunWriter:
                 if self.error is None:
                     self._do(job)
             except BaseException as exc:      # reported to the stepping thread
-                self.error = exc
+                self.error = (job[1], exc)
             finally:
                 job = None              # let its host buffers (pinned, on the GPU) go back to their pool now
                 self.q.task_done()
