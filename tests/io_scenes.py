@@ -44,3 +44,13 @@ def pile_toml(steps, every, counts=(8, 8, 16), checkpoint_every=None, out=None, 
     if out:
         lines.append(f'dir = "{out}"')
     return "\n".join(lines) + "\n"
+
+
+def wait_for_file(path, proc, timeout=120.0):
+    """Wait until `path` exists (a running `pydem run` has begun stepping); fail if `proc` ends first."""
+    import time
+    deadline = time.time() + timeout
+    while not path.exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.time() < deadline, f"{path} did not appear within {timeout:.0f} s"
+        time.sleep(0.05)

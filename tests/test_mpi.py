@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from io_scenes import pile_toml
+from io_scenes import pile_toml, wait_for_file
 
 pytestmark = pytest.mark.mpi
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,11 +120,7 @@ def test_signal_to_one_rank_stops_every_rank_at_one_step(tmp_path):
     proc = subprocess.Popen([exe, "-n", "2", sys.executable, "-m", "pydem", "run", str(scene), "--quiet"],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 120
-        while not (out / "snap_0000000050.h5").exists():          # stepping has begun
-            assert proc.poll() is None, proc.communicate()
-            assert time.time() < deadline
-            time.sleep(0.05)
+        wait_for_file(out / "snap_0000000050.h5", proc)      # stepping has begun
         pids = _rank_pids(scene.name)
         assert len(pids) == 2, pids
         os.kill(max(pids), signal.SIGTERM)                          # one rank only

@@ -15,7 +15,7 @@ import pytest
 from pydem.io import list_snapshots, read_checkpoint, read_snapshot
 from pydem.run_loop import EXIT_SIGNAL, execute
 
-from io_scenes import pile_toml
+from io_scenes import pile_toml, wait_for_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,11 +29,7 @@ def test_signal_writes_checkpoint_and_exits_75(tmp_path, signame):
     proc = subprocess.Popen([sys.executable, "-m", "pydem", "run", str(scene), "--quiet"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 120
-        while not (out / "snap_0000000020.h5").exists():       # stepping has begun
-            assert proc.poll() is None, proc.communicate()
-            assert time.time() < deadline
-            time.sleep(0.05)
+        wait_for_file(out / "snap_0000000020.h5", proc)      # stepping has begun
         proc.send_signal(getattr(signal, signame))
         stdout, stderr = proc.communicate(timeout=120)
     finally:
