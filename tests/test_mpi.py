@@ -107,7 +107,6 @@ def test_signal_to_one_rank_stops_every_rank_at_one_step(tmp_path):
     """SLURM signals every task, but not at the same instant: a SIGTERM that reaches one rank only
     must still stop all ranks at the same step, with one gathered checkpoint, and exit 75."""
     import signal
-    import time
     from pydem.io import read_checkpoint
     exe = _mpiexec()
     if not Path("/proc/self/cmdline").exists():
