@@ -138,8 +138,11 @@ def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, sta
                   f"continue with `pydem run --restart {path}` (exit status {EXIT_SIGNAL})", file=out, flush=True)
         return EXIT_SIGNAL
     except InstabilityError as exc:
-        writer.close()
         print(f"pydem: {exc}", file=sys.stderr, flush=True)
+        try:
+            writer.close()              # the snapshots before the blow-up still go to disk
+        except OutputError as out_exc:  # reported too, but the run's status stays "unstable"
+            print(f"pydem: error: {out_exc}", file=sys.stderr, flush=True)
         ranks.abort(EXIT_UNSTABLE)          # under MPI the other ranks cannot go on alone
         return EXIT_UNSTABLE
     except OutputError:

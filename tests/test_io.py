@@ -206,15 +206,15 @@ def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsy
     """A write that fails (here: ENOSPC on the third snapshot) stops the run with one line naming the
     file and the cause, exit status 74; the snapshots written before still read."""
     import errno
-    from pydem.io import writer as writer_mod
-    real, calls = writer_mod.write_snapshot, []
+    from pydem.io import h5md
+    real, calls = h5md.write_h5md, []
 
-    def failing(path, *a, **k):
-        calls.append(path)
+    def failing(f, *a, **k):            # inside the real write: the temporary file exists by now
+        calls.append(f.filename)
         if len(calls) == 3:
             raise OSError(errno.ENOSPC, "No space left on device")
-        return real(path, *a, **k)
-    monkeypatch.setattr(writer_mod, "write_snapshot", failing)
+        return real(f, *a, **k)
+    monkeypatch.setattr(h5md, "write_h5md", failing)
     out = tmp_path / "full"
     rc = execute(agitated_box(), RunSpec(steps=400, output_dir=str(out), snapshot_every=50), progress=False,
                  out=io.StringIO())
@@ -225,7 +225,23 @@ def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsy
     assert [s.name for s in snaps] == ["snap_0000000000.h5", "snap_0000000050.h5"]
     for s in snaps:
         assert np.all(np.isfinite(read_snapshot(s)["position"]))
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]      # no temporary left behind
+    assert len(calls) == 3 and ".snap_0000000100.h5.tmp" in calls[2]    # the failure hit a temporary file
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]      # ... and it was cleaned up
+
+
+def test_writer_fault_that_is_not_a_file_error_is_raised_as_itself(tmp_path, monkeypatch):
+    """Only a file that can't be written is exit 74 ("free space or fix the folder"); a fault in the
+    writer's own code surfaces as itself, with its traceback."""
+    from pydem.errors import OutputError
+    from pydem.io import h5md
+
+    def broken(*a, **k):
+        raise ZeroDivisionError("a bug in the writer")
+    monkeypatch.setattr(h5md, "write_h5md", broken)
+    with pytest.raises(ZeroDivisionError, match="a bug in the writer") as info:
+        execute(agitated_box(), RunSpec(steps=100, output_dir=str(tmp_path / "bug"), snapshot_every=50),
+                progress=False, out=io.StringIO())
+    assert not isinstance(info.value, OutputError)
 
 
 # ---- clear errors -------------------------------------------------------------------------------

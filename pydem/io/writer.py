@@ -53,6 +53,23 @@ class _Frozen:
         return self._raw
 
 
+def _reraise(path, err: BaseException):
+    """A file that could not be written (OSError: full disk, quota, permissions, h5py's file errors)
+    becomes an OutputError naming the file; anything else is a fault, raised as itself."""
+    if isinstance(err, OSError):
+        raise OutputError(path, err) from err
+    raise err
+
+
+def _wait_for_copies(job):
+    """A snapshot job that will not be written: wait for its device-to-host copies anyway, so its
+    pinned buffers are not handed out again while a copy still fills them."""
+    state = job[2] if job[0] == "snapshot" else None
+    wait = getattr(state, "wait", None)
+    if wait is not None:
+        wait()
+
+
 def snapshot_name(step: int) -> str:
     return f"snap_{step:010d}.h5"
 
@@ -118,8 +135,8 @@ class RunWriter:
         else:
             try:
                 self._do(job)
-            except Exception as exc:
-                raise OutputError(job[1], exc) from exc
+            except OSError as exc:
+                _reraise(job[1], exc)
 
     def flush(self):
         if self.background:
@@ -135,7 +152,7 @@ class RunWriter:
     def _raise(self):
         if self.error is not None:
             (path, err), self.error = self.error, None
-            raise OutputError(path, err) from err
+            _reraise(path, err)
 
     # ---- the writer thread ------------------------------------------------------------------------
     def _loop(self):
@@ -146,6 +163,8 @@ class RunWriter:
                     return
                 if self.error is None:
                     self._do(job)
+                else:
+                    _wait_for_copies(job)     # dropped unwritten: its pinned buffers must be filled first
             except BaseException as exc:      # reported to the stepping thread
                 self.error = (job[1], exc)
             finally:
