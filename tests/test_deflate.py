@@ -51,3 +51,43 @@ def test_snapshot_of_many_chunks_roundtrips(tmp_path):
     o = np.argsort(state["id"])
     for k in ("position", "velocity", "angular_velocity"):
         assert np.array_equal(back[k], state[k][o])
+
+
+@pytest.mark.parametrize("dtype,shape,chunks", [(np.float32, (1, 140_001, 3), (1, 65536, 3)),
+                                                (np.int32, (1, 70_000), (1, 65536)),
+                                                (np.float64, (5, 70, 3), (2, 32, 3))])
+def test_chunks_are_byte_for_byte_h5pys_own(tmp_path, dtype, shape, chunks):
+    """Every stored chunk (edge chunks included) is the bytes HDF5's own shuffle + gzip 1 stores for
+    the same data: files from the parallel path are indistinguishable from h5py's."""
+    from itertools import product
+    a = (np.random.default_rng(4).normal(size=shape) * 1000).astype(dtype)
+    with h5py.File(tmp_path / "mine.h5", "w") as f:
+        create_deflated(f, "x", a, chunks)
+    with h5py.File(tmp_path / "theirs.h5", "w") as f:
+        f.create_dataset("x", data=a, chunks=chunks, compression="gzip", compression_opts=1, shuffle=True)
+    with h5py.File(tmp_path / "mine.h5") as m, h5py.File(tmp_path / "theirs.h5") as t:
+        for start in product(*(range(0, n, c) for n, c in zip(shape, chunks))):
+            assert m["x"].id.read_direct_chunk(start) == t["x"].id.read_direct_chunk(start), start
+
+
+def test_deflate_threads_run_ten_below_the_caller(tmp_path):
+    """The deflate threads' niceness is the caller's + 10 (at most 19), so they yield to the stepping
+    thread even in a job started under `nice`: setting 10 outright would put them above a stepping
+    thread at niceness 15."""
+    import os
+    import subprocess
+    import sys
+    if not hasattr(os, "getpriority"):
+        pytest.skip("no per-thread niceness here")
+    code = ("import os, threading; from pydem.io.deflate import _executor; "
+            "f = _executor().submit(lambda: os.getpriority(os.PRIO_PROCESS, threading.get_native_id())); "
+            "print(os.getpriority(os.PRIO_PROCESS, 0), f.result())")
+    out = {}
+    for nice in (0, 5, 15):
+        r = subprocess.run(["nice", "-n", str(nice), sys.executable, "-c", code], capture_output=True, text=True,
+                           env={**os.environ, "PYDEM_WRITER_THREADS": "1"})
+        assert r.returncode == 0, r.stderr
+        caller, worker = map(int, r.stdout.split())
+        out[caller] = worker
+    assert all(worker == min(19, caller + 10) for caller, worker in out.items()), out
+    assert len(out) == 3 or max(out) == 19, out

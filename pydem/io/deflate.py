@@ -42,7 +42,9 @@ def _background_priority():
     """Deflate threads yield to the stepping thread: a stepping thread that the OS preempts launches
     no kernels, and the GPU idles (Linux sets niceness per thread; elsewhere this does nothing)."""
     try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 10)
+        tid = threading.get_native_id()
+        # 10 below the thread that starts the pool (a job run under `nice` keeps its order)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + 10))
     except (AttributeError, OSError):        # pragma: no cover (not Linux, or not permitted)
         pass
 
