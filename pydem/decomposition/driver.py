@@ -36,7 +36,7 @@ from ..model import Model, initial_arrays
 from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
 from .halo import DYNAMIC_FIELDS, ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
-from .partition import imbalance, make_partitioner
+from .partition import imbalance, make_partitioner, ranks_that_wrote
 from .subdomain import SubdomainBackend
 from .transport import LocalTransport
 
@@ -146,9 +146,7 @@ class MultiDomainSimulation(Driver):
         self.step = step
         owner_table = raw.get("decomposition_owner")
         x_ref = np.asarray(raw["x_ref"], np.float64)
-        written_by = raw.get("decomposition_domains")       # older checkpoints: the table's largest rank
-        written_by = int(np.asarray(written_by).ravel()[0]) if written_by is not None else \
-            (int(np.max(owner_table)) + 1 if owner_table is not None else 0)
+        written_by = ranks_that_wrote(raw)
         if owner_table is not None and np.asarray(owner_table).shape == part.owner.shape \
                 and written_by == self.n_domains:
             part.owner = np.asarray(owner_table, np.int32).copy()

@@ -263,3 +263,13 @@ def make_partitioner(kind, ncell, n_ranks: int, **kw) -> Partitioner:
     if kind not in PARTITIONERS:
         raise ConfigError("decomposition.partitioner", kind, f"must be one of {tuple(PARTITIONERS)}")
     return PARTITIONERS[kind](ncell, n_ranks, **kw)
+
+
+def ranks_that_wrote(raw: dict) -> int:
+    """How many ranks wrote a raw state (checkpoint): `decomposition_domains`, else, for checkpoints
+    from before it was stored, the owner table's largest rank + 1 (a lower bound: a top rank that
+    owned no block is not seen), else 1 (a single-domain run)."""
+    ndom, owner = raw.get("decomposition_domains"), raw.get("decomposition_owner")
+    if ndom is not None:
+        return int(np.asarray(ndom).ravel()[0])
+    return int(np.max(owner)) + 1 if owner is not None else 1

@@ -20,6 +20,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from ..decomposition.partition import ranks_that_wrote
 from .atomic import atomic_path
 from .h5md import SnapshotError, _read, open_h5, write_h5md
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
@@ -76,9 +77,7 @@ def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync:
                 s.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
             d = f.create_group("decomposition")
             owner = data["raw"].get("decomposition_owner")
-            ndom = data["raw"].get("decomposition_domains")
-            d.attrs["nranks"] = 1 if owner is None else int(np.asarray(ndom).ravel()[0]) if ndom is not None \
-                else int(np.max(owner)) + 1
+            d.attrs["nranks"] = ranks_that_wrote(data["raw"])
             d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
             d.attrs["layout"] = "all particles in one file, id order (gathered from every rank)"
     return path
