@@ -120,5 +120,8 @@ def _snapshot_overhead(args, out: Path) -> int:
               f"({100 * r['overhead']:.1f}%); {r['compression']}; writer "
               + ", ".join(f"{k} {v:.2f} s" for k, v in r["writer_phase_seconds"].items())
               + f"; stepping thread in snapshot calls {r['stepping_thread_snapshot_seconds']:.2f} s", flush=True)
+        print(f"  same snapshots, no files written: stall {100 * r['copy_only_stall']:.1f}%, stepping thread in "
+              f"snapshot calls {r['copy_only_stepping_thread_seconds']:.2f} s, writer finishing states "
+              f"{r['copy_only_state_seconds']:.2f} s", flush=True)
     (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
     return 0

@@ -9,6 +9,12 @@ Both runs start from a fresh simulation built by `sim_factory` and take 200 warm
 (DESIGN.md section 6 timing rule). Two figures: `stall`, the stepping time added by taking the
 snapshots (host copies and queueing on the stepping thread, and any wait for a full queue), and
 `overhead`, the time until the last file is on disk as well. Compression: gzip level 1 + shuffle.
+
+A third run takes the same snapshots but writes no file (the writer thread only waits for the
+copies and finishes the state): its stall, `copy_only_stall`, is what the copies cost stepping,
+so `stall - copy_only_stall` is what compression and file writing cost it (CPU and GIL shared with
+the stepping thread). With `stepping_thread_snapshot_seconds` (time inside the snapshot calls) this
+says where a stall comes from.
 """
 from __future__ import annotations
 
@@ -30,6 +36,24 @@ def _timed(sim, steps, observers, writer=None):
     return t_step, time.perf_counter() - t0
 
 
+class _CopyOnlyWriter:
+    """A RunWriter that takes snapshots exactly as RunWriter does and then drops them unwritten."""
+
+    @staticmethod
+    def make(out_dir):
+        from .writer import RunWriter
+
+        class CopyOnly(RunWriter):
+            def _do(self, job):
+                t0 = time.perf_counter()
+                state = job[2]
+                if callable(state):
+                    state()
+                self.phase_seconds["state"] += time.perf_counter() - t0
+                self.written.append(job[1])
+        return CopyOnly(out_dir)
+
+
 def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, warmup: int = 200,
                             contacts: bool = False, out_dir=None) -> dict:
     from .writer import RunWriter
@@ -43,7 +67,13 @@ def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, w
         w = RunWriter(tmp, contacts=contacts)
         t_stepping, t_snap = _timed(sim, steps, [(every, w.snapshot)], w)
         n = sim.n
-        return dict(n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
+        copy_sim = sim_factory()
+        copy_sim.run(steps=warmup)
+        c = _CopyOnlyWriter.make(tmp)
+        t_copy, _ = _timed(copy_sim, steps, [(every, c.snapshot)], c)
+        return dict(copy_only_stepping=t_copy, copy_only_stall=t_copy / t_none - 1.0,
+                    copy_only_stepping_thread_seconds=c.queue_seconds, copy_only_state_seconds=c.phase_seconds["state"],
+                    n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
                     seconds_with=t_snap, overhead=t_snap / t_none - 1.0, writer_seconds=w.write_seconds, writer_phase_seconds=dict(w.phase_seconds), stepping_thread_snapshot_seconds=w.queue_seconds,
                     stepping_with=t_stepping, stall=t_stepping / t_none - 1.0,
                     particle_steps_per_s_without=n * steps / t_none, particle_steps_per_s_with=n * steps / t_snap,
