@@ -34,19 +34,25 @@
 #ifndef STEP_BLOCK
 #define STEP_BLOCK 128            // threads per block of the step kernels (the host reads it from the flags)
 #endif
+#ifndef STEP_LANES
+#define STEP_LANES 1              // threads per particle in dem_step / dem_prime (the host reads it too)
+#endif
+static_assert(STEP_BLOCK % 32 == 0, "STEP_BLOCK must be a multiple of 32 (whole warps)");
 
 // STAGE_PARTNERS (a tuning variant, off by default; notes/gpu.md): every listed partner's data is
 // copied into shared memory with cp.async before any slot is computed, so all slots' loads are in
 // flight at once without holding registers (the pipelined default keeps two slots in flight).
 // Shared memory: SLOTS x STEP_BLOCK x (sizeof real4 + real2 [+ real4 with ROTATION]) per block.
 #ifdef STAGE_PARTNERS
+#define STAGE_SLOTS ((SLOTS + STEP_LANES - 1) / STEP_LANES)     // slots staged per thread
 #ifdef ROTATION
-#define STAGE_BYTES (SLOTS * STEP_BLOCK * (2 * sizeof(real4) + sizeof(real2)))
+#define STAGE_BYTES (STAGE_SLOTS * STEP_BLOCK * (2 * sizeof(real4) + sizeof(real2)))
 #else
-#define STAGE_BYTES (SLOTS * STEP_BLOCK * (sizeof(real4) + sizeof(real2)))
+#define STAGE_BYTES (STAGE_SLOTS * STEP_BLOCK * (sizeof(real4) + sizeof(real2)))
 #endif
-static_assert(STAGE_BYTES <= 48 * 1024, "STAGE_PARTNERS: SLOTS x STEP_BLOCK too large for 48 KB of static "
-                                        "shared memory; use a smaller STEP_BLOCK (e.g. -DSTEP_BLOCK=64)");
+// the host (kernel_loader.build_tuning) leaves STAGE_PARTNERS out of builds where this fails
+static_assert(STAGE_BYTES <= 48 * 1024, "STAGE_PARTNERS: slots x STEP_BLOCK too large for 48 KB of static "
+                                        "shared memory; use a smaller STEP_BLOCK or more STEP_LANES");
 
 // one asynchronous global -> shared copy of a whole object (its size a multiple of 8 bytes)
 template <typename T>
@@ -78,18 +84,19 @@ __device__ __forceinline__ real image(real d, real L)
     return d;
 }
 
+// What a thread knows of its own particle i.
+struct Own { real4 x; real2 v; c3 vel; c3 w; real4 w4; real r; real m; int mat; };
+
 // Partner data of list slot s (a wall slot loads the particle's own row: in cache, never used).
-// The step loop loads slot s+1 through this before it computes slot s: the kernel is bound by load
-// latency (each slot's loads wait on the previous slot's stores otherwise), so two slots' loads are
-// kept in flight at once.
+// The slot loop loads the next slot through this before it computes the current one: the kernel is
+// bound by load latency (each slot's loads wait on the previous slot's stores otherwise), so two
+// slots' loads are kept in flight at once.
 struct Partner { real4 x; real2 v; real4 w; c3 xi; };
 
-__device__ __forceinline__ void fetch_partner(Partner& p, int s, int cnt, const unsigned int* ent, int i, int n,
-                                              bool prime, const real4* __restrict__ xc, const real2* __restrict__ vc,
+__device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n, bool prime,
+                                              const real4* __restrict__ xc, const real2* __restrict__ vc,
                                               const real4* __restrict__ wc, const creal* __restrict__ hxi)
 {
-    if (s >= cnt) return;
-    const unsigned int e = ent[s];
     const unsigned int code = e & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
     const int j = IS_WALL(code) ? i : (int)code;
@@ -122,199 +129,253 @@ __device__ __forceinline__ void fetch_partner(Partner& p, int s, int cnt, const 
 #define STEP_ARGS \
     xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, step
 
+// One listed slot s (entry e, partner data `cur`) of particle i: adds the pair's force and torque (in
+// frictional builds also a listed wall's) to F, T. Mode 0 keeps the history and the touching bit of
+// the slot; mode 2 lists the contact instead (lpart, listed, overflow) and changes nothing.
 template <int mode>
+__device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
+                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+{
+    const unsigned int code = e & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+    if (IS_WALL(code)) {
+        const int w = (int)(SLOT_MASK - code);
+        if (mode == 2) {
+            const bool touch = ((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
+                               + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
+                               + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
+            if (touch) {
+                if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
+                else overflow = true;
+                ++listed;
+            }
+            return;
+        }
+        c3 xi = cur.xi;
+        creal delta = 0;
+        const bool touch = wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m, me.vel, me.w,
+                                        F, T, delta, xi, 0);
+        if (touch && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
+        if (mode == 0) {
+            if (touch) {
+                xi_store(hxi, s, i, n, xi);
+                if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+            } else if (e & SLOT_TOUCH) {
+                xi_store(hxi, s, i, n, mk3(0, 0, 0));
+                hidx[slot_at(s, i, n)] = code;
+            }
+        }
+        return;
+    }
+#endif
+    const int j = (int)code;
+    const real4 xj4 = cur.x;
+    real ddx = xj4.x - me.x.x, ddy = xj4.y - me.x.y, ddz = xj4.z - me.x.z;
+#ifdef PERIODIC_X
+    ddx = image(ddx, (real)P_LX);
+#endif
+#ifdef PERIODIC_Y
+    ddy = image(ddy, (real)P_LY);
+#endif
+#ifdef PERIODIC_Z
+    ddz = image(ddz, (real)P_LZ);
+#endif
+    const c3 d = mk3((creal)ddx, (creal)ddy, (creal)ddz);
+    const creal dist2 = dot(d, d);
+#ifdef POLY
+    const real r_j = rad[j];
+#else
+    const real r_j = (real)P_R;
+#endif
+    const creal rsum = (creal)(me.r + r_j);
+    if (!(dist2 < rsum * rsum)) {
+#ifdef FRICTION
+        if (mode == 0 && (e & SLOT_TOUCH)) {          // contact ended: its history goes
+            xi_store(hxi, s, i, n, mk3(0, 0, 0));
+            hidx[slot_at(s, i, n)] = code;
+        }
+#endif
+        return;
+    }
+    if (mode == 2) {
+        if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = ids[j];
+        else overflow = true;
+        ++listed;
+        return;
+    }
+    const creal dist = sqrt(dist2);
+    const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
+    const c3 nrm = scale(d, inv_dist);
+    const creal delta = rsum - dist;
+    const real rmin = me.r < r_j ? me.r : r_j;
+    if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
+    const real2 vj2 = cur.v;
+    const c3 dv = mk3((creal)(me.x.w - xj4.w), (creal)(me.v.x - vj2.x), (creal)(me.v.y - vj2.y));
+    const creal ddot = dot(dv, nrm);
+#if MATERIALS > 1
+    const Law L = law_for(tab, me.mat, mat[j]);
+#else
+    const Law L = law_for(tab, 0, 0);
+#endif
+#ifdef POLY
+    const real m_j = mass[j];
+    const creal m_eff = (creal)(me.m * m_j / (me.m + m_j));
+#else
+    const creal m_eff = (creal)P_MEFF;
+#endif
+    const creal fn = normal_fn(L, delta, ddot, m_eff);
+    c3 f = scale(nrm, -push_part(fn));
+#ifdef FRICTION
+    c3 vcon = dv;
+#ifdef ROTATION
+    const real4 wj4 = cur.w;
+    const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
+    vcon = add(dv, cross(add(scale(me.w, (creal)me.r), scale(w_j, (creal)r_j)), nrm));
+#endif
+    const c3 vt = tangential_velocity(vcon, nrm);
+    c3 xi = advance_history(cur.xi, vt, nrm);
+    const c3 ft = coulomb(L, xi, vt, fn);
+    f = add(f, ft);
+#ifdef ROTATION
+    T = add(T, scale(cross(nrm, ft), (creal)me.r));
+#endif
+    if (mode == 0) {
+        xi_store(hxi, s, i, n, xi);
+        if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+    }
+#endif
+    F = add(F, f);
+}
+
+// Sum of c over the `lanes` threads of a particle's group (a fixed butterfly: every lane gets the same
+// bits, run to run).
+template <int lanes>
+__device__ __forceinline__ c3 group_sum(c3 c, unsigned int mask)
+{
+#pragma unroll
+    for (int o = lanes / 2; o > 0; o /= 2) {
+        c.x += __shfl_xor_sync(mask, c.x, o);
+        c.y += __shfl_xor_sync(mask, c.y, o);
+        c.z += __shfl_xor_sync(mask, c.z, o);
+    }
+    return c;
+}
+
+// The body of the three kernels. `lanes` threads share particle i = thread / lanes: lane l computes
+// slots l, l + lanes, l + 2 lanes, ... (so more slots' loads are in flight per particle: the step is
+// bound by load latency), the group sums its forces with shuffles, and lane 0 adds the walls and
+// integrates. lanes = 1 is one thread per particle. The listing mode (2) runs with lanes = 1 only.
+template <int mode, int lanes>
 __device__ __forceinline__ void step_body(STEP_PARAMS)
 {
-    const int i = blockIdx.x * blockDim.x + threadIdx.x;
-    if (i >= n) return;
+    static_assert(lanes == 1 || lanes == 2 || lanes == 4 || lanes == 8 || lanes == 16 || lanes == 32,
+                  "STEP_LANES must be a power of two up to 32");
+    static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
+    const int g = blockIdx.x * blockDim.x + threadIdx.x;
+    const int i = lanes == 1 ? g : g / lanes;
+    const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
+    if (i >= n) return;                          // a group's lanes leave together (STEP_BLOCK % lanes == 0)
     constexpr bool prime = mode == 1;
-    const real4 xi4 = xc[i];
-    const real2 vi2 = vc[i];
-    const c3 v_i = mk3((creal)xi4.w, (creal)vi2.x, (creal)vi2.y);
+    Own me;
+    me.x = xc[i];
+    me.v = vc[i];
+    me.vel = mk3((creal)me.x.w, (creal)me.v.x, (creal)me.v.y);
 #ifdef POLY
-    const real r_i = rad[i];
-    const real m_i = mass[i];
+    me.r = rad[i];
+    me.m = mass[i];
 #else
-    const real r_i = (real)P_R;
+    me.r = (real)P_R;
+    me.m = (real)P_M;
 #endif
 #if MATERIALS > 1
-    const int mat_i = mat[i];
+    me.mat = mat[i];
 #else
-    const int mat_i = 0;
+    me.mat = 0;
 #endif
-    c3 w_i = mk3(0, 0, 0);
+    me.w = mk3(0, 0, 0);
 #ifdef ROTATION
-    const real4 wi4 = wc[i];
-    w_i = mk3((creal)wi4.x, (creal)wi4.y, (creal)wi4.z);
+    me.w4 = wc[i];
+    me.w = mk3((creal)me.w4.x, (creal)me.w4.y, (creal)me.w4.z);
 #endif
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
     const int cnt = hcount[i];
-    unsigned int ent[SLOTS];
+    constexpr int PER = (SLOTS + lanes - 1) / lanes;      // slots of one lane: k-th is slot lane + k * lanes
+    unsigned int ent[PER];
 #pragma unroll
-    for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
+    for (int k = 0; k < PER; ++k) {
+        const int s = lane + k * lanes;
+        ent[k] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
+    }
 
 #ifdef STAGE_PARTNERS
-    // each thread stages and later reads only its own column: no barrier is needed
-    __shared__ real4 s_x[SLOTS][STEP_BLOCK];
-    __shared__ real2 s_v[SLOTS][STEP_BLOCK];
+    // every slot's partner data goes to shared memory first (all in flight at once); each thread stages
+    // and later reads only its own column, so no barrier is needed. The listing (mode 2: one thread
+    // per particle, run only for contact output) loads as the default does.
+    constexpr bool stage = mode != 2;
+    __shared__ real4 s_x[stage ? PER : 1][STEP_BLOCK];
+    __shared__ real2 s_v[stage ? PER : 1][STEP_BLOCK];
 #ifdef ROTATION
-    __shared__ real4 s_w[SLOTS][STEP_BLOCK];
+    __shared__ real4 s_w[stage ? PER : 1][STEP_BLOCK];
 #endif
     const int t = threadIdx.x;
+    if constexpr (stage) {
 #pragma unroll
-    for (int s = 0; s < SLOTS; ++s) {
-        if (s >= cnt) break;
-        const unsigned int code = ent[s] & SLOT_MASK;
+        for (int k = 0; k < PER; ++k) {
+            if (lane + k * lanes >= cnt) break;
+            const unsigned int code = ent[k] & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
-        const int j = IS_WALL(code) ? i : (int)code;
+            const int j = IS_WALL(code) ? i : (int)code;
 #else
-        const int j = (int)code;
+            const int j = (int)code;
 #endif
-        copy_async(&s_x[s][t], xc + j);
-        copy_async(&s_v[s][t], vc + j);
+            copy_async(&s_x[k][t], xc + j);
+            copy_async(&s_v[k][t], vc + j);
 #ifdef ROTATION
-        copy_async(&s_w[s][t], wc + j);
+            copy_async(&s_w[k][t], wc + j);
 #endif
+        }
+        copy_async_wait_all();
     }
-    copy_async_wait_all();
 #else
+    constexpr bool stage = false;
+#endif
     Partner next;
-    fetch_partner(next, 0, cnt, ent, i, n, prime, xc, vc, wc, hxi);
-#endif
+    if (!stage && lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi);
 #pragma unroll
-    for (int s = 0; s < SLOTS; ++s) {
+    for (int k = 0; k < PER; ++k) {
+        const int s = lane + k * lanes;
         if (s >= cnt) break;
-#ifdef STAGE_PARTNERS
         Partner cur;
-        cur.x = s_x[s][t];
-        cur.v = s_v[s][t];
+#ifdef STAGE_PARTNERS
+        if constexpr (stage) {
+            cur.x = s_x[k][t];
+            cur.v = s_v[k][t];
 #ifdef ROTATION
-        cur.w = s_w[s][t];
+            cur.w = s_w[k][t];
 #endif
 #ifdef FRICTION
-        cur.xi = (!prime && (ent[s] & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+            cur.xi = (!prime && (ent[k] & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
 #endif
-#else
-        const Partner cur = next;
-        if (s + 1 < SLOTS) fetch_partner(next, s + 1, cnt, ent, i, n, prime, xc, vc, wc, hxi);
-#endif
-        const unsigned int e = ent[s];
-        const unsigned int code = e & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-        if (IS_WALL(code)) {
-            const int w = (int)(SLOT_MASK - code);
-            if (mode == 2) {
-                const bool touch = ((double)r_i - (((double)xi4.x - WALLS[w][0]) * WALLS[w][3]
-                                   + ((double)xi4.y - WALLS[w][1]) * WALLS[w][4]
-                                   + ((double)xi4.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
-                if (touch) {
-                    if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
-                    else overflow = true;
-                    ++listed;
-                }
-                continue;
-            }
-#ifdef POLY
-            const creal m_w = (creal)m_i;
-#else
-            const creal m_w = (creal)(real)P_M;
-#endif
-            c3 xi = cur.xi;
-            creal delta = 0;
-            const bool touch = wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, xi, 0);
-            if (touch && delta > (creal)((real)P_MAXOV * r_i)) report(err, ERR_OVERLAP, step, i);
-            if (mode == 0) {
-                if (touch) {
-                    xi_store(hxi, s, i, n, xi);
-                    if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
-                } else if (e & SLOT_TOUCH) {
-                    xi_store(hxi, s, i, n, mk3(0, 0, 0));
-                    hidx[slot_at(s, i, n)] = code;
-                }
-            }
-            continue;
         }
 #endif
-        const int j = (int)code;
-        const real4 xj4 = cur.x;
-        real ddx = xj4.x - xi4.x, ddy = xj4.y - xi4.y, ddz = xj4.z - xi4.z;
-#ifdef PERIODIC_X
-        ddx = image(ddx, (real)P_LX);
-#endif
-#ifdef PERIODIC_Y
-        ddy = image(ddy, (real)P_LY);
-#endif
-#ifdef PERIODIC_Z
-        ddz = image(ddz, (real)P_LZ);
-#endif
-        const c3 d = mk3((creal)ddx, (creal)ddy, (creal)ddz);
-        const creal dist2 = dot(d, d);
-#ifdef POLY
-        const real r_j = rad[j];
-#else
-        const real r_j = (real)P_R;
-#endif
-        const creal rsum = (creal)(r_i + r_j);
-        if (!(dist2 < rsum * rsum)) {
-#ifdef FRICTION
-            if (mode == 0 && (e & SLOT_TOUCH)) {          // contact ended: its history goes
-                xi_store(hxi, s, i, n, mk3(0, 0, 0));
-                hidx[slot_at(s, i, n)] = code;
-            }
-#endif
-            continue;
+        if (!stage) {
+            cur = next;
+            if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
         }
-        if (mode == 2) {
-            if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = ids[j];
-            else overflow = true;
-            ++listed;
-            continue;
-        }
-        const creal dist = sqrt(dist2);
-        const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
-        const c3 nrm = scale(d, inv_dist);
-        const creal delta = rsum - dist;
-        const real rmin = r_i < r_j ? r_i : r_j;
-        if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
-        const real2 vj2 = cur.v;
-        const c3 dv = mk3((creal)(xi4.w - xj4.w), (creal)(vi2.x - vj2.x), (creal)(vi2.y - vj2.y));
-        const creal ddot = dot(dv, nrm);
-#if MATERIALS > 1
-        const Law L = law_for(tab, mat_i, mat[j]);
-#else
-        const Law L = law_for(tab, 0, 0);
-#endif
-#ifdef POLY
-        const real m_j = mass[j];
-        const creal m_eff = (creal)(m_i * m_j / (m_i + m_j));
-#else
-        const creal m_eff = (creal)P_MEFF;
-#endif
-        const creal fn = normal_fn(L, delta, ddot, m_eff);
-        c3 f = scale(nrm, -push_part(fn));
-#ifdef FRICTION
-        c3 vcon = dv;
+        slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);
+    }
+
+    if (lanes > 1) {
+        // the group's lanes: `lanes` consecutive lanes of one warp (STEP_BLOCK is a multiple of 32)
+        const unsigned int group = (lanes == 32 ? 0xFFFFFFFFu : ((1u << lanes) - 1u))
+                                   << ((threadIdx.x & 31) & ~(unsigned)(lanes - 1));
+        F = group_sum<lanes>(F, group);
 #ifdef ROTATION
-        const real4 wj4 = cur.w;
-        const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
-        vcon = add(dv, cross(add(scale(w_i, (creal)r_i), scale(w_j, (creal)r_j)), nrm));
+        T = group_sum<lanes>(T, group);
 #endif
-        const c3 vt = tangential_velocity(vcon, nrm);
-        const c3 xi0 = cur.xi;
-        c3 xi = advance_history(xi0, vt, nrm);
-        const c3 ft = coulomb(L, xi, vt, fn);
-        f = add(f, ft);
-#ifdef ROTATION
-        T = add(T, scale(cross(nrm, ft), (creal)r_i));
-#endif
-        if (mode == 0) {
-            xi_store(hxi, s, i, n, xi);
-            if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
-        }
-#endif
-        F = add(F, f);
+        if (lane != 0) return;
     }
 
 #if NWALLS > 0 && !defined(FRICTION)
@@ -322,21 +383,17 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
         creal delta = 0;
-#ifdef POLY
-        const creal m_w = (creal)m_i;
-#else
-        const creal m_w = (creal)(real)P_M;
-#endif
-        const bool touch = (mode == 2) ? (((double)r_i - (((double)xi4.x - WALLS[w][0]) * WALLS[w][3]
-                                          + ((double)xi4.y - WALLS[w][1]) * WALLS[w][4]
-                                          + ((double)xi4.z - WALLS[w][2]) * WALLS[w][5])) > 0.0)
-                                       : wall_contact(w, tab, mat_i, xi4.x, xi4.y, xi4.z, r_i, m_w, v_i, w_i, F, T, delta, 0);
+        const bool touch = (mode == 2) ? (((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
+                                          + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
+                                          + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0)
+                                       : wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m,
+                                                      me.vel, me.w, F, T, delta, 0);
         if (touch && mode == 2) {
             if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
             else overflow = true;
             ++listed;
         }
-        if (touch && mode != 2 && delta > (creal)((real)P_MAXOV * r_i)) report(err, ERR_OVERLAP, step, i);
+        if (touch && mode != 2 && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
     }
 #endif
 
@@ -347,30 +404,32 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     }
 
 #ifdef POLY
-    const real inv_m = (real)1 / m_i;
+    const real inv_m = (real)1 / me.m;
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    integrate_particle(i, n, xi4, vi2, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
+    integrate_particle(i, n, me.x, me.v, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
-    const real inv_I = (real)1 / ((real)0.4 * m_i * r_i * r_i);
+    const real inv_I = (real)1 / ((real)0.4 * me.m * me.r * me.r);
 #else
     const real inv_I = (real)P_INVI;
 #endif
-    integrate_rotation(i, n, wi4, T, inv_I, wn, wh, alp, prime);
+    integrate_rotation(i, n, me.w4, T, inv_I, wn, wh, alp, prime);
 #endif
 }
 
+// dem_step and dem_prime run STEP_LANES threads per particle (the host launches n * STEP_LANES
+// threads for them), dem_contacts one.
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS, int mode)
 {
-    step_body<0>(STEP_ARGS);
+    step_body<0, STEP_LANES>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS, int mode)
 {
-    step_body<1>(STEP_ARGS);
+    step_body<1, STEP_LANES>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS, int mode)
 {
-    step_body<2>(STEP_ARGS);
+    step_body<2, 1>(STEP_ARGS);
 }

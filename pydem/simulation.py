@@ -119,6 +119,7 @@ class Simulation(Driver):
             out = finish()
             out["step"], out["time"] = step, time
             return out
+        done.wait = getattr(finish, "wait", None)     # waits for the copies only (a job dropped unwritten)
         return done
 
     def contacts(self) -> dict:

@@ -124,3 +124,33 @@ def test_step_block_size_follows_the_kernel_flags(monkeypatch):
     monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-O3")
     with pytest.raises(ValueError, match="only -D flags"):
         kl.tuning_defines()
+    # the integer knobs need values the launch can use (a bare -DSTEP_BLOCK would build 1-thread blocks)
+    for bad, why in (("-DSTEP_BLOCK", "STEP_BLOCK needs a positive integer"), ("-DSTEP_LANES=x", "STEP_LANES needs"),
+                     ("-DSTEP_BLOCK=48", "multiple of 32"), ("-DSTEP_LANES=3", "power of two"),
+                     ("-DSTEP_MINBLOCKS=0", "STEP_MINBLOCKS needs")):
+        monkeypatch.setenv("PYDEM_KERNEL_DEFINES", bad)
+        with pytest.raises(ValueError, match=why):
+            kl.tuning_defines()
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTEP_LANES=4 -DSTEP_BLOCK=256")
+    fl = ["-DSLOTS=10"] + list(kl.tuning_defines())
+    assert (kl.define_value(fl, "STEP_LANES", 1), kl.define_value(fl, "STEP_BLOCK", 128)) == (4, 256)
+
+
+def test_stage_partners_is_left_out_where_the_build_cannot_take_it(monkeypatch):
+    """STAGE_PARTNERS stays where it fits 48 KB of shared memory on sm_80 or newer; elsewhere the
+    build goes on without it and says why (a mixed-precision run with rotation and 12 slots, or
+    history slots grown during a run, would otherwise stop with a compile error)."""
+    import pytest
+    from pydem.backends import kernel_loader as kl
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64")
+    f32 = ["-DFRICTION", "-DROTATION", "-DSLOTS=10"]                   # 10 x 64 x 40 B = 25.6 KB
+    assert "-DSTAGE_PARTNERS" in kl.build_tuning(f32, 90)
+    with pytest.warns(RuntimeWarning, match="no cp.async"):
+        assert "-DSTAGE_PARTNERS" not in kl.build_tuning(f32, 75)
+    f64 = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DSLOTS=12"]   # 12 x 64 x 80 B = 61 KB
+    assert kl.stage_bytes(f64 + ["-DSTEP_BLOCK=64"]) == 12 * 64 * 80
+    with pytest.warns(RuntimeWarning, match="61440 B of shared memory"):
+        kept = kl.build_tuning(f64, 90)
+    assert "-DSTAGE_PARTNERS" not in kept and "-DSTEP_BLOCK=64" in kept
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64 -DSTEP_LANES=4")
+    assert "-DSTAGE_PARTNERS" in kl.build_tuning(f64, 90)               # 3 slots a lane: 15 KB

@@ -40,6 +40,13 @@ _REASONS = [(1, "non-finite position or velocity"), (2, "left the domain on axis
 BLOCK = 128
 
 
+def _dense(ids: np.ndarray) -> bool:
+    """Ids 0 .. N-1 in some order: the id order is then a scatter (no sort, no host sync)."""
+    ids = np.asarray(ids)
+    return bool(ids.size == 0 or (ids.min() == 0 and ids.max() == ids.size - 1
+                                  and np.bincount(ids.astype(np.int64), minlength=ids.size).max() == 1))
+
+
 def history_capacity(radius: np.ndarray, walls: int) -> int:
     """First guess of list slots per particle (the first build's count then sets the capacity)."""
     q = float(radius.max() / radius.min())
@@ -98,12 +105,15 @@ class CudaBackend:
     def _compile(self):
         """Kernels for the current list capacity (memoised per flag set by the loader)."""
         self.flags = kl.defines(self.model, self._r0, self._m0, self.slots, self.id64, self.f)
-        step_mod = kl.module("step.cu", self.flags)
-        cells_mod = kl.module("cells.cu", self.flags)
-        perm_mod = kl.module("permute.cu", self.flags)
+        cc = int(self.cp.cuda.Device().compute_capability)
+        built = self.flags + list(kl.build_tuning(self.flags, cc))     # the scene's flags + tuning knobs
+        step_mod = kl.module("step.cu", built)
+        cells_mod = kl.module("cells.cu", built)
+        perm_mod = kl.module("permute.cu", built)
         self.k_step = {m: step_mod.get_function(k) for m, k in enumerate(("dem_step", "dem_prime", "dem_contacts"))}
-        self.step_block = kl.define_value(self.flags + list(kl.tuning_defines()), "STEP_BLOCK", BLOCK)
-        self.k_build = kl.module("nlist.cu", self.flags).get_function("build_list")
+        self.step_block = kl.define_value(built, "STEP_BLOCK", BLOCK)
+        self.step_lanes = kl.define_value(built, "STEP_LANES", 1)      # threads per particle (step, prime)
+        self.k_build = kl.module("nlist.cu", built).get_function("build_list")
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
         self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
@@ -178,6 +188,8 @@ class CudaBackend:
             self.tab = None
         self.ids = cp.asarray(ids.astype(self.idt))
         self.host_ids = ids
+        self.dense_ids = _dense(ids)
+        self._copies_in_flight = []               # (event, staging arrays) of snapshots being copied out
         self.hcount = cp.zeros(n, np.uint8)
         self.hidx = None                          # allocated at the first build, sized by its count
         self.hxi = None
@@ -308,7 +320,8 @@ class CudaBackend:
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(mode))
         b = self.step_block
-        self.k_step[mode](((self.n + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
+        threads = self.n * (self.step_lanes if mode != 2 else 1)        # the listing runs one per particle
+        self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):
         self.cur = 1 - self.cur
@@ -328,6 +341,7 @@ class CudaBackend:
         return float(self.maxpath.get().view(np.float32)[0])
 
     def advance(self, nsteps: int, step0: int):
+        self._release_finished_copies()
         half_skin = 0.4 * self.model.skin      # re-sort trigger; the list holds up to skin/2 (ERR_STALE)
         s = 0
         interval = 1
@@ -394,15 +408,22 @@ class CudaBackend:
 
     def state_deferred(self):
         """A snapshot that does not stall stepping. On the compute stream, in order with the steps:
-        sort by id and gather the state into staging arrays (well under a millisecond at 1M particles,
-        and the host then has no sorting to do). On a copy stream of its own: device-to-host copies
-        of those into pinned memory, overlapping the steps that follow. Returns a function that waits
-        for the copies and finishes the state: the snapshot writer's thread calls it. Without room
-        for the staging arrays it falls back to plain copies made now."""
+        the id order (a scatter for ids 0 .. N-1; else cupy.argsort, which waits for the device) and
+        gathers of the state into staging arrays (the host then has no sorting to do). On a copy
+        stream of its own: device-to-host copies of those into pinned memory, overlapping the steps
+        that follow. Returns a function that waits for the copies and finishes the state (the snapshot
+        writer's thread calls it; its `wait` only waits). The staging arrays go back to the pool as
+        soon as their copies are done (checked at each advance and snapshot), not when the writer gets
+        to them. Without room for the staging arrays it falls back to plain copies made now."""
         cp = self.cp
         import cupyx
+        self._release_finished_copies()
         try:
-            order = cp.argsort(self.ids)
+            if self.dense_ids:
+                order = cp.empty(self.n, np.int32)
+                order[self.ids] = cp.arange(self.n, dtype=np.int32)
+            else:
+                order = cp.argsort(self.ids)
             staged = {k: (a[:, order] if k in ("AP", "ALP") else a[order])    # AP, ALP: (3, N) rows
                       for k, a in self._state_arrays().items()}
             del order
@@ -419,14 +440,24 @@ class CudaBackend:
         for k, a in staged.items():
             cp.asnumpy(a, stream=stream, out=host[k], blocking=False)
         copied = stream.record()
+        self._copies_in_flight.append((copied, staged))
         device = cp.cuda.Device().id
 
-        def finish():
+        def wait():
             with cp.cuda.Device(device):
                 copied.synchronize()
-                staged.clear()                  # staging memory goes back only once its copies are done
+
+        def finish():
+            wait()
             return self._state_from(host)
+        finish.wait = wait
         return finish
+
+    def _release_finished_copies(self):
+        """Drop the staging arrays of snapshots whose device-to-host copies are done."""
+        pending = getattr(self, "_copies_in_flight", None)
+        if pending:
+            self._copies_in_flight = [(ev, st) for ev, st in pending if not ev.done]
 
     def _state_arrays(self) -> dict:
         """The device arrays state() reads, in the device's (sorted) order."""
@@ -618,6 +649,7 @@ class CudaBackend:
         if self.mat is not None:
             self.mat = cp.asarray(np.asarray(raw["material"], np.int32)[o])
         self.ids = cp.asarray(ids.astype(self.idt))
+        self.dense_ids = _dense(ids)
         hid, hpart = np.asarray(raw.get("history_id", [])), np.asarray(raw.get("history_partner", []))
         hxi = np.asarray(raw.get("history_xi", np.zeros((0, 3))))
         self._stepped = "cur" if len(hid) > 0 else False

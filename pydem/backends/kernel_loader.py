@@ -131,10 +131,11 @@ def _module_cached(device_id: int, name: str, flags: tuple, text: str):
 
 
 def module(name: str, flags):
-    """Compiled RawModule of kernels/<name> with -D flags, memoised per device."""
+    """Compiled RawModule of kernels/<name> with -D flags (the scene's and the tuning ones, as given),
+    memoised per device."""
     import cupy as cp
     dev = cp.cuda.Device().id
-    return _module_cached(dev, name, tuple(flags) + tuning_defines(), source(name))
+    return _module_cached(dev, name, tuple(flags), source(name))
 
 
 def define_value(flags, name: str, default: int) -> int:
@@ -147,15 +148,70 @@ def define_value(flags, name: str, default: int) -> int:
     return val
 
 
+# tuning knobs that take a positive integer; the host reads STEP_BLOCK and STEP_LANES for its launches
+INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS", "STEP_LANES")
+
+
 def tuning_defines() -> tuple:
     """Extra -D flags from PYDEM_KERNEL_DEFINES (tuning knobs such as -DSTEP_MINBLOCKS=8; see
-    notes/gpu.md). Only -D flags are accepted."""
+    notes/gpu.md). Only -D flags are accepted; the integer knobs need a value the launch can use."""
     import os
-    extra = tuple(os.environ.get("PYDEM_KERNEL_DEFINES", "").split())
+    env = os.environ.get("PYDEM_KERNEL_DEFINES", "")
+    extra = tuple(env.split())
     bad = [f for f in extra if not f.startswith("-D")]
     if bad:
-        raise ValueError(f"PYDEM_KERNEL_DEFINES = {' '.join(extra)!r}: only -D flags are allowed, not {bad[0]!r}")
+        raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: only -D flags are allowed, not {bad[0]!r}")
+    for f in extra:
+        key, _, v = f[2:].partition("=")
+        if key not in INTEGER_KNOBS:
+            continue
+        if not (v.isdigit() and int(v) >= 1):
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} needs a positive integer value "
+                             f"(-D{key}=N), not {f!r}")
+        val = int(v)
+        if key == "STEP_BLOCK" and not (val % 32 == 0 and val <= 1024):
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: STEP_BLOCK = {val} must be a multiple of 32 "
+                             "(whole warps) and at most 1024")
+        if key == "STEP_LANES" and val not in (1, 2, 4, 8, 16, 32):
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: STEP_LANES = {val} must be a power of two "
+                             "up to 32 (a particle's threads lie in one warp)")
     return extra
+
+
+STATIC_SHARED_BYTES = 48 * 1024
+
+
+def stage_bytes(flags) -> int:
+    """Shared memory a block of the STAGE_PARTNERS step variant needs (as step.cu's STAGE_BYTES)."""
+    names = {f[2:].partition("=")[0] for f in flags if f.startswith("-D")}
+    real = 8 if "REAL_DOUBLE" in names else 4
+    lanes = define_value(flags, "STEP_LANES", 1)
+    per = -(-define_value(flags, "SLOTS", 12) // lanes)
+    per_slot = 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
+    return per * define_value(flags, "STEP_BLOCK", 128) * per_slot
+
+
+def build_tuning(flags, compute_capability: int) -> tuple:
+    """The tuning flags for one build: PYDEM_KERNEL_DEFINES, less STAGE_PARTNERS where this build
+    can't take it (a GPU before sm_80 has no cp.async; more history slots or a wider real than 48 KB
+    of static shared memory holds), with a warning saying so. The history slots grow during a run,
+    so this is asked again at every rebuild."""
+    import warnings
+    extra = tuning_defines()
+    if "-DSTAGE_PARTNERS" not in extra:
+        return extra
+    why = None
+    if compute_capability < 80:
+        why = f"this GPU (sm_{compute_capability}) has no cp.async (sm_80 and newer)"
+    else:
+        need = stage_bytes(list(flags) + list(extra))
+        if need > STATIC_SHARED_BYTES:
+            why = (f"it would need {need} B of shared memory a block (more than {STATIC_SHARED_BYTES}); a smaller "
+                   "-DSTEP_BLOCK or more -DSTEP_LANES fits")
+    if why is None:
+        return extra
+    warnings.warn(f"PYDEM_KERNEL_DEFINES: STAGE_PARTNERS left out of this build: {why}", RuntimeWarning, stacklevel=2)
+    return tuple(f for f in extra if f != "-DSTAGE_PARTNERS")
 
 
 def defines_header(flags) -> str:
