@@ -2,6 +2,7 @@
 // 16 and 32 bytes. History slots (hcount, hidx rows, hxi rows) move with their particle row by row;
 // their partner indices stay OLD indices, which nlist.cu matches through perm when it rebuilds the list.
 // Reads: in[N], perm[N] (int). Writes: out[N].
+// Also id_order: the id order of a state whose ids are 0 .. N-1 (snapshots: no sort needed).
 #include "common.cuh"
 
 #define GATHER(name, T)                                                                              \
@@ -18,3 +19,10 @@ GATHER(gather_4, unsigned int)
 GATHER(gather_8, unsigned long long)
 GATHER(gather_16, uint4)
 GATHER(gather_32, b32)
+
+// order[ids[k]] = k for ids 0 .. N-1 (each written once): state[order] is then in id order
+extern "C" __global__ void id_order(const pid_t_* __restrict__ ids, int* __restrict__ order, int n)
+{
+    const int k = blockIdx.x * blockDim.x + threadIdx.x;
+    if (k < n) order[(int)ids[k]] = k;
+}

@@ -122,6 +122,7 @@ def _snapshot_overhead(args, out: Path) -> int:
               + f"; stepping thread in snapshot calls {r['stepping_thread_snapshot_seconds']:.2f} s", flush=True)
         print(f"  same snapshots, no files written: stall {100 * r['copy_only_stall']:.1f}%, stepping thread in "
               f"snapshot calls {r['copy_only_stepping_thread_seconds']:.2f} s, writer finishing states "
-              f"{r['copy_only_state_seconds']:.2f} s", flush=True)
+              f"{r['copy_only_state_seconds']:.2f} s; the first snapshot of a run (warm-up, not timed above) "
+              f"{r['first_snapshot_stepping_seconds']:.3f} s on the stepping thread", flush=True)
     (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
     return 0

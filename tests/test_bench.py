@@ -34,3 +34,21 @@ def test_pydem_bench_numpy_records_the_run(tmp_path):
     assert rec["n"] == 216 and rec["steps"] == 40 and rec["friction"] is True
     assert rec["particle_steps_per_s"] == pytest.approx(216 * 40 / rec["wall_s"])
     assert "particle-steps/s" in res.stdout
+
+
+def test_snapshot_overhead_bench_takes_and_writes_what_it_reports(tmp_path):
+    """The three runs of the snapshot-overhead bench: snapshots written and readable where files are
+    written, none in the copy-only run, one untimed warm-up snapshot each, and figures that add up."""
+    from pydem import Simulation
+    from pydem.io import read_snapshot
+    from pydem.io.bench import snapshot_overhead_bench
+    r = snapshot_overhead_bench(lambda: Simulation(sc_dense(4, backend="numpy")), every=40, steps=120, warmup=10,
+                                out_dir=str(tmp_path))
+    written = sorted(tmp_path.glob("snap_*.h5"))
+    assert r["snapshots"] == 3 and len(written) == 3              # at steps 40, 80, 120 (10 warm-up steps first)
+    assert [read_snapshot(p)["step"] for p in written] == [40, 80, 120]
+    assert not list((tmp_path / "copy-only").glob("snap_*.h5"))    # the copy-only run writes no snapshot
+    assert len(list((tmp_path / "warmup").glob("snap_*.h5"))) == 1  # the snapshot run's warm-up snapshot
+    assert r["seconds_with"] >= r["stepping_with"] > 0 and r["seconds_without"] > 0
+    assert r["stall"] == pytest.approx(r["stepping_with"] / r["seconds_without"] - 1)
+    assert r["first_snapshot_stepping_seconds"] > 0 and r["copy_only_stepping"] > 0

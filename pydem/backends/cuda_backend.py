@@ -117,6 +117,7 @@ class CudaBackend:
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
         self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
+        self.k_id_order = perm_mod.get_function("id_order")
 
     # ---- memory ---------------------------------------------------------------------------------
     def bytes_per_particle(self) -> int:
@@ -408,8 +409,8 @@ class CudaBackend:
 
     def state_deferred(self):
         """A snapshot that does not stall stepping. On the compute stream, in order with the steps:
-        the id order (a scatter for ids 0 .. N-1; else cupy.argsort, which waits for the device) and
-        gathers of the state into staging arrays (the host then has no sorting to do). On a copy
+        the id order (a scatter kernel for ids 0 .. N-1; else cupy.argsort, which waits for the device)
+        and gathers of the state into staging arrays (the host then has no sorting to do). On a copy
         stream of its own: device-to-host copies of those into pinned memory, overlapping the steps
         that follow. Returns a function that waits for the copies and finishes the state (the snapshot
         writer's thread calls it; its `wait` only waits). The staging arrays go back to the pool as
@@ -419,13 +420,19 @@ class CudaBackend:
         import cupyx
         self._release_finished_copies()
         try:
+            # the project's own kernels only: CuPy's indexing kernels would be compiled at the first
+            # snapshot of every run on a machine with an empty kernel cache (a stall of its own)
             if self.dense_ids:
                 order = cp.empty(self.n, np.int32)
-                order[self.ids] = cp.arange(self.n, dtype=np.int32)
+                self.k_id_order(*self._grid(), (self.ids, order, np.int32(self.n)))
             else:
-                order = cp.argsort(self.ids)
-            staged = {k: (a[:, order] if k in ("AP", "ALP") else a[order])    # AP, ALP: (3, N) rows
-                      for k, a in self._state_arrays().items()}
+                order = cp.argsort(self.ids).astype(np.int32)
+            staged = {}
+            for k, a in self._state_arrays().items():
+                out = cp.empty_like(a)
+                for src, dst in (zip(a, out) if k in ("AP", "ALP") else [(a, out)]):   # AP, ALP: (3, N) rows
+                    self._gather_into(src, order, dst)
+                staged[k] = out
             del order
         except cp.cuda.memory.OutOfMemoryError:
             copy = self._state_copy()
