@@ -271,8 +271,9 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     static_assert(lanes == 1 || lanes == 2 || lanes == 4 || lanes == 8 || lanes == 16 || lanes == 32,
                   "STEP_LANES must be a power of two up to 32");
     static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
-    const int g = blockIdx.x * blockDim.x + threadIdx.x;
-    const int i = lanes == 1 ? g : g / lanes;
+    // n * lanes threads may pass 2^31: the lanes build counts threads in 64 bits
+    const int i = lanes == 1 ? (int)(blockIdx.x * blockDim.x + threadIdx.x)
+                             : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
     const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
     if (i >= n) return;                          // a group's lanes leave together (STEP_BLOCK % lanes == 0)
     constexpr bool prime = mode == 1;
@@ -342,7 +343,9 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     constexpr bool stage = false;
 #endif
     Partner next;
-    if (!stage && lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi);
+    if constexpr (!stage) {
+        if (lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi);
+    }
 #pragma unroll
     for (int k = 0; k < PER; ++k) {
         const int s = lane + k * lanes;
@@ -360,7 +363,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
         }
 #endif
-        if (!stage) {
+        if constexpr (!stage) {
             cur = next;
             if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
         }

@@ -419,22 +419,8 @@ class CudaBackend:
         cp = self.cp
         import cupyx
         self._release_finished_copies()
-        try:
-            # the project's own kernels only: CuPy's indexing kernels would be compiled at the first
-            # snapshot of every run on a machine with an empty kernel cache (a stall of its own)
-            if self.dense_ids:
-                order = cp.empty(self.n, np.int32)
-                self.k_id_order(*self._grid(), (self.ids, order, np.int32(self.n)))
-            else:
-                order = cp.argsort(self.ids).astype(np.int32)
-            staged = {}
-            for k, a in self._state_arrays().items():
-                out = cp.empty_like(a)
-                for src, dst in (zip(a, out) if k in ("AP", "ALP") else [(a, out)]):   # AP, ALP: (3, N) rows
-                    self._gather_into(src, order, dst)
-                staged[k] = out
-            del order
-        except cp.cuda.memory.OutOfMemoryError:
+        staged = self._stage_in_id_order()
+        if staged is None:                       # no room even with earlier snapshots' staging freed
             copy = self._state_copy()
             return lambda: self._state_from(copy)
         ready = cp.cuda.Event(disable_timing=True)
@@ -459,6 +445,33 @@ class CudaBackend:
             return self._state_from(host)
         finish.wait = wait
         return finish
+
+    def _stage_in_id_order(self):
+        """Copies of the state arrays in id order, on the compute stream (None without room for them,
+        after waiting for earlier snapshots' copies and freeing their staging arrays). Only the
+        project's own kernels run here: CuPy's indexing kernels would be compiled at the first
+        snapshot of every run on a machine whose kernel cache is empty."""
+        cp = self.cp
+        for attempt in range(2):
+            try:
+                if self.dense_ids:
+                    order = cp.empty(self.n, np.int32)
+                    self.k_id_order(*self._grid(), (self.ids, order, np.int32(self.n)))
+                else:
+                    order = cp.argsort(self.ids).astype(np.int32)
+                staged = {}
+                for k, a in self._state_arrays().items():
+                    out = cp.empty_like(a)
+                    for src, dst in (zip(a, out) if k in ("AP", "ALP") else [(a, out)]):   # AP, ALP: (3, N) rows
+                        self._gather_into(src, order, dst)
+                    staged[k] = out
+                return staged
+            except cp.cuda.memory.OutOfMemoryError:
+                order = staged = None
+                for ev, _ in self._copies_in_flight:
+                    ev.synchronize()
+                self._release_finished_copies()
+        return None
 
     def _release_finished_copies(self):
         """Drop the staging arrays of snapshots whose device-to-host copies are done."""

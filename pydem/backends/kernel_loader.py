@@ -198,7 +198,8 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     so this is asked again at every rebuild."""
     import warnings
     extra = tuning_defines()
-    if "-DSTAGE_PARTNERS" not in extra:
+    staged = [f for f in extra if f[2:].partition("=")[0] == "STAGE_PARTNERS"]     # -DSTAGE_PARTNERS[=...]
+    if not staged:
         return extra
     why = None
     if compute_capability < 80:
@@ -211,7 +212,7 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     if why is None:
         return extra
     warnings.warn(f"PYDEM_KERNEL_DEFINES: STAGE_PARTNERS left out of this build: {why}", RuntimeWarning, stacklevel=2)
-    return tuple(f for f in extra if f != "-DSTAGE_PARTNERS")
+    return tuple(f for f in extra if f not in staged)
 
 
 def defines_header(flags) -> str:
