@@ -59,6 +59,9 @@ template <typename T>
 __device__ __forceinline__ void copy_async(T* smem, const T* gmem)
 {
     static_assert(sizeof(T) % 8 == 0, "copy_async copies 8- or 16-byte pieces");
+#ifdef PYDEM_CPU_EMULATION           // tests/emu: the kernel compiled as C++ on the CPU
+    *smem = *gmem;
+#else
     const unsigned int dst = (unsigned int)__cvta_generic_to_shared(smem);
     const char* src = reinterpret_cast<const char*>(gmem);
 #pragma unroll
@@ -68,11 +71,14 @@ __device__ __forceinline__ void copy_async(T* smem, const T* gmem)
         else
             asm volatile("cp.async.ca.shared.global [%0], [%1], 8;\n" ::"r"(dst + b), "l"(src + b));
     }
+#endif
 }
 
 __device__ __forceinline__ void copy_async_wait_all()
 {
+#ifndef PYDEM_CPU_EMULATION
     asm volatile("cp.async.commit_group;\ncp.async.wait_group 0;\n" ::: "memory");
+#endif
 }
 #endif
 

@@ -1,0 +1,146 @@
+// step_driver.h: appended after kernels/step.cu (and cuda_shim.h before it) by tests/kernel_emu.py.
+// Reads a state and neighbour list that a test wrote, runs what CudaBackend runs (prime when PRIME
+// is 1, then STEPS steps numbered from STEP0, swapping the ping-pong buffers after each, then the
+// contact listing) and writes the buffers back; the output is the next run's input, with a new list.
+// File format, both ways: int64 n, then each array as uint64 byte count + bytes, in the order of
+// IN_ARRAYS / OUT_ARRAYS below.
+//   usage: emu IN OUT STEPS PRIME STEP0
+#include <functional>
+#include <vector>
+
+static std::function<void()> emu_kernel;
+static char emu_stacks[32][1 << 18];
+
+static void emu_trampoline()
+{
+    emu_kernel();
+    emu_fibers[emu_lane].done = true;
+    swapcontext(&emu_fibers[emu_lane].ctx, &emu_scheduler);
+}
+
+// one launch of `grid` blocks of `block` threads; a warp's lanes run as fibers, lane 31 first (so
+// nothing may depend on lane order)
+static void emu_launch(int grid, int block, std::function<void()> k)
+{
+    emu_kernel = k;
+    blockDim = {(unsigned)block, 1, 1};
+    for (int b = 0; b < grid; ++b) {
+        blockIdx = {(unsigned)b, 0, 0};
+        for (int w = 0; w < block / 32; ++w) {
+            for (int l = 0; l < 32; ++l) {
+                EmuFiber& f = emu_fibers[l];
+                f.done = false;
+                f.seq = 0;
+                f.tid = {(unsigned)(w * 32 + l), 0, 0};
+                getcontext(&f.ctx);
+                f.ctx.uc_stack.ss_sp = emu_stacks[l];
+                f.ctx.uc_stack.ss_size = sizeof emu_stacks[l];
+                f.ctx.uc_link = nullptr;
+                makecontext(&f.ctx, emu_trampoline, 0);
+            }
+            for (int round = 0;; ++round) {
+                bool all = true;
+                for (int l = 31; l >= 0; --l)
+                    if (!emu_fibers[l].done) {
+                        emu_lane = l;
+                        swapcontext(&emu_scheduler, &emu_fibers[l].ctx);
+                        all = false;
+                    }
+                if (all) break;
+                if (round > 100000) emu_fail("a warp never finished (a shuffle waits for ever)");
+            }
+        }
+    }
+}
+
+static FILE* emu_in;
+template <class T>
+static std::vector<T> emu_read(size_t count)
+{
+    unsigned long long bytes = 0;
+    if (fread(&bytes, 8, 1, emu_in) != 1 || bytes != count * sizeof(T)) emu_fail("input array of the wrong size");
+    std::vector<T> v(count);
+    if (count && fread(v.data(), sizeof(T), count, emu_in) != count) emu_fail("input file too short");
+    return v;
+}
+template <class T>
+static void emu_write(FILE* out, const std::vector<T>& v)
+{
+    const unsigned long long bytes = v.size() * sizeof(T);
+    fwrite(&bytes, 8, 1, out);
+    fwrite(v.data(), sizeof(T), v.size(), out);
+}
+
+int main(int argc, char** argv)
+{
+    if (argc != 6) emu_fail("usage: emu IN OUT STEPS PRIME STEP0");
+    emu_in = fopen(argv[1], "rb");
+    long long n64 = 0;
+    if (!emu_in || fread(&n64, 8, 1, emu_in) != 1) emu_fail("cannot read the input file");
+    const int n = (int)n64, steps = atoi(argv[3]), prime = atoi(argv[4]), M = MATERIALS;
+    const long long step0 = atoll(argv[5]);
+    // IN_ARRAYS: X V VH W WH ap alp rad mass mat tab ids hcount hidx hxi (X, V, W: the current buffers)
+    std::vector<real4> X[2] = {emu_read<real4>(n), std::vector<real4>(n)};
+    std::vector<real2> V[2] = {emu_read<real2>(n), std::vector<real2>(n)};
+    std::vector<real4> VH = emu_read<real4>(n);
+    std::vector<real4> W[2] = {emu_read<real4>(n), std::vector<real4>(n)};
+    std::vector<real4> WH = emu_read<real4>(n);
+    std::vector<real> ap = emu_read<real>(3 * (size_t)n), alp = emu_read<real>(3 * (size_t)n);
+    std::vector<real> rad = emu_read<real>(n), mass = emu_read<real>(n);
+    std::vector<int> mat = emu_read<int>(n);
+    std::vector<creal> tab = emu_read<creal>(6 * (size_t)M * M);
+    std::vector<pid_t_> ids = emu_read<pid_t_>(n);
+    std::vector<unsigned char> hcount = emu_read<unsigned char>(n);
+    std::vector<unsigned int> hidx = emu_read<unsigned int>((size_t)SLOTS * n);
+    std::vector<creal> hxi = emu_read<creal>(3 * (size_t)SLOTS * n);
+    fclose(emu_in);
+    std::vector<unsigned int> maxpath(1, 0);
+    std::vector<unsigned long long> err(32, 0);
+    std::vector<pid_t_> lpart((size_t)(SLOTS + NWALLS) * n, 0);
+    std::vector<unsigned char> lcount(n, 0);
+    int cur = 0;
+    auto run = [&](int mode, long long step) {
+        const int nx = 1 - cur;
+        auto *xc = X[cur].data(), *xn = X[nx].data(), *vh = VH.data(), *wc = W[cur].data(), *wn = W[nx].data();
+        auto *wh = WH.data();
+        auto *vc = V[cur].data(), *vn = V[nx].data();
+        auto *pap = ap.data(), *palp = alp.data(), *prad = rad.data(), *pmass = mass.data();
+        auto *pmat = mat.data();
+        auto *ptab = tab.data();
+        auto *pids = ids.data();
+        auto *phc = hcount.data();
+        auto *phidx = hidx.data();
+        auto *phxi = hxi.data();
+        auto *pmp = maxpath.data();
+        auto *perr = err.data();
+        auto *plp = lpart.data();
+        auto *plc = lcount.data();
+        const long long threads = (long long)n * (mode != 2 ? STEP_LANES : 1);   // as CudaBackend._launch
+        const int grid = (int)((threads + STEP_BLOCK - 1) / STEP_BLOCK);
+        auto kernel = mode == 0 ? dem_step : mode == 1 ? dem_prime : dem_contacts;
+        emu_launch(grid, STEP_BLOCK, [=]() {
+            kernel(xc, vc, xn, vn, vh, wc, wn, wh, pap, palp, prad, pmass, pmat, ptab, pids, phc, phidx, phxi,
+                   pmp, perr, plp, plc, n, step, mode);
+        });
+    };
+    if (prime) {                     // prime, then swap (CudaBackend.prime)
+        run(1, step0);
+        cur = 1 - cur;
+    }
+    for (int s = 0; s < steps; ++s) {
+        run(0, step0 + s);
+        cur = 1 - cur;
+    }
+    cur = 1 - cur;                   // the contact listing at the positions of the last step's forces
+    run(2, steps);                   // (the previous buffer), as CudaBackend.contacts() after stepping
+    cur = 1 - cur;
+    FILE* out = fopen(argv[2], "wb");
+    if (!out) emu_fail("cannot write the output file");
+    fwrite(&n64, 8, 1, out);
+    // OUT_ARRAYS: X V VH W WH ap alp hidx hxi err maxpath lcount lpart
+    emu_write(out, X[cur]); emu_write(out, V[cur]); emu_write(out, VH); emu_write(out, W[cur]); emu_write(out, WH);
+    emu_write(out, ap); emu_write(out, alp); emu_write(out, hidx); emu_write(out, hxi); emu_write(out, err);
+    emu_write(out, maxpath); emu_write(out, lcount); emu_write(out, lpart);
+    fclose(out);
+    return 0;
+}

@@ -1,0 +1,125 @@
+"""kernels/step.cu run on the CPU (tests/kernel_emu.py: g++ through a CUDA shim, warps as fibers),
+so CI, which has no GPU, checks what the step kernels compute:
+- against the NumPy reference (an independent implementation of the same physics): the states
+  after prime + N steps, and the contact pair sets, under the scenes' own -D flags;
+- the tuning variants (STEP_LANES threads per particle, STAGE_PARTNERS staging) against the
+  default build: the same list, touch bits, contacts and error flags, states equal to rounding.
+The GPU runs the same comparisons for real (tests/test_cuda_parity.py); this catches a wrong
+kernel before a GPU is lent."""
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from kernel_emu import EMU, GXX, contact_sets, emulate
+from parity_scenes import dense_frictional, poly_periodic
+from pydem import Simulation
+from pydem.backends import kernel_loader as kl
+
+pytestmark = pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("emu")
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+
+def _reference(scene, steps):
+    sim = Simulation(scene, backend="numpy")
+    sim.run(steps=steps)
+    c = sim.contacts()
+    return sim.state(), (set(zip(c["i"].tolist(), c["j"].tolist())),
+                         set(zip(c["wall_particle"].tolist(), c["wall"].tolist())))
+
+
+def _rel_wrapped(a, b, scene):
+    """Relative position difference, each particle's taken by the minimum image on periodic axes
+    (the two runs wrap positions into the box at different steps)."""
+    d = np.asarray(a, float) - np.asarray(b, float)
+    box = np.asarray(scene.domain.hi, float) - np.asarray(scene.domain.lo, float)
+    for ax, per in enumerate(scene.domain.periodic):
+        if per:
+            d[:, ax] -= box[ax] * np.round(d[:, ax] / box[ax])
+    return float(np.linalg.norm(d) / np.linalg.norm(b))
+
+
+# scene, steps, steps between list rebuilds (None: one list), position / velocity tolerance (those of
+# the GPU parity tests), whether the reported velocity is comparable (half_step: CUDA reports
+# v(t - dt/2), the reference v + dt/2 a)
+CASES = {
+    "dense-frictional-float64": (lambda: dense_frictional(n=4), 150, None, 1e-9, 1e-6, True),
+    "dense-frictional-extrapolated": (lambda: dense_frictional(n=4, estimate="extrapolated"), 100, None, 1e-9, 1e-6,
+                                      True),
+    "dense-frictional-half-step": (lambda: dense_frictional(n=4, estimate="half_step"), 100, None, 1e-9, 1e-6, False),
+    "poly-periodic-materials-float64": (poly_periodic, 300, 10, 1e-9, 1e-6, True),
+    "dense-frictional-mixed": (lambda: dense_frictional(n=4, precision="mixed"), 100, None, 1e-7, 1e-4, True),
+    "dense-frictionless-float32": (lambda: dense_frictional(n=4, friction=False, precision="float32"), 100, None,
+                                   1e-6, 1e-3, True),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_emulated_kernels_match_the_reference(case, workdir):
+    make, steps, relist, tol_x, tol_v, velocity = CASES[case]
+    scene = make()
+    out = emulate(scene, steps, workdir, relist_every=relist)
+    ref, (pairs, walls) = _reference(scene, steps)
+    assert int(out["err"][0]) == 0, f"the kernels raised error flags {int(out['err'][0])}"
+    got = out["state"]
+    assert np.array_equal(got["id"], ref["id"])
+    assert _rel_wrapped(got["position"], ref["position"], scene) < tol_x
+    if velocity:
+        assert _rel(got["velocity"], ref["velocity"]) < tol_v
+        if np.any(ref["angular_velocity"]):
+            assert _rel(got["angular_velocity"], ref["angular_velocity"]) < tol_v
+    assert pairs and contact_sets(out) == (pairs, walls)
+
+
+VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
+            "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"]}
+
+
+@pytest.mark.parametrize("scene", ["dense-frictional-float64", "poly-periodic-materials-float64",
+                                   "dense-frictionless-float32"])
+def test_tuning_variants_compute_what_the_default_computes(scene, workdir):
+    make, steps, relist, _, _, _ = CASES[scene]
+    steps = min(steps, 60)
+    base = emulate(make(), steps, workdir, relist_every=relist)
+    tol = 1e-5 if base["X"].dtype == np.float32 else 1e-12
+    for name, extra in VARIANTS.items():
+        if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(base["flags"] + extra) > kl.STATIC_SHARED_BYTES:
+            extra = extra + ["-DSTEP_BLOCK=32"]     # as small a block as it takes (the host would drop it)
+        got = emulate(make(), steps, workdir, extra, relist_every=relist)
+        assert any(f.startswith("-DSTEP_LANES") or f == "-DSTAGE_PARTNERS" for f in got["flags"])
+        for k in ("hidx", "lcount", "lpart", "err"):
+            assert np.array_equal(got[k], base[k]), (name, k)         # same list, touch bits, contacts
+        for k in ("position", "velocity", "angular_velocity"):
+            assert _rel(got["state"][k], base["state"][k]) <= tol, (name, k)
+
+
+def test_the_emulator_catches_a_wrong_shuffle_mask(tmp_path):
+    """The shim's shuffles check their masks, so a variant with a wrong group mask fails the tests
+    above instead of passing by luck."""
+    src = tmp_path / "bad.cpp"
+    src.write_text((EMU / "cuda_shim.h").read_text() + """
+#include <functional>
+static std::function<void()> emu_kernel;
+int main() {
+    // lane 0 shuffles with a mask that leaves out its partner lane 1
+    blockIdx = {0, 0, 0};
+    emu_lane = 0;
+    emu_fibers[0].tid = {0, 0, 0};
+    __shfl_xor_sync(0x1u, 1.0f, 1);
+    return 0;
+}
+""")
+    exe = tmp_path / "bad"
+    subprocess.run([GXX, "-std=c++17", "-w", "-o", str(exe), str(src)], check=True)
+    r = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert r.returncode == 3 and "EMU FAIL: the source lane is not in the mask" in r.stderr
