@@ -75,8 +75,14 @@ class _HostView:
         self.model, self.rdt, self.n, self.flags = model, rdt, n, flags
 
 
+def _kernel_text() -> str:
+    """cells.cu, nlist.cu and step.cu as one translation unit, each shared header inlined once."""
+    seen: set = set()
+    return "".join(kl._expand((kl.kernel_dir() / name).resolve(), seen) for name in ("cells.cu", "nlist.cu", "step.cu"))
+
+
 def _executable(flags, workdir: Path) -> Path:
-    text = (EMU / "cuda_shim.h").read_text() + kl.defines_header(flags) + kl.source("step.cu") \
+    text = (EMU / "cuda_shim.h").read_text() + kl.defines_header(flags) + _kernel_text() \
         + (EMU / "step_driver.h").read_text()
     tag = hashlib.sha256(text.encode()).hexdigest()[:16]
     exe = workdir / f"emu-{tag}"
@@ -90,24 +96,46 @@ def _executable(flags, workdir: Path) -> Path:
     return exe
 
 
-def _run(exe, workdir, n, inputs, steps, prime, step0):
+class NeedsSlots(Exception):
+    """The device list build found more partners than the build's SLOTS."""
+
+
+def _run(exe, workdir, n, inputs, steps, prime, step0, resort=0):
     run_in, run_out = workdir / "emu-in.bin", workdir / "emu-out.bin"
     with open(run_in, "wb") as fh:
         fh.write(np.int64(n).tobytes())
         for arr in inputs:
             b = np.ascontiguousarray(arr).tobytes()
             fh.write(np.uint64(len(b)).tobytes() + b)
-    r = subprocess.run([str(exe), str(run_in), str(run_out), str(steps), str(int(prime)), str(step0)],
+    r = subprocess.run([str(exe), str(run_in), str(run_out), str(steps), str(int(prime)), str(step0), str(resort)],
                        capture_output=True, text=True)
+    if r.returncode == 4 and r.stderr.startswith("NEED"):
+        raise NeedsSlots(int(r.stderr.split()[1]))
     if r.returncode:
         raise RuntimeError(f"emulated kernels failed: {r.stderr[-2000:]}")
     return run_out.read_bytes()
 
 
-def emulate(scene, steps: int, workdir, extra_flags=(), relist_every: int | None = None) -> dict:
+def emulate(scene, steps: int, workdir, extra_flags=(), relist_every: int | None = None,
+            device_resort: bool = False) -> dict:
     """Prime + `steps` steps + the contact listing of `scene` through the emulated kernels. With
     `relist_every`, the list is rebuilt (history carried, periodic positions wrapped, path reset)
-    after every that many steps, as a re-sort would; particles keep their id order throughout."""
+    after every that many steps, as a re-sort would: by brute force in Python, particles keeping
+    their id order, or with `device_resort` by the kernels' own pipeline (cells.cu, nlist.cu: Hilbert
+    order, the list from the cells, history carried through the permutation)."""
+    if device_resort:
+        if not relist_every:
+            raise ValueError("device_resort needs relist_every")
+        extra = 4
+        while True:
+            try:
+                return _emulate(scene, steps, workdir, extra_flags, relist_every, True, extra)
+            except NeedsSlots as e:
+                extra = e.args[0] + 4
+    return _emulate(scene, steps, workdir, extra_flags, relist_every, False, 4)
+
+
+def _emulate(scene, steps, workdir, extra_flags, relist_every, device_resort, margin):
     workdir = Path(workdir)
     model = Model.from_scene(scene)
     f = model.features
@@ -146,17 +174,24 @@ def emulate(scene, steps: int, workdir, extra_flags=(), relist_every: int | None
                                 f.walls if f.friction else 0)
         need = max(1, max(len(r) for r in rows))
         if need > slots:
-            slots = need + 4                        # room to grow, as the backend's capacity
+            slots = max(need + 4, margin)           # room to grow, as the backend's capacity
         hcount, hidx, hxi = list_arrays(rows, slots, history, cdt)
         flags = kl.defines(model, float(rdt(rad[0])), float(rdt(mass[0])), slots, False, f) + list(extra_flags)
-        k = min(chunk, steps - done)
+        if device_resort:                           # the device pipeline builds its own list
+            hcount[:] = 0
+            hidx[:] = 0
+            k = steps
+        else:
+            k = min(chunk, steps - done)
         inputs = [state["X"], state["V"], state["VH"], state["W"], state["WH"], state["AP"], state["ALP"],
                   rad.astype(rdt), mass.astype(rdt), mat.astype(np.int32), tab, ids, hcount, hidx, hxi]
-        raw = _run(_executable(flags, workdir), workdir, n, inputs, k, out is None, done)
+        raw = _run(_executable(flags, workdir), workdir, n, inputs, k, out is None, done,
+                   relist_every if device_resort else 0)
         shapes = [("X", rdt, (n, 4)), ("V", rdt, (n, 2)), ("VH", rdt, (n, 4)), ("W", rdt, (n, 4)),
                   ("WH", rdt, (n, 4)), ("AP", rdt, (3, n)), ("ALP", rdt, (3, n)), ("hidx", np.uint32, (slots, n)),
                   ("hxi", cdt, (3, slots, n)), ("err", np.uint64, (32,)), ("maxpath", np.uint32, (1,)),
-                  ("lcount", np.uint8, (n,)), ("lpart", np.int32, (slots + f.walls, n))]
+                  ("lcount", np.uint8, (n,)), ("lpart", np.int32, (slots + f.walls, n)), ("ids", np.int32, (n,)),
+                  ("rad", rdt, (n,)), ("mass", rdt, (n,)), ("mat", np.int32, (n,)), ("hcount", np.uint8, (n,))]
         out, p = {}, 8
         for name, dt, shape in shapes:
             size = int(np.frombuffer(raw[p:p + 8], np.uint64)[0])
@@ -165,17 +200,17 @@ def emulate(scene, steps: int, workdir, extra_flags=(), relist_every: int | None
         if int(out["err"][0]):
             break                                   # the caller sees the flags
         state = {key: out[key] for key in ("X", "V", "VH", "W", "WH", "AP", "ALP")}
-        history = history_of(hcount, out["hidx"], out["hxi"])
+        history = history_of(out["hcount"], out["hidx"], out["hxi"])
         done += k
-    c = dict(ids=ids, X=out["X"])
+    c = dict(ids=out["ids"], X=out["X"])            # in the device's order (Hilbert order after re-sorts)
     if f.extrapolate_linear:
         c["VH"], c["AP"] = out["VH"], out["AP"]
     else:
         c["V"] = out["V"]
     if f.polydisperse:
-        c["rad"], c["mass"] = rad.astype(rdt), mass.astype(rdt)
+        c["rad"], c["mass"] = out["rad"], out["mass"]
     if f.materials > 1:
-        c["mat"] = mat.astype(np.int32)
+        c["mat"] = out["mat"]
     if f.rotation:
         if f.extrapolate_linear:
             c["WH"], c["ALP"] = out["WH"], out["ALP"]
@@ -188,7 +223,7 @@ def emulate(scene, steps: int, workdir, extra_flags=(), relist_every: int | None
 
 def contact_sets(out) -> tuple[set, set]:
     """(particle pairs by id (smaller first), (particle id, wall) pairs) from the emulated listing."""
-    ids, lcount, lpart = out["state"]["id"], out["lcount"], out["lpart"]
+    ids, lcount, lpart = out["ids"], out["lcount"], out["lpart"]
     pairs, walls = set(), set()
     for i in range(len(ids)):
         for s in range(int(lcount[i])):

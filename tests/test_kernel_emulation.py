@@ -1,7 +1,8 @@
-"""kernels/step.cu run on the CPU (tests/kernel_emu.py: g++ through a CUDA shim, warps as fibers),
-so CI, which has no GPU, checks what the step kernels compute:
+"""kernels/step.cu, cells.cu and nlist.cu run on the CPU (tests/kernel_emu.py: g++ through a CUDA
+shim, warps as fibers), so CI, which has no GPU, checks what the kernels compute:
 - against the NumPy reference (an independent implementation of the same physics): the states
-  after prime + N steps, and the contact pair sets, under the scenes' own -D flags;
+  after prime + N steps, and the contact pair sets, under the scenes' own -D flags, with the list
+  rebuilt by brute force or by the device's own re-sort pipeline;
 - the tuning variants (STEP_LANES threads per particle, STAGE_PARTNERS staging) against the
   default build: the same list, touch bits, contacts and error flags, states equal to rounding.
 The GPU runs the same comparisons for real (tests/test_cuda_parity.py); this catches a wrong
@@ -78,6 +79,25 @@ def test_emulated_kernels_match_the_reference(case, workdir):
         assert _rel(got["velocity"], ref["velocity"]) < tol_v
         if np.any(ref["angular_velocity"]):
             assert _rel(got["angular_velocity"], ref["angular_velocity"]) < tol_v
+    assert pairs and contact_sets(out) == (pairs, walls)
+
+
+@pytest.mark.parametrize("case,every", [("dense-frictional-float64", 25), ("poly-periodic-materials-float64", 10),
+                                        ("dense-frictional-mixed", 20), ("dense-frictionless-float32", 25)])
+def test_emulated_resort_pipeline_matches_the_reference(case, every, workdir):
+    """The device keeps its own list: cells.cu (Hilbert keys, cell ranges), the sort of the packed
+    keys, every row carried through the permutation, nlist.cu (the list from the 27 cells, the
+    history matched through the permutation), re-sorts every `every` steps, as CudaBackend._resort."""
+    make, steps, _, tol_x, tol_v, velocity = CASES[case]
+    scene = make()
+    out = emulate(scene, steps, workdir, relist_every=every, device_resort=True)
+    ref, (pairs, walls) = _reference(scene, steps)
+    assert int(out["err"][0]) == 0, f"the kernels raised error flags {int(out['err'][0])}"
+    assert not np.all(np.diff(out["ids"]) > 0)          # the particles were re-sorted (Hilbert order)
+    got = out["state"]
+    assert _rel_wrapped(got["position"], ref["position"], scene) < tol_x
+    if velocity:
+        assert _rel(got["velocity"], ref["velocity"]) < tol_v
     assert pairs and contact_sets(out) == (pairs, walls)
 
 

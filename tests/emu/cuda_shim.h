@@ -1,4 +1,5 @@
-// cuda_shim.h: just enough of CUDA to compile kernels/step.cu as C++ and run it on the CPU
+// cuda_shim.h: just enough of CUDA to compile kernels/step.cu (with cells.cu and nlist.cu) as C++
+// and run it on the CPU
 // (tests/kernel_emu.py; CI has no GPU). A block runs warp by warp; a warp's 32 threads are fibers
 // (ucontext), so the warp shuffles are real exchanges: a shuffle waits until every lane of its mask
 // has posted its value, and the run stops with "EMU FAIL" when a lane calls with a mask it is not
@@ -29,6 +30,9 @@ using std::sqrt;
 
 struct alignas(16) float4 { float x, y, z, w; };
 struct alignas(8) float2 { float x, y; };
+struct alignas(8) int2 { int x, y; };
+struct int3 { int x, y, z; };
+static inline int3 make_int3(int x, int y, int z) { return {x, y, z}; }
 struct emu_dim3 { unsigned x, y, z; };
 
 constexpr int EMU_MAX_SHUFFLES = 1024;     // per thread and kernel launch

@@ -1,11 +1,17 @@
-// step_driver.h: appended after kernels/step.cu (and cuda_shim.h before it) by tests/kernel_emu.py.
-// Reads a state and neighbour list that a test wrote, runs what CudaBackend runs (prime when PRIME
-// is 1, then STEPS steps numbered from STEP0, swapping the ping-pong buffers after each, then the
-// contact listing) and writes the buffers back; the output is the next run's input, with a new list.
+// step_driver.h: appended after kernels/cells.cu, nlist.cu and step.cu (and cuda_shim.h before them)
+// by tests/kernel_emu.py. Reads a state and neighbour list that a test wrote, runs what CudaBackend
+// runs (prime when PRIME is 1, then STEPS steps numbered from STEP0, swapping the ping-pong buffers
+// after each, then the contact listing) and writes the buffers back; the output is the next run's
+// input, with a new list. With RESORT > 0 the device pipeline keeps the list itself, as
+// CudaBackend._resort does: a re-sort (cell_keys, a sort of the packed keys, every row carried
+// through the permutation, cell_ranges, build_list counting then writing) before prime and every
+// RESORT steps; the list read from the input is then ignored.
 // File format, both ways: int64 n, then each array as uint64 byte count + bytes, in the order of
 // IN_ARRAYS / OUT_ARRAYS below.
-//   usage: emu IN OUT STEPS PRIME STEP0
+//   usage: emu IN OUT STEPS PRIME STEP0 RESORT
+#include <algorithm>
 #include <functional>
+#include <type_traits>
 #include <vector>
 
 static std::function<void()> emu_kernel;
@@ -73,12 +79,13 @@ static void emu_write(FILE* out, const std::vector<T>& v)
 
 int main(int argc, char** argv)
 {
-    if (argc != 6) emu_fail("usage: emu IN OUT STEPS PRIME STEP0");
+    if (argc != 7) emu_fail("usage: emu IN OUT STEPS PRIME STEP0 RESORT");
     emu_in = fopen(argv[1], "rb");
     long long n64 = 0;
     if (!emu_in || fread(&n64, 8, 1, emu_in) != 1) emu_fail("cannot read the input file");
     const int n = (int)n64, steps = atoi(argv[3]), prime = atoi(argv[4]), M = MATERIALS;
     const long long step0 = atoll(argv[5]);
+    const int resort_every = atoi(argv[6]);
     // IN_ARRAYS: X V VH W WH ap alp rad mass mat tab ids hcount hidx hxi (X, V, W: the current buffers)
     std::vector<real4> X[2] = {emu_read<real4>(n), std::vector<real4>(n)};
     std::vector<real2> V[2] = {emu_read<real2>(n), std::vector<real2>(n)};
@@ -123,11 +130,54 @@ int main(int argc, char** argv)
                    pmp, perr, plp, plc, n, step, mode);
         });
     };
+    auto gather = [&](auto& v, const std::vector<int>& perm, size_t row) {    // v[r*n + k] = v[r*n + perm[k]]
+        for (size_t r = 0; r < v.size() / row; ++r) {
+            auto old = std::vector<typename std::decay_t<decltype(v)>::value_type>(v.begin() + r * row,
+                                                                                     v.begin() + (r + 1) * row);
+            for (int k = 0; k < n; ++k) v[r * row + k] = old[perm[k]];
+        }
+    };
+    auto resort = [&]() {            // CudaBackend._resort
+        const int grid = (n + 127) / 128;
+        std::vector<unsigned long long> packed(n);
+        auto *xc = X[cur].data();
+        auto *pk = packed.data();
+        emu_launch(grid, 128, [=]() { cell_keys(xc, pk, n); });
+        std::sort(packed.begin(), packed.end());
+        std::vector<int> perm(n);
+        for (int k = 0; k < n; ++k) perm[k] = (int)(packed[k] & 0xFFFFFFFFull);
+        gather(X[cur], perm, n); gather(VH, perm, n); gather(W[cur], perm, n); gather(WH, perm, n);
+        gather(V[cur], perm, n); gather(rad, perm, n); gather(mass, perm, n); gather(mat, perm, n);
+        gather(ids, perm, n); gather(ap, perm, n); gather(alp, perm, n);
+        gather(hcount, perm, n); gather(hidx, perm, n); gather(hxi, perm, n);
+        std::vector<int2> cells((size_t)NCX * NCY * NCZ, int2{0, 0});
+        auto *pc = cells.data();
+        xc = X[cur].data();
+        emu_launch(grid, 128, [=]() { cell_ranges(xc, pc, n); });
+        std::vector<unsigned int> need(1, 0);
+        auto *prad = rad.data();
+        auto *pperm = perm.data();
+        auto *phc = hcount.data();
+        auto *phidx = hidx.data();
+        auto *phxi = hxi.data();
+        auto *pneed = need.data();
+        auto *perr = err.data();
+        emu_launch(grid, 128, [=]() { build_list(xc, prad, pc, pperm, phc, phidx, phxi, pneed, perr, n, 0); });
+        if (need[0] > (unsigned)SLOTS) {
+            fprintf(stderr, "NEED %u\n", need[0]);
+            exit(4);                 // the harness builds again with more slots
+        }
+        emu_launch(grid, 128, [=]() { build_list(xc, prad, pc, pperm, phc, phidx, phxi, pneed, perr, n, 1); });
+        for (auto& v : VH) v.w = 0;
+        maxpath[0] = 0;
+    };
+    if (resort_every > 0) resort();
     if (prime) {                     // prime, then swap (CudaBackend.prime)
         run(1, step0);
         cur = 1 - cur;
     }
     for (int s = 0; s < steps; ++s) {
+        if (resort_every > 0 && s > 0 && s % resort_every == 0) resort();
         run(0, step0 + s);
         cur = 1 - cur;
     }
@@ -137,10 +187,11 @@ int main(int argc, char** argv)
     FILE* out = fopen(argv[2], "wb");
     if (!out) emu_fail("cannot write the output file");
     fwrite(&n64, 8, 1, out);
-    // OUT_ARRAYS: X V VH W WH ap alp hidx hxi err maxpath lcount lpart
+    // OUT_ARRAYS: X V VH W WH ap alp hidx hxi err maxpath lcount lpart ids rad mass mat hcount
     emu_write(out, X[cur]); emu_write(out, V[cur]); emu_write(out, VH); emu_write(out, W[cur]); emu_write(out, WH);
     emu_write(out, ap); emu_write(out, alp); emu_write(out, hidx); emu_write(out, hxi); emu_write(out, err);
     emu_write(out, maxpath); emu_write(out, lcount); emu_write(out, lpart);
+    emu_write(out, ids); emu_write(out, rad); emu_write(out, mass); emu_write(out, mat); emu_write(out, hcount);
     fclose(out);
     return 0;
 }
