@@ -30,7 +30,8 @@ SLOT_TOUCH = 0x80000000
 
 def brute_force_list(pos, rad, skin, lo, hi, periodic, walls: int) -> list[list[int]]:
     """Each particle's list entries: every partner j within r_i + r_j + skin (minimum image on the
-    periodic axes), then the walls' codes when `walls` > 0 (as nlist.cu lists them)."""
+    periodic axes), then every wall's code when `walls` > 0 (nlist.cu lists only the walls within
+    r + skin; a wall listed but not touching is skipped by the step kernel)."""
     d = pos[None, :, :] - pos[:, None, :]
     box = np.asarray(hi, float) - np.asarray(lo, float)
     for ax in range(3):
@@ -232,4 +233,23 @@ def contact_sets(out) -> tuple[set, set]:
                 walls.add((int(ids[i]), -1 - p))
             else:
                 pairs.add((min(int(ids[i]), p), max(int(ids[i]), p)))
+    return pairs, walls
+
+
+def touching_sets(out) -> tuple[set, set]:
+    """(pairs by id, (particle id, wall)) whose slots carry the touching bit after the last step:
+    what CudaBackend.contacts() reports in frictional builds."""
+    ids, hcount, hidx = out["ids"], out["hcount"], out["hidx"]
+    pairs, walls = set(), set()
+    for i in range(len(ids)):
+        for s_ in range(int(hcount[i])):
+            e = int(hidx[s_, i])
+            if not e & SLOT_TOUCH:
+                continue
+            code = e & SLOT_MASK
+            if code > SLOT_MASK - 64:
+                walls.add((int(ids[i]), SLOT_MASK - code))
+            else:
+                a, b = int(ids[i]), int(ids[code])
+                pairs.add((min(a, b), max(a, b)))
     return pairs, walls

@@ -127,7 +127,8 @@ def test_step_block_size_follows_the_kernel_flags(monkeypatch):
     # the integer knobs need values the launch can use (a bare -DSTEP_BLOCK would build 1-thread blocks)
     for bad, why in (("-DSTEP_BLOCK", "STEP_BLOCK needs a positive integer"), ("-DSTEP_LANES=x", "STEP_LANES needs"),
                      ("-DSTEP_BLOCK=48", "multiple of 32"), ("-DSTEP_LANES=3", "power of two"),
-                     ("-DSTEP_MINBLOCKS=0", "STEP_MINBLOCKS needs")):
+                     ("-DSTEP_MINBLOCKS=0", "STEP_MINBLOCKS needs"), ("-DSLOTS=32", "set by the scene"),
+                     ("-DFRICTION", "set by the scene"), ("-DP_DT=1e-9", "set by the scene")):
         monkeypatch.setenv("PYDEM_KERNEL_DEFINES", bad)
         with pytest.raises(ValueError, match=why):
             kl.tuning_defines()

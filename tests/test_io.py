@@ -229,6 +229,28 @@ def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsy
     assert not [p for p in out.iterdir() if p.name.startswith(".")]      # ... and it was cleaned up
 
 
+def test_h5pys_runtime_error_at_close_is_a_file_error():
+    """h5py reports a full disk found while closing a file as a RuntimeError raised in h5py's own
+    code ("unable to extend file properly"): that is a file error (exit 74); a RuntimeError raised
+    anywhere else is not."""
+    from pydem.io.writer import _is_file_error
+    h5py_like = {"__name__": "h5py._objects"}
+    exec("def close():\n    raise RuntimeError('Can\\'t decrement id ref count (unable to extend file properly)')",
+         h5py_like)
+    for fn, expected in ((h5py_like["close"], True), (lambda: 1 / 0, False)):
+        try:
+            fn()
+        except Exception as exc:
+            assert _is_file_error(exc) is expected
+    def ours():
+        raise RuntimeError("a fault in pydem")
+    try:
+        ours()
+    except RuntimeError as exc:
+        assert not _is_file_error(exc)
+    assert _is_file_error(OSError(28, "No space left on device"))
+
+
 def test_writer_fault_that_is_not_a_file_error_is_raised_as_itself(tmp_path, monkeypatch):
     """Only a file that can't be written is exit 74 ("free space or fix the folder"); a fault in the
     writer's own code surfaces as itself, with its traceback."""

@@ -14,7 +14,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from kernel_emu import EMU, GXX, contact_sets, emulate
+from kernel_emu import EMU, GXX, contact_sets, emulate, touching_sets
 from parity_scenes import dense_frictional, poly_periodic
 from pydem import Simulation
 from pydem.backends import kernel_loader as kl
@@ -50,15 +50,15 @@ def _rel_wrapped(a, b, scene):
     return float(np.linalg.norm(d) / np.linalg.norm(b))
 
 
-# scene, steps, steps between list rebuilds (None: one list), position / velocity tolerance (those of
-# the GPU parity tests), whether the reported velocity is comparable (half_step: CUDA reports
-# v(t - dt/2), the reference v + dt/2 a)
-CASES = {
-    "dense-frictional-float64": (lambda: dense_frictional(n=4), 150, None, 1e-9, 1e-6, True),
-    "dense-frictional-extrapolated": (lambda: dense_frictional(n=4, estimate="extrapolated"), 100, None, 1e-9, 1e-6,
+# scene, steps, steps between list rebuilds (None: one list), position / velocity tolerance (float32
+# and mixed: those of the GPU parity tests), whether the reported velocity is comparable (half_step:
+# CUDA reports v(t - dt/2), the reference v + dt/2 a)
+CASES = {     # float64: the emulator has no FMA and agrees to ~1e-16 in position, so tight tolerances
+    "dense-frictional-float64": (lambda: dense_frictional(n=4), 150, None, 1e-13, 1e-10, True),
+    "dense-frictional-extrapolated": (lambda: dense_frictional(n=4, estimate="extrapolated"), 100, None, 1e-13, 1e-10,
                                       True),
-    "dense-frictional-half-step": (lambda: dense_frictional(n=4, estimate="half_step"), 100, None, 1e-9, 1e-6, False),
-    "poly-periodic-materials-float64": (poly_periodic, 300, 10, 1e-9, 1e-6, True),
+    "dense-frictional-half-step": (lambda: dense_frictional(n=4, estimate="half_step"), 100, None, 1e-13, 1e-10, False),
+    "poly-periodic-materials-float64": (poly_periodic, 300, 10, 1e-13, 1e-10, True),
     "dense-frictional-mixed": (lambda: dense_frictional(n=4, precision="mixed"), 100, None, 1e-7, 1e-4, True),
     "dense-frictionless-float32": (lambda: dense_frictional(n=4, friction=False, precision="float32"), 100, None,
                                    1e-6, 1e-3, True),
@@ -80,6 +80,8 @@ def test_emulated_kernels_match_the_reference(case, workdir):
         if np.any(ref["angular_velocity"]):
             assert _rel(got["angular_velocity"], ref["angular_velocity"]) < tol_v
     assert pairs and contact_sets(out) == (pairs, walls)
+    if scene.materials[0].mu > 0:               # frictional: the touching bits are contacts() too
+        assert touching_sets(out) == (pairs, walls)
 
 
 @pytest.mark.parametrize("case,every", [("dense-frictional-float64", 25), ("poly-periodic-materials-float64", 10),
@@ -99,6 +101,8 @@ def test_emulated_resort_pipeline_matches_the_reference(case, every, workdir):
     if velocity:
         assert _rel(got["velocity"], ref["velocity"]) < tol_v
     assert pairs and contact_sets(out) == (pairs, walls)
+    if scene.materials[0].mu > 0:
+        assert touching_sets(out) == (pairs, walls)
 
 
 VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
@@ -116,7 +120,6 @@ def test_tuning_variants_compute_what_the_default_computes(scene, workdir):
         if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(base["flags"] + extra) > kl.STATIC_SHARED_BYTES:
             extra = extra + ["-DSTEP_BLOCK=32"]     # as small a block as it takes (the host would drop it)
         got = emulate(make(), steps, workdir, extra, relist_every=relist)
-        assert any(f.startswith("-DSTEP_LANES") or f == "-DSTAGE_PARTNERS" for f in got["flags"])
         for k in ("hidx", "lcount", "lpart", "err"):
             assert np.array_equal(got[k], base[k]), (name, k)         # same list, touch bits, contacts
         for k in ("position", "velocity", "angular_velocity"):

@@ -467,7 +467,7 @@ class CudaBackend:
                     staged[k] = out
                 return staged
             except cp.cuda.memory.OutOfMemoryError:
-                order = staged = None
+                order = staged = out = src = dst = None      # nothing of this try stays allocated
                 for ev, _ in self._copies_in_flight:
                     ev.synchronize()
                 self._release_finished_copies()

@@ -148,6 +148,9 @@ def define_value(flags, name: str, default: int) -> int:
     return val
 
 
+# switches that defines() sets from the scene (with P_*, NC*, PERIODIC_*): not tuning knobs
+SCENE_KEYS = ("FRICTION", "ROTATION", "POLY", "NWALLS", "GRAVITY", "DAMPING", "MATERIALS", "CLAMP", "EXTRAP",
+              "EXTRAP2", "HAS_BETA", "REAL_DOUBLE", "CREAL_DOUBLE", "ID64", "SLOTS", "HBITS", "WALLS_INIT")
 # tuning knobs that take a positive integer; the host reads STEP_BLOCK and STEP_LANES for its launches
 INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS", "STEP_LANES")
 
@@ -163,6 +166,9 @@ def tuning_defines() -> tuple:
         raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: only -D flags are allowed, not {bad[0]!r}")
     for f in extra:
         key, _, v = f[2:].partition("=")
+        if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_")):
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is set by the scene (kernel_loader.defines); "
+                             "a tuning flag may not change it (the host's buffers follow the scene's value)")
         if key not in INTEGER_KNOBS:
             continue
         if not (v.isdigit() and int(v) >= 1):

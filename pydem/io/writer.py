@@ -53,10 +53,24 @@ class _Frozen:
         return self._raw
 
 
-def _reraise(path, err: BaseException):
-    """A file that could not be written (OSError: full disk, quota, permissions, h5py's file errors)
-    becomes an OutputError naming the file; anything else is a fault, raised as itself."""
+def _is_file_error(err: BaseException) -> bool:
+    """A file that could not be written: an OSError (full disk, quota, permissions), or the
+    RuntimeError h5py raises when it cannot finish a file (a full disk often shows only when HDF5
+    flushes at close: "unable to extend file properly")."""
     if isinstance(err, OSError):
+        return True
+    if isinstance(err, RuntimeError):
+        tb = err.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        return tb is not None and tb.tb_frame.f_globals.get("__name__", "").startswith("h5py")
+    return False
+
+
+def _reraise(path, err: BaseException):
+    """A file error becomes an OutputError naming the file; anything else is a fault in pydem,
+    raised as itself."""
+    if _is_file_error(err):
         raise OutputError(path, err) from err
     raise err
 
@@ -107,6 +121,7 @@ class RunWriter:
             self.queue_seconds += time.perf_counter() - t0     # the stepping thread's own share
 
     def _snapshot(self, sim):
+        self._raise()                   # an earlier write failed: stop before taking copies
         frozen = None
         if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
             state = sim.state()
@@ -127,7 +142,9 @@ class RunWriter:
         return path
 
     def _submit(self, job):
-        self._raise()
+        if self.error is not None:
+            _wait_for_copies(job)       # dropped unwritten: its pinned buffers must be filled first
+            self._raise()
         if not self.write:
             return
         if self.background:
@@ -135,7 +152,7 @@ class RunWriter:
         else:
             try:
                 self._do(job)
-            except OSError as exc:
+            except Exception as exc:
                 _reraise(job[1], exc)
 
     def flush(self):
@@ -165,8 +182,9 @@ class RunWriter:
                     self._do(job)
                 else:
                     _wait_for_copies(job)     # dropped unwritten: its pinned buffers must be filled first
-            except BaseException as exc:      # reported to the stepping thread
-                self.error = (job[1], exc)
+            except BaseException as exc:      # reported to the stepping thread (the first error only)
+                if self.error is None:
+                    self.error = (job[1], exc)
             finally:
                 job = None              # let its host buffers (pinned, on the GPU) go back to their pool now
                 self.q.task_done()
