@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from pydem.backends import kernel_loader as kl
-from pydem.backends.cuda_backend import CudaBackend
+from pydem.backends.cuda_backend import CudaBackend, contact_table, state_buffers
 from pydem.model import Model, initial_arrays
 
 GXX = shutil.which("g++")
@@ -148,19 +148,11 @@ def _emulate(scene, steps, workdir, extra_flags, relist_every, device_resort, ma
     rad, mass, mat = np.asarray(a["radius"], float)[o], np.asarray(a["mass"], float)[o], np.asarray(a["material"])[o]
     ids = np.asarray(a["id"])[o].astype(np.int32)
     n = len(ids)
-    m = max(1, f.materials)
-    tab = np.zeros((6, m, m), cdt)
-    if f.materials > 1:
-        t = model.tables
-        for q, arr in enumerate((t.k, t.gamma, 2.0 * t.beta, t.kt, t.gamma_t, t.mu)):
-            tab[q] = np.asarray(arr)[:m, :m]
-    x4 = np.zeros((n, 4), rdt)
-    x4[:, :3], x4[:, 3] = pos, vel[:, 0]
-    vh = np.zeros((n, 4), rdt)
-    vh[:, :3] = vel
-    w4 = np.zeros((n, 4), rdt)
-    w4[:, :3] = w if f.rotation else 0.0
-    state = dict(X=x4, V=vel[:, 1:].astype(rdt), VH=vh, W=w4, WH=w4.copy(), AP=np.zeros((3, n), rdt),
+    tab = contact_table(model, f.materials, cdt)
+    if tab is None:
+        tab = np.zeros((6, 1, 1), cdt)              # one material: the law is compiled in, nothing read
+    h = state_buffers(pos, vel, w if f.rotation else np.zeros_like(w), rdt)
+    state = dict(X=h["X"], V=h["V"], VH=h["VH"], W=h["W"], WH=h["W"].copy(), AP=np.zeros((3, n), rdt),
                  ALP=np.zeros((3, n), rdt))
     lo, hi = np.asarray(model.lo, float), np.asarray(model.hi, float)
     history, slots, done, out = {}, 0, 0, None

@@ -47,6 +47,36 @@ def _dense(ids: np.ndarray) -> bool:
                                   and np.bincount(ids.astype(np.int64), minlength=ids.size).max() == 1))
 
 
+def state_buffers(pos, vel, w, rdt) -> dict:
+    """Host copies of the step kernels' state buffers at the start (layout in kernels/step.cu): X (N, 4)
+    = position and v.x, V (N, 2) = v.y, v.z, VH (N, 4) = v_half (v at the start) and path 0, and with
+    spins W (N, 4) = omega and 0, which also starts WH."""
+    n = len(pos)
+    x = np.empty((n, 4), rdt)
+    x[:, :3], x[:, 3] = pos, vel[:, 0]
+    vh = np.zeros((n, 4), rdt)
+    vh[:, :3] = vel
+    out = dict(X=x, V=np.ascontiguousarray(vel[:, 1:], dtype=rdt), VH=vh)
+    if w is not None:
+        w4 = np.zeros((n, 4), rdt)
+        w4[:, :3] = w
+        out["W"] = w4
+    return out
+
+
+def contact_table(model, materials: int, cdt):
+    """The (6, M, M) law table step.cu reads for M > 1 materials (k, gamma, 2 beta, kt, gamma_t, mu
+    per material pair), or None for one material (the law is then compiled in)."""
+    if materials <= 1:
+        return None
+    t = model.tables
+    m = t.k.shape[0]
+    tab = np.zeros((6, max(m, materials), max(m, materials)), cdt)
+    for q, a in enumerate((t.k, t.gamma, 2.0 * t.beta, t.kt, t.gamma_t, t.mu)):
+        tab[q, :m, :m] = a
+    return tab[:, :materials, :materials].copy()
+
+
 def history_capacity(radius: np.ndarray, walls: int) -> int:
     """First guess of list slots per particle (the first build's count then sets the capacity)."""
     q = float(radius.max() / radius.min())
@@ -155,38 +185,25 @@ class CudaBackend:
 
     def _allocate(self, pos, vel, w, rad, mass, mat, ids):
         cp, n, f, rdt = self.cp, self.n, self.f, self.rdt
-        x = np.empty((n, 4), rdt)
-        x[:, :3] = pos
-        x[:, 3] = vel[:, 0]
-        self.X = [cp.asarray(x), cp.empty((n, 4), rdt)]
-        self.V = [cp.asarray(np.ascontiguousarray(vel[:, 1:])), cp.empty((n, 2), rdt)]
-        vh = np.zeros((n, 4), rdt)
-        vh[:, :3] = vel
-        self.VH = cp.asarray(vh)
-        del x, vh
+        h = state_buffers(pos, vel, w if f.rotation else None, rdt)
+        self.X = [cp.asarray(h["X"]), cp.empty((n, 4), rdt)]
+        self.V = [cp.asarray(h["V"]), cp.empty((n, 2), rdt)]
+        self.VH = cp.asarray(h["VH"])
         self.cur = 0
         if f.rotation:
-            w4 = np.zeros((n, 4), rdt)
-            w4[:, :3] = w
-            self.W = [cp.asarray(w4), cp.empty((n, 4), rdt)]
-            self.WH = cp.asarray(w4)
+            self.W = [cp.asarray(h["W"]), cp.empty((n, 4), rdt)]
+            self.WH = cp.asarray(h["W"])
         else:
             self.W, self.WH = [None, None], None
+        del h
         lin = f.extrapolate_linear
         self.AP = cp.zeros((3, n), rdt) if lin else None
         self.ALP = cp.zeros((3, n), rdt) if (lin and f.rotation) else None
         self.rad = cp.asarray(rad) if f.polydisperse else None
         self.mass = cp.asarray(mass) if f.polydisperse else None
         self.mat = cp.asarray(mat) if f.materials > 1 else None
-        if f.materials > 1:
-            t = self.model.tables
-            m = t.k.shape[0]
-            tab = np.zeros((6, max(m, f.materials), max(m, f.materials)), self.cdt)
-            for q, a in enumerate((t.k, t.gamma, 2.0 * t.beta, t.kt, t.gamma_t, t.mu)):
-                tab[q, :m, :m] = a
-            self.tab = cp.asarray(tab[:, :f.materials, :f.materials].copy())
-        else:
-            self.tab = None
+        tab = contact_table(self.model, f.materials, self.cdt)
+        self.tab = None if tab is None else cp.asarray(tab)
         self.ids = cp.asarray(ids.astype(self.idt))
         self.host_ids = ids
         self.dense_ids = _dense(ids)

@@ -106,28 +106,17 @@ int main(int argc, char** argv)
     std::vector<pid_t_> lpart((size_t)(SLOTS + NWALLS) * n, 0);
     std::vector<unsigned char> lcount(n, 0);
     int cur = 0;
+    // emu_launch runs the whole grid before it returns, so the kernels may take the buffers by reference
     auto run = [&](int mode, long long step) {
         const int nx = 1 - cur;
-        auto *xc = X[cur].data(), *xn = X[nx].data(), *vh = VH.data(), *wc = W[cur].data(), *wn = W[nx].data();
-        auto *wh = WH.data();
-        auto *vc = V[cur].data(), *vn = V[nx].data();
-        auto *pap = ap.data(), *palp = alp.data(), *prad = rad.data(), *pmass = mass.data();
-        auto *pmat = mat.data();
-        auto *ptab = tab.data();
-        auto *pids = ids.data();
-        auto *phc = hcount.data();
-        auto *phidx = hidx.data();
-        auto *phxi = hxi.data();
-        auto *pmp = maxpath.data();
-        auto *perr = err.data();
-        auto *plp = lpart.data();
-        auto *plc = lcount.data();
         const long long threads = (long long)n * (mode != 2 ? STEP_LANES : 1);   // as CudaBackend._launch
         const int grid = (int)((threads + STEP_BLOCK - 1) / STEP_BLOCK);
         auto kernel = mode == 0 ? dem_step : mode == 1 ? dem_prime : dem_contacts;
-        emu_launch(grid, STEP_BLOCK, [=]() {
-            kernel(xc, vc, xn, vn, vh, wc, wn, wh, pap, palp, prad, pmass, pmat, ptab, pids, phc, phidx, phxi,
-                   pmp, perr, plp, plc, n, step, mode);
+        emu_launch(grid, STEP_BLOCK, [&]() {
+            kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), W[cur].data(), W[nx].data(),
+                   WH.data(), ap.data(), alp.data(), rad.data(), mass.data(), mat.data(), tab.data(), ids.data(),
+                   hcount.data(), hidx.data(), hxi.data(), maxpath.data(), err.data(), lpart.data(), lcount.data(),
+                   n, step, mode);
         });
     };
     auto gather = [&](auto& v, const std::vector<int>& perm, size_t row) {    // v[r*n + k] = v[r*n + perm[k]]
@@ -140,9 +129,7 @@ int main(int argc, char** argv)
     auto resort = [&]() {            // CudaBackend._resort
         const int grid = (n + 127) / 128;
         std::vector<unsigned long long> packed(n);
-        auto *xc = X[cur].data();
-        auto *pk = packed.data();
-        emu_launch(grid, 128, [=]() { cell_keys(xc, pk, n); });
+        emu_launch(grid, 128, [&]() { cell_keys(X[cur].data(), packed.data(), n); });
         std::sort(packed.begin(), packed.end());
         std::vector<int> perm(n);
         for (int k = 0; k < n; ++k) perm[k] = (int)(packed[k] & 0xFFFFFFFFull);
@@ -151,23 +138,20 @@ int main(int argc, char** argv)
         gather(ids, perm, n); gather(ap, perm, n); gather(alp, perm, n);
         gather(hcount, perm, n); gather(hidx, perm, n); gather(hxi, perm, n);
         std::vector<int2> cells((size_t)NCX * NCY * NCZ, int2{0, 0});
-        auto *pc = cells.data();
-        xc = X[cur].data();
-        emu_launch(grid, 128, [=]() { cell_ranges(xc, pc, n); });
+        emu_launch(grid, 128, [&]() { cell_ranges(X[cur].data(), cells.data(), n); });
         std::vector<unsigned int> need(1, 0);
-        auto *prad = rad.data();
-        auto *pperm = perm.data();
-        auto *phc = hcount.data();
-        auto *phidx = hidx.data();
-        auto *phxi = hxi.data();
-        auto *pneed = need.data();
-        auto *perr = err.data();
-        emu_launch(grid, 128, [=]() { build_list(xc, prad, pc, pperm, phc, phidx, phxi, pneed, perr, n, 0); });
+        auto build = [&](int mode) {
+            emu_launch(grid, 128, [&]() {
+                build_list(X[cur].data(), rad.data(), cells.data(), perm.data(), hcount.data(), hidx.data(),
+                           hxi.data(), need.data(), err.data(), n, mode);
+            });
+        };
+        build(0);                    // count
         if (need[0] > (unsigned)SLOTS) {
             fprintf(stderr, "NEED %u\n", need[0]);
             exit(4);                 // the harness builds again with more slots
         }
-        emu_launch(grid, 128, [=]() { build_list(xc, prad, pc, pperm, phc, phidx, phxi, pneed, perr, n, 1); });
+        build(1);                    // write
         for (auto& v : VH) v.w = 0;
         maxpath[0] = 0;
     };
