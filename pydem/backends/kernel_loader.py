@@ -138,11 +138,19 @@ def module(name: str, flags):
     return _module_cached(dev, name, tuple(flags), source(name))
 
 
+def split_define(flag: str) -> tuple[str, str]:
+    """-DNAME=VALUE -> (NAME, VALUE); -DNAME -> (NAME, ""); anything else -> ("", "")."""
+    if not flag.startswith("-D"):
+        return "", ""
+    name, _, value = flag[2:].partition("=")
+    return name, value
+
+
 def define_value(flags, name: str, default: int) -> int:
     """The integer a -D flag sets (the last one wins, as in the compiler), or `default`."""
     val = default
     for f in flags:
-        key, _, v = f[2:].partition("=") if f.startswith("-D") else ("", "", "")
+        key, v = split_define(f)
         if key == name and v:
             val = int(v)
     return val
@@ -165,7 +173,7 @@ def tuning_defines() -> tuple:
     if bad:
         raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: only -D flags are allowed, not {bad[0]!r}")
     for f in extra:
-        key, _, v = f[2:].partition("=")
+        key, v = split_define(f)
         if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_")):
             raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is set by the scene (kernel_loader.defines); "
                              "a tuning flag may not change it (the host's buffers follow the scene's value)")
@@ -189,7 +197,7 @@ STATIC_SHARED_BYTES = 48 * 1024
 
 def stage_bytes(flags) -> int:
     """Shared memory a block of the STAGE_PARTNERS step variant needs (as step.cu's STAGE_BYTES)."""
-    names = {f[2:].partition("=")[0] for f in flags if f.startswith("-D")}
+    names = {split_define(f)[0] for f in flags}
     real = 8 if "REAL_DOUBLE" in names else 4
     lanes = define_value(flags, "STEP_LANES", 1)
     per = -(-define_value(flags, "SLOTS", 12) // lanes)
@@ -204,7 +212,7 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     so this is asked again at every rebuild."""
     import warnings
     extra = tuning_defines()
-    staged = [f for f in extra if f[2:].partition("=")[0] == "STAGE_PARTNERS"]     # -DSTAGE_PARTNERS[=...]
+    staged = [f for f in extra if split_define(f)[0] == "STAGE_PARTNERS"]     # -DSTAGE_PARTNERS[=...]
     if not staged:
         return extra
     why = None
@@ -225,8 +233,7 @@ def defines_header(flags) -> str:
     """The -D flags as #define lines (nvcc splits -D values at commas; the CI compile uses this)."""
     lines = []
     for f in flags:
-        if not f.startswith("-D"):
-            continue
-        name, _, val = f[2:].partition("=")
-        lines.append(f"#define {name} {val}" if val else f"#define {name}")
+        name, val = split_define(f)
+        if name:
+            lines.append(f"#define {name} {val}" if val else f"#define {name}")
     return "\n".join(lines) + "\n"
