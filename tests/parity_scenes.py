@@ -1,6 +1,6 @@
 """Small scenes that exercise every part of the step kernel (friction, rotation, walls, several
-materials, polydispersity, periodic axes), shared by the GPU parity tests and the CPU emulation of
-the kernels."""
+materials, polydispersity, periodic axes), and the comparisons made on them; shared by the GPU
+parity tests and the CPU emulation of the kernels."""
 from __future__ import annotations
 
 import numpy as np
@@ -48,3 +48,13 @@ def poly_periodic(precision="float64", seed=5):
                  materials=(m0, m1), walls=(Wall((0, 0, 0), (0, 0, 1)), Wall((0, 0, hi[2]), (0, 0, -1))),
                  domain=Domain((0, 0, 0), hi, (True, True, False)), gravity=(0, 0, -9.81), dt=1e-6,
                  options=Options(precision=precision))
+
+
+def contact_pairs(c) -> tuple[set, set]:
+    """(particle pairs, (particle, wall) pairs) of a contacts() result, by id."""
+    return set(zip(c["i"].tolist(), c["j"].tolist())), set(zip(c["wall_particle"].tolist(), c["wall"].tolist()))
+
+
+def rel(a, b) -> float:
+    """|a - b| / |b| over whole arrays (0 when both are zero)."""
+    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))

@@ -14,12 +14,9 @@ import pydem
 from pydem import Domain, Options, Particles, Scene, Simulation
 from pydem.bench_scenes import sc_dense
 from parity_scenes import _box, dense_frictional, poly_periodic
+from parity_scenes import contact_pairs as _pairs, rel as _rel
 
 pytestmark = pytest.mark.gpu
-
-
-def _pairs(c):
-    return set(zip(c["i"].tolist(), c["j"].tolist())), set(zip(c["wall_particle"].tolist(), c["wall"].tolist()))
 
 
 def _run_both(scene, steps, check_every):
@@ -32,10 +29,6 @@ def _run_both(scene, steps, check_every):
         assert pn == pc, f"pair sets differ at step {sn.step}: {len(pn ^ pc)} pairs"
         assert wn == wc, f"wall contact sets differ at step {sn.step}"
     return sn, sc
-
-
-def _rel(a, b):
-    return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
 
 def test_dense_frictional_float64_parity(gpu):

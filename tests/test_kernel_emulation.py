@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from kernel_emu import EMU, GXX, contact_sets, emulate, touching_sets
-from parity_scenes import dense_frictional, poly_periodic
+from parity_scenes import contact_pairs, dense_frictional, poly_periodic
+from parity_scenes import rel as _rel
 from pydem import Simulation
 from pydem.backends import kernel_loader as kl
 
@@ -27,16 +28,10 @@ def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("emu")
 
 
-def _rel(a, b):
-    return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
-
-
 def _reference(scene, steps):
     sim = Simulation(scene, backend="numpy")
     sim.run(steps=steps)
-    c = sim.contacts()
-    return sim.state(), (set(zip(c["i"].tolist(), c["j"].tolist())),
-                         set(zip(c["wall_particle"].tolist(), c["wall"].tolist())))
+    return sim.state(), contact_pairs(sim.contacts())
 
 
 def _rel_wrapped(a, b, scene):
