@@ -469,7 +469,7 @@ class CudaBackend:
         project's own kernels run here: CuPy's indexing kernels would be compiled at the first
         snapshot of every run on a machine whose kernel cache is empty."""
         cp = self.cp
-        for attempt in range(2):
+        for _ in range(2):                      # a second try after freeing earlier staging
             try:
                 if self.dense_ids:
                     order = cp.empty(self.n, np.int32)
