@@ -1,8 +1,8 @@
 #!/bin/bash
 # A/B of kernel tuning variants in one GPU call (device time is scarce): for each variant of extra -D
-# flags (PYDEM_KERNEL_DEFINES), the GPU parity tests and `pydem bench` on sc-dense; the default build
-# runs first and last, so drift within the call shows.
-# Usage (repository root, GPU machine):  bash jobs/gpu_ab.sh RESULTS_DIR N_SIDE "VARIANT" ["VARIANT" ...]
+# flags (PYDEM_KERNEL_DEFINES), the GPU parity tests (unless PARITY=0) and `pydem bench` on sc-dense;
+# the default build runs first and last, so drift within the call shows.
+# Usage (repository root, GPU machine):  [PARITY=0] [SCENES="fr nf"] bash jobs/gpu_ab.sh RESULTS_DIR N_SIDE "VARIANT" ...
 #   e.g. bash jobs/gpu_ab.sh $OUT 160 "-DSTAGE_PARTNERS -DSTEP_BLOCK=64" "-DSTEP_MINBLOCKS=8"
 set -uo pipefail
 RES=${1:?results folder}; N=${2:-160}; shift 2
@@ -11,9 +11,12 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/card.txt" 2>&1
 run() {   # $1 = variant flags ("" = default build)
   echo "== variant: ${1:-default}"
-  PYDEM_KERNEL_DEFINES="$1" PYDEM_REQUIRE_GPU=1 timeout 200 python -m pytest -q -p no:cacheprovider \
-    tests/test_cuda_parity.py 2>&1 | tail -n 1
-  for fr in "" "--frictionless"; do
+  if [ "${PARITY:-1}" = 1 ]; then
+    PYDEM_KERNEL_DEFINES="$1" PYDEM_REQUIRE_GPU=1 timeout 200 python -m pytest -q -p no:cacheprovider \
+      tests/test_cuda_parity.py 2>&1 | tail -n 1
+  fi
+  for sc in ${SCENES:-fr nf}; do
+    fr=""; [ "$sc" = nf ] && fr="--frictionless"
     PYDEM_KERNEL_DEFINES="$1" timeout 120 python -m pydem bench --backend cuda --n "$N" $fr 2>&1 | grep -v Warning | tail -n 1
   done
 }
