@@ -17,7 +17,7 @@ run() {   # $1 = variant flags ("" = default build)
   fi
   for sc in ${SCENES:-fr nf}; do
     fr=""; [ "$sc" = nf ] && fr="--frictionless"
-    PYDEM_KERNEL_DEFINES="$1" timeout 120 python -m pydem bench --backend cuda --n "$N" $fr 2>&1 | grep -v Warning | tail -n 1
+    PYDEM_KERNEL_DEFINES="$1" timeout 120 python -m pydem bench --backend cuda --n "$N" $fr 2>&1 | grep -v Warning | grep -A4 "^cuda"
   done
 }
 { run ""; for v in "$@"; do run "$v"; done; run ""; } | tee "$RES/ab.txt"

@@ -20,6 +20,8 @@ SCENES = ("sc-dense", "pour")
 def add_arguments(p):
     p.add_argument("--scene", choices=SCENES, default="sc-dense")
     p.add_argument("--n", type=int, nargs="+", default=[30], help="lattice edge(s) n: N = n^3")
+    p.add_argument("--largest", action="store_true",
+                   help="CUDA: after the --n sizes, also the largest lattice that fits the GPU's free memory")
     p.add_argument("--backend", choices=("numpy", "cuda"), default="numpy")
     p.add_argument("--precision", choices=("float32", "float64", "mixed"), default="float32")
     p.add_argument("--frictionless", action="store_true", help="mu = 0, no rotation (specialised build)")
@@ -71,7 +73,16 @@ def main(args) -> int:
     if args.snapshot_overhead:
         return _snapshot_overhead(args, out)
     results = []
-    for n_side in args.n:
+    sides = list(args.n)
+    if args.largest and args.backend != "cuda":
+        raise ConfigError("--largest", True, "needs --backend cuda (it sizes N by the GPU's free memory)")
+    copy_bw = None
+    if args.backend == "cuda":
+        from .bench_gpu import copy_bandwidth, describe, largest_side
+        copy_bw = copy_bandwidth()
+        if args.largest:
+            sides.append(largest_side(args.scene, args.precision, not args.frictionless))
+    for n_side in sides:
         if n_side < 2:
             raise ConfigError("--n", n_side, "must be >= 2")
         if args.backend == "numpy":
@@ -83,10 +94,13 @@ def main(args) -> int:
                                 args.warmup, str(out), all_features=args.all_features, pre_steps=args.after)
             res.setdefault("backend", "cuda")
             res.setdefault("wall_s", res.get("seconds", float("nan")))
+            res["copy_bw"] = copy_bw
         results.append(res)
         print(f"{res['backend']:6s} {res['scene']:9s} N={res['n']:<10d} {'friction' if res['friction'] else 'frictionless':12s}"
               f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)",
               flush=True)
+        if args.backend == "cuda":
+            print(describe(res), flush=True)
         if args.peer_bundle:
             from .bench_peers import run_deme
             peer = run_deme(args.peer_bundle, n_side, args.steps)

@@ -146,12 +146,13 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
         b.synchronize()
         ks.append(cp.cuda.get_elapsed_time(a, b))
         step += 1
-    a, b = cp.cuda.Event(), cp.cuda.Event()
-    a.record()
+    be.phase_events = []
     be._resort()
-    b.record()
-    b.synchronize()
-    resort_ms = cp.cuda.get_elapsed_time(a, b)
+    marks = be.phase_events
+    be.phase_events = None
+    marks[-1][1].synchronize()
+    phases = {name: cp.cuda.get_elapsed_time(t0_ev, ev) for (_, t0_ev), (name, ev) in zip(marks, marks[1:])}
+    resort_ms = cp.cuda.get_elapsed_time(marks[0][1], marks[-1][1])
     be._raise_errors()
     mb = min_bytes_per_step(be)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
@@ -159,8 +160,9 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                card=cp.cuda.runtime.getDeviceProperties(0)["name"].decode(), steps=steps, warmup=warmup,
                seconds=wall, seconds_events=ev, particle_steps_per_s=n * steps / wall,
                bytes_per_particle=peak / n, state_bytes_per_particle=be.bytes_per_particle(),
-               step_kernel_ms=float(np.median(ks)), resort_ms=resort_ms, n_rebuilds=rebuilds,
-               slots=be.slots if be.f.friction else 0,
+               step_kernel_ms=float(np.median(ks)), resort_ms=resort_ms, resort_phases_ms=phases,
+               n_rebuilds=rebuilds,
+               slots=be.slots,
                mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
                issue_min_bytes=issue_min_bytes(be), issue_bw=issue_min_bytes(be) * n * steps / wall,
@@ -174,6 +176,48 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
         with open(os.path.join(out_dir, f"bench-{tag}.json"), "w") as fh:
             json.dump(res, fh, indent=1)
     return res
+
+
+def describe(r: dict) -> str:
+    """The lines `pydem bench` prints for one CUDA result: speed, memory, the time of a step split into
+    the step kernel, the re-sorts (each phase) and the rest (host checks, launches), and bandwidth."""
+    per_step = r["seconds"] / r["steps"] * 1e3
+    sort_share = r["resort_ms"] * r["n_rebuilds"] / r["steps"]
+    rest = per_step - r["step_kernel_ms"] - sort_share
+    phases = ", ".join(f"{k} {v:.2f}" for k, v in r.get("resort_phases_ms", {}).items())
+    bw = r.get("copy_bw")
+    pct = (lambda x: f" = {x / bw * 100:.0f}% of the card's copy bandwidth ({bw / 1e12:.2f} TB/s)") if bw else (lambda x: "")
+    return "\n".join([
+        f"  {r['card']}: {r['particle_steps_per_s']:.3e} particle-steps/s, N = {r['n']:,}, {r['steps']} steps "
+        f"after {r['warmup']} warm-up, {r['velocity_estimate']}",
+        f"  memory: {r['bytes_per_particle']:.0f} B per particle at the peak while stepping "
+        f"(state {r['state_bytes_per_particle']:.0f} B; list {r['mean_listed']:.1f} partners of "
+        f"{r['slots']} slots)",
+        f"  per step {per_step:.3f} ms: step kernel {r['step_kernel_ms']:.3f} ms, re-sorts {sort_share:.3f} ms "
+        f"({r['n_rebuilds']} of {r['resort_ms']:.2f} ms: {phases} ms), the rest {max(rest, 0.0):.3f} ms",
+        f"  bandwidth: {r['achieved_bw'] / 1e12:.2f} TB/s of this design's {r['min_bytes_per_step']:.0f} B per "
+        f"particle-step{pct(r['achieved_bw'])}; {r['issue_bw'] / 1e12:.2f} TB/s of the issue's "
+        f"{r['issue_min_bytes']:.0f} B{pct(r['issue_bw'])}",
+    ])
+
+
+def largest_side(scene_name: str, precision: str, friction: bool, margin: float = 0.9) -> int:
+    """The largest lattice edge whose N fits this GPU's free memory, from the state's bytes per particle
+    (a small probe build of the same scene) plus the re-sort's scratch and the cells, with a margin."""
+    import cupy as cp
+    from .backends.cuda_backend import CudaBackend
+    model, arrays = build(scene_name, 8, precision, friction)
+    probe = CudaBackend(model, arrays)
+    per = probe.bytes_per_particle() + 16          # + the permutation and the sort's temporary
+    cells_per = 8 * probe.ncells / probe.n         # the cell count grows with N as the volume does
+    del probe
+    pool = cp.get_default_memory_pool()
+    pool.free_all_blocks()
+    free, _ = cp.cuda.runtime.memGetInfo()
+    n = int((margin * free / (per + cells_per)) ** (1 / 3))
+    host = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES")
+    n_host = int((0.6 * host / 240) ** (1 / 3))      # the host's generation and copies: ~240 B a particle
+    return max(2, min(n, n_host))
 
 
 def main(argv=None):
@@ -202,12 +246,8 @@ def main(argv=None):
                             continue
                         r["copy_bw"] = bw
                         rows.append(r)
-                        print(f"{scene:8s} N={r['n']:>9d} {prec} fric={int(fr)} allon={int(allon)} "
-                              f"{r['particle_steps_per_s']:.3e} p-steps/s  {r['bytes_per_particle']:.0f} B/p  "
-                              f"kernel {r['step_kernel_ms']:.3f} ms  resort {r['resort_ms']:.2f} ms  "
-                              f"rebuilds {r['n_rebuilds']}  bw {r['achieved_bw'] / bw * 100:.0f}% of copy "
-                              f"(min {r['min_bytes_per_step']:.0f} B/p; issue's {r['issue_min_bytes']:.0f} B/p: "
-                              f"{r['issue_bw'] / bw * 100:.0f}%)  slots {r['slots']} listed {r['mean_listed']:.1f}", flush=True)
+                        print(f"{scene} {prec} fric={int(fr)} allon={int(allon)}", flush=True)
+                        print(describe(r), flush=True)
     if a.out:
         os.makedirs(a.out, exist_ok=True)
         with open(os.path.join(a.out, "bench_gpu.json"), "w") as fh:

@@ -128,6 +128,7 @@ class CudaBackend:
         except cp.cuda.memory.OutOfMemoryError as e:
             raise CapacityError(self._oom_message()) from e
         self.n_rebuilds = 0
+        self.phase_events = None                  # a list to time the re-sort's phases into (pydem bench)
         self.step = 0
         self._stepped = False
         self._resort()
@@ -232,6 +233,13 @@ class CudaBackend:
         self._gather_into(a, perm, tmp)
         a[...] = tmp
 
+    def _mark(self, phase):
+        """An event at the end of a re-sort phase, when a caller collects them (the bench's breakdown)."""
+        if self.phase_events is not None:
+            ev = self.cp.cuda.Event()
+            ev.record()
+            self.phase_events.append((phase, ev))
+
     def _resort(self):
         """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges and
         the neighbour list. Scratch: the sort keys live in the dead X[nxt] buffer, the (N, 4) arrays
@@ -239,9 +247,12 @@ class CudaBackend:
         permutation (4 B) and the sort's own temporary are allocated."""
         cp, n, f = self.cp, self.n, self.f
         c, nx = self.cur, 1 - self.cur
+        self._mark("start")
         packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
         self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n)))
+        self._mark("cell keys")
         packed.sort()
+        self._mark("sort")
         perm = cp.empty(n, np.int32)
         perm[...] = packed.view(np.uint32)[0::2]                 # low word: the old index
         del packed
@@ -277,9 +288,12 @@ class CudaBackend:
                 self._gather_row(self.hidx[q], perm, scratch)
                 for comp in range(3):
                     self._gather_row(self.hxi[comp, q], perm, scratch)
+        self._mark("carry rows")
         self.cells.fill(0)
         self.k_ranges(*self._grid(), (self.X[c], self.cells, np.int32(n)))
+        self._mark("cell ranges")
         self._build(perm)
+        self._mark("list build")
         del perm
         self.VH[:, 3] = 0
         self.maxpath.fill(0)
