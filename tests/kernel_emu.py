@@ -90,7 +90,7 @@ def _executable(flags, workdir: Path) -> Path:
     if not exe.exists():
         src = workdir / f"emu-{tag}.cpp"
         src.write_text(text)
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-o", str(exe), str(src)],
+        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(EMU), "-o", str(exe), str(src)],
                            capture_output=True, text=True)
         if r.returncode:
             raise RuntimeError(f"g++ could not build the emulated kernels:\n{r.stderr[-3000:]}")

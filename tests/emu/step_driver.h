@@ -10,54 +10,9 @@
 // IN_ARRAYS / OUT_ARRAYS below.
 //   usage: emu IN OUT STEPS PRIME STEP0 RESORT
 #include <algorithm>
-#include <functional>
 #include <type_traits>
 #include <vector>
-
-static std::function<void()> emu_kernel;
-static char emu_stacks[32][1 << 18];
-
-static void emu_trampoline()
-{
-    emu_kernel();
-    emu_fibers[emu_lane].done = true;
-    swapcontext(&emu_fibers[emu_lane].ctx, &emu_scheduler);
-}
-
-// one launch of `grid` blocks of `block` threads; a warp's lanes run as fibers, lane 31 first (so
-// nothing may depend on lane order)
-static void emu_launch(int grid, int block, std::function<void()> k)
-{
-    emu_kernel = k;
-    blockDim = {(unsigned)block, 1, 1};
-    for (int b = 0; b < grid; ++b) {
-        blockIdx = {(unsigned)b, 0, 0};
-        for (int w = 0; w < block / 32; ++w) {
-            for (int l = 0; l < 32; ++l) {
-                EmuFiber& f = emu_fibers[l];
-                f.done = false;
-                f.seq = 0;
-                f.tid = {(unsigned)(w * 32 + l), 0, 0};
-                getcontext(&f.ctx);
-                f.ctx.uc_stack.ss_sp = emu_stacks[l];
-                f.ctx.uc_stack.ss_size = sizeof emu_stacks[l];
-                f.ctx.uc_link = nullptr;
-                makecontext(&f.ctx, emu_trampoline, 0);
-            }
-            for (int round = 0;; ++round) {
-                bool all = true;
-                for (int l = 31; l >= 0; --l)
-                    if (!emu_fibers[l].done) {
-                        emu_lane = l;
-                        swapcontext(&emu_scheduler, &emu_fibers[l].ctx);
-                        all = false;
-                    }
-                if (all) break;
-                if (round > 100000) emu_fail("a warp never finished (a shuffle waits for ever)");
-            }
-        }
-    }
-}
+#include "launch.h"
 
 static FILE* emu_in;
 template <class T>
