@@ -1,3 +1,9 @@
+import os
+
+if os.environ.get("PYDEM_FAKE_CUPY") == "1":       # the CUDA backend on the CPU (tests/fake_cupy.py)
+    import fake_cupy
+    fake_cupy.install()
+
 import numpy as np
 import pytest
 

@@ -31,6 +31,7 @@ using std::sqrt;
 struct alignas(16) float4 { float x, y, z, w; };
 struct alignas(8) float2 { float x, y; };
 struct alignas(8) int2 { int x, y; };
+struct alignas(16) uint4 { unsigned x, y, z, w; };
 struct int3 { int x, y, z; };
 static inline int3 make_int3(int x, int y, int z) { return {x, y, z}; }
 struct emu_dim3 { unsigned x, y, z; };

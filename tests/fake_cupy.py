@@ -1,0 +1,277 @@
+"""The part of CuPy that pydem's CUDA backend uses, on the CPU, so that CI (no GPU) runs the backend's
+own host code (re-sorts, list growth, error records, snapshots' staging) over its own kernels.
+
+Device arrays are NumPy arrays of a subclass with `.get()`; `RawModule` compiles the kernel text with
+g++ through tests/emu/cuda_shim.h and tests/emu/launch.h (warps as fibers, real shuffles), and a
+launch runs the whole grid before it returns, so events and streams are always done. A launch checks
+what it is given against the kernel's parameters: an array for each pointer (C-contiguous), a NumPy
+scalar of the parameter's size for each value. Fresh `empty` memory is filled with 0xFF bytes (NaN,
+-1), so a read of memory nobody wrote shows. What it cannot show is what only a GPU shows: the
+memory model, nvcc's code, speed, and streams that really overlap.
+
+    install()          # sys.modules["cupy"], ["cupyx"] -> this stand-in (tests/conftest.py, PYDEM_FAKE_CUPY=1)
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import types
+from pathlib import Path
+
+import numpy as np
+
+EMU = Path(__file__).parent / "emu"
+GXX = shutil.which("g++")
+_CACHE = Path(os.environ.get("PYDEM_FAKE_CUPY_CACHE") or tempfile.mkdtemp(prefix="fake-cupy-"))
+
+
+class ndarray(np.ndarray):
+    """A device array: a NumPy array whose `.get()` gives a host copy."""
+
+    def get(self, stream=None, order="C", out=None, blocking=True):
+        host = np.array(self.view(np.ndarray), copy=True, order=order)
+        if out is not None:
+            out[...] = host
+            return out
+        return host
+
+
+def _dev(a) -> ndarray:
+    return np.asarray(a).view(ndarray)
+
+
+def asarray(a, dtype=None, order=None):
+    if isinstance(a, ndarray) and (dtype is None or np.dtype(dtype) == a.dtype):
+        return a                                   # already on the device: no copy (as CuPy)
+    return np.array(np.asarray(a), dtype=dtype, copy=True, order=order or "C").view(ndarray)
+
+
+def empty(shape, dtype=float, order="C"):
+    out = np.empty(shape, dtype, order).view(ndarray)
+    out.view(np.uint8).fill(0xFF)                  # garbage that shows: NaN for floats, -1 for integers
+    return out
+
+
+def empty_like(a, dtype=None):
+    return empty(np.shape(a), dtype or a.dtype)
+
+
+def zeros(shape, dtype=float, order="C"):
+    return np.zeros(shape, dtype, order).view(ndarray)
+
+
+def zeros_like(a, dtype=None):
+    return zeros(np.shape(a), dtype or a.dtype)
+
+
+def arange(*args, **kw):
+    return _dev(np.arange(*args, **kw))
+
+
+def argsort(a, axis=-1):
+    return _dev(np.argsort(np.asarray(a), axis=axis, kind="stable"))
+
+
+def asnumpy(a, stream=None, order="C", out=None, blocking=True):
+    host = np.array(np.asarray(a).view(np.ndarray), copy=True, order=order)
+    if out is not None:
+        out[...] = host
+        return out
+    return host
+
+
+# ---- kernels ---------------------------------------------------------------------------------------
+class _Function:
+    def __init__(self, lib, name):
+        self.name = name
+        self._launch = getattr(lib, f"emu_launch_{name}")
+        self._launch.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_void_p]
+        self._launch.restype = None
+        sig = getattr(lib, f"emu_signature_{name}")
+        sizes, pointers = (ctypes.c_longlong * 64)(), (ctypes.c_int * 64)()
+        k = sig(sizes, pointers, 64)
+        self.sizes, self.pointers = list(sizes[:k]), [bool(p) for p in pointers[:k]]
+
+    def __call__(self, grid, block, args, shared_mem=0, stream=None):
+        grid = grid[0] if isinstance(grid, tuple) else grid
+        block = block[0] if isinstance(block, tuple) else block
+        if len(args) != len(self.sizes):
+            raise TypeError(f"{self.name}: {len(args)} arguments for {len(self.sizes)} parameters")
+        keep, ptrs = [], (ctypes.c_void_p * max(1, len(args)))()
+        for q, (a, size, is_ptr) in enumerate(zip(args, self.sizes, self.pointers)):
+            if is_ptr:
+                if not isinstance(a, np.ndarray):
+                    raise TypeError(f"{self.name}: argument {q} must be an array (a pointer parameter)")
+                if not a.flags.c_contiguous:
+                    raise TypeError(f"{self.name}: argument {q} is not contiguous")
+                cell = np.array([a.ctypes.data], np.uintp)
+            else:
+                if isinstance(a, np.ndarray) or not isinstance(a, np.generic):
+                    raise TypeError(f"{self.name}: argument {q} must be a NumPy scalar, got {type(a).__name__}")
+                if a.dtype.itemsize != size:
+                    raise TypeError(f"{self.name}: argument {q} is {a.dtype} ({a.dtype.itemsize} B) for a "
+                                    f"{size}-byte parameter")
+                cell = np.array(a)
+            keep.append(cell)
+            ptrs[q] = cell.ctypes.data
+        if grid > 0:
+            self._launch(int(grid), int(block), ptrs)
+
+
+_KERNEL = re.compile(r'extern\s+"C"\s+void\s+(\w+)\s*\(')
+
+
+class RawModule:
+    """kernels/*.cu text compiled with g++ for the CPU (cached by the text and flags)."""
+
+    def __init__(self, code, options=(), name_expressions=None):
+        from pydem.backends import kernel_loader as kl
+        flags = [o for o in options if o.startswith("-D")]
+        head = (EMU / "cuda_shim.h").read_text() + '#include "launch.h"\n' + kl.defines_header(flags)
+        text = head + code
+        tag = hashlib.sha256(text.encode()).hexdigest()[:20]
+        lib = _CACHE / f"mod-{tag}.so"
+        if not lib.exists():
+            src = _CACHE / f"mod-{tag}.cpp"
+            pre = subprocess.run([GXX, "-std=c++17", "-E", "-P", "-I", str(EMU), "-x", "c++", "-"], input=text,
+                                 capture_output=True, text=True)
+            if pre.returncode:
+                raise RuntimeError(f"g++ could not preprocess the kernels:\n{pre.stderr[-3000:]}")
+            names = sorted(set(_KERNEL.findall(pre.stdout)))
+            wrappers = "".join(
+                f'extern "C" void emu_launch_{k}(int g, int b, void** a) {{ emu_launch_args({k}, g, b, a); }}\n'
+                f'extern "C" int emu_signature_{k}(long long* s, int* p, int c) {{ return emu_signature({k}, s, p, c); }}\n'
+                for k in names)
+            src.write_text(text + "\n" + wrappers)
+            tmp = lib.with_suffix(f".{os.getpid()}.tmp")
+            r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-shared", "-fPIC",
+                                "-I", str(EMU), "-o", str(tmp), str(src)], capture_output=True, text=True)
+            if r.returncode:
+                raise RuntimeError(f"g++ could not build the kernels for the CPU:\n{r.stderr[-3000:]}")
+            os.replace(tmp, lib)
+        self._lib = ctypes.CDLL(str(lib))
+
+    def get_function(self, name):
+        return _Function(self._lib, name)
+
+
+# ---- device, streams, events, memory ---------------------------------------------------------------
+class OutOfMemoryError(MemoryError):
+    pass
+
+
+class Event:
+    done = True
+
+    def __init__(self, block=False, disable_timing=False, interprocess=False):
+        pass
+
+    def record(self, stream=None):
+        return None
+
+    def synchronize(self):
+        return None
+
+
+class Stream:
+    def __init__(self, null=False, non_blocking=False, ptds=False):
+        pass
+
+    def record(self, event=None):
+        return event or Event()
+
+    def wait_event(self, event):
+        return None
+
+    def synchronize(self):
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+class Device:
+    def __init__(self, device=None):
+        self.id = 0
+        self.compute_capability = "90"
+
+    def synchronize(self):
+        return None
+
+    def use(self):
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+class _Pool:
+    def free_bytes(self):
+        return 0
+
+    def used_bytes(self):
+        return 0
+
+    def total_bytes(self):
+        return 0
+
+    def free_all_blocks(self):
+        return None
+
+
+_POOL = _Pool()
+
+
+def get_default_memory_pool():
+    return _POOL
+
+
+def get_elapsed_time(start, end):
+    return 0.0
+
+
+def _runtime():
+    rt = types.ModuleType("cupy.cuda.runtime")
+    rt.getDeviceCount = lambda: 1
+    rt.memGetInfo = lambda: (16 << 30, 16 << 30)
+    rt.getDeviceProperties = lambda d: {"name": b"CPU emulation (tests/fake_cupy.py)", "major": 9, "minor": 0}
+    return rt
+
+
+def _modules():
+    cp = types.ModuleType("cupy")
+    for k in ("ndarray", "asarray", "empty", "empty_like", "zeros", "zeros_like", "arange", "argsort", "asnumpy",
+              "RawModule", "get_default_memory_pool"):
+        setattr(cp, k, globals()[k])
+    for k in ("uint8", "int32", "uint32", "int64", "uint64", "float32", "float64", "dtype"):
+        setattr(cp, k, getattr(np, k))
+    cp.__version__ = "fake (tests/fake_cupy.py)"
+    cuda = types.ModuleType("cupy.cuda")
+    cuda.Event, cuda.Stream, cuda.Device, cuda.get_elapsed_time = Event, Stream, Device, get_elapsed_time
+    cuda.runtime = _runtime()
+    cuda.memory = types.ModuleType("cupy.cuda.memory")
+    cuda.memory.OutOfMemoryError = OutOfMemoryError
+    cp.cuda = cuda
+    cpx = types.ModuleType("cupyx")
+    cpx.empty_pinned = lambda shape, dtype=float: np.empty(shape, dtype)
+    return {"cupy": cp, "cupy.cuda": cuda, "cupy.cuda.runtime": cuda.runtime, "cupy.cuda.memory": cuda.memory,
+            "cupyx": cpx}
+
+
+def install():
+    """Make `import cupy` and `import cupyx` give this stand-in (for the rest of the process)."""
+    if GXX is None:
+        raise RuntimeError("tests/fake_cupy.py needs g++")
+    sys.modules.update(_modules())

@@ -1,0 +1,73 @@
+"""The CUDA backend's own host code over its own kernels, on the CPU: CI has no GPU, so the GPU tests
+run here a second time with CuPy replaced by tests/fake_cupy.py (kernels compiled by g++ through the
+CUDA shim, warps as fibers). Each GPU test compares the backend with the NumPy reference or with
+itself (restart, reproducibility), so this checks CudaBackend's re-sorts, list growth, error records,
+snapshot staging and restart logic, which otherwise run only on a GPU machine.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fake_cupy
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(fake_cupy.GXX is None, reason="needs g++")
+
+
+def _gpu_tests(tmp_path, *args):
+    env = dict(os.environ, PYDEM_FAKE_CUPY="1", PYDEM_FAKE_CUPY_CACHE=str(tmp_path), PYDEM_REQUIRE_GPU="1")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=2400)
+    tail = r.stdout[-6000:] + r.stderr[-2000:]
+    assert r.returncode == 0, tail
+    passed = re.search(r"(\d+) passed", r.stdout)
+    assert passed and int(passed.group(1)) > 0 and "skipped" not in r.stdout.splitlines()[-1], tail
+    return int(passed.group(1))
+
+
+def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
+    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 18
+
+
+def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):
+    assert _gpu_tests(tmp_path, "tests/test_stability.py", "-k", "cuda") >= 5
+
+
+# ---- the stand-in is strict where CuPy would silently do the wrong thing --------------------------
+@pytest.fixture
+def cp(monkeypatch):
+    for name, mod in fake_cupy._modules().items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    return sys.modules["cupy"]
+
+
+def test_launch_checks_scalar_sizes_and_contiguity(cp, tmp_path, monkeypatch):
+    monkeypatch.setattr(fake_cupy, "_CACHE", tmp_path)
+    from pydem.backends import kernel_loader as kl
+    k = fake_cupy.RawModule(code=kl.source("permute.cu"), options=("-std=c++17",)).get_function("gather_4")
+    src = cp.asarray(np.arange(10, dtype=np.uint32))
+    perm = cp.asarray(np.arange(10)[::-1].astype(np.int32))
+    out = cp.empty(10, np.uint32)
+    k((1,), (32,), (src, perm, out, np.int32(10)))
+    assert np.array_equal(out.get(), np.arange(10)[::-1])
+    with pytest.raises(TypeError, match="int64 .8 B. for a 4-byte parameter"):
+        k((1,), (32,), (src, perm, out, np.int64(10)))
+    with pytest.raises(TypeError, match="not contiguous"):
+        k((1,), (32,), (src, cp.asarray(np.arange(20, dtype=np.int32))[::2], out, np.int32(10)))
+    with pytest.raises(TypeError, match="3 arguments for 4 parameters"):
+        k((1,), (32,), (src, perm, out))
+
+
+def test_fresh_device_memory_is_not_zero(cp):
+    assert np.all(np.isnan(cp.empty(4, np.float32).get())) and np.all(cp.empty(3, np.int32).get() == -1)
+    a = np.ones(3)
+    d = cp.asarray(a)
+    a[0] = 5                                     # a host-to-device copy, as CuPy's
+    assert d.get()[0] == 1 and cp.asarray(d) is d
