@@ -37,7 +37,8 @@ def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
 
 
 def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):
-    assert _gpu_tests(tmp_path, "tests/test_stability.py", "-k", "cuda") >= 5
+    # without the 1e5-step gas (3 minutes here; its 20,000-step version runs)
+    assert _gpu_tests(tmp_path, "tests/test_stability.py", "-k", "cuda and not 1e5") >= 13
 
 
 # ---- the stand-in is strict where CuPy would silently do the wrong thing --------------------------
