@@ -205,10 +205,13 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     """The largest lattice edge whose N fits this GPU's free memory, from the state's bytes per particle
     (a small probe build of the same scene) plus the re-sort's scratch and the cells, with a margin."""
     import cupy as cp
-    from .backends.cuda_backend import CudaBackend
+    from .backends.cuda_backend import CudaBackend, history_capacity
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
-    per = probe.bytes_per_particle() + 16          # + the permutation and the sort's temporary
+    stepping = probe.bytes_per_particle() + 16     # + the permutation and the sort's temporary
+    probe.slots = history_capacity(np.asarray(arrays["radius"]), probe.f.walls)
+    starting = 1.05 * (probe.bytes_per_particle() + 12)   # what the backend's own check asks before its first list
+    per = max(stepping, starting)
     cells_per = 8 * probe.ncells / probe.n         # the cell count grows with N as the volume does
     del probe
     pool = cp.get_default_memory_pool()

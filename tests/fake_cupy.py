@@ -21,6 +21,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import types
 from pathlib import Path
 
@@ -170,10 +171,10 @@ class Event:
     done = True
 
     def __init__(self, block=False, disable_timing=False, interprocess=False):
-        pass
+        self.t = time.perf_counter()
 
     def record(self, stream=None):
-        return None
+        self.t = time.perf_counter()             # launches are synchronous: the host's clock is the device's
 
     def synchronize(self):
         return None
@@ -184,7 +185,9 @@ class Stream:
         pass
 
     def record(self, event=None):
-        return event or Event()
+        event = event or Event()
+        event.record()
+        return event
 
     def wait_event(self, event):
         return None
@@ -239,7 +242,7 @@ def get_default_memory_pool():
 
 
 def get_elapsed_time(start, end):
-    return 0.0
+    return (end.t - start.t) * 1e3
 
 
 def _runtime():
