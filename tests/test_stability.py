@@ -139,8 +139,8 @@ def _gas(steps, backend):
 def _check_gas(steps, backend):
     """The gas is chaotic: which contacts are open when the energy is sampled is chance, so the bounds
     come from an ensemble, 1e5 steps on NumPy with the start scaled by 1 + {0, 1e-12, -1e-12, 3e-12}
-    and one run of the CUDA kernels on the CPU: oscillation 0.8e-3 to 2.4e-3 of E0, drift 0.6e-3 to
-    1.3e-3. The bounds are about twice the ensemble's largest; an energy-injecting or unstable
+    and one run of the CUDA kernels on the CPU: oscillation 0.8e-3 to 2.4e-3 of E0; drift 0.6e-3 to
+    1.3e-3 (the NumPy runs). The bounds are about twice the ensemble's largest; an energy-injecting or unstable
     integrator grows far past them, and momentum is held to round-off."""
     amp, drift, dp, sim = _gas(steps, backend)
     assert amp < 5e-3, f"energy oscillation {amp:.3g} of E0"        # bounded (leapfrog at t_c/50)
