@@ -21,8 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(fake_cupy.GXX is None, reason="needs g++")
 
 
-def _gpu_tests(tmp_path, *args):
-    env = dict(os.environ, PYDEM_FAKE_CUPY="1", PYDEM_FAKE_CUPY_CACHE=str(tmp_path), PYDEM_REQUIRE_GPU="1")
+def _gpu_tests(tmp_path, *args, **env_extra):
+    env = dict(os.environ, PYDEM_FAKE_CUPY="1", PYDEM_FAKE_CUPY_CACHE=str(tmp_path), PYDEM_REQUIRE_GPU="1", **env_extra)
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=2400)
     tail = r.stdout[-6000:] + r.stderr[-2000:]
@@ -34,6 +34,14 @@ def _gpu_tests(tmp_path, *args):
 
 def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
     assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 18
+
+
+def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
+    """The tuning build that launches 4 threads a particle (CudaBackend._launch's n x lanes grid) and
+    stages partners in shared memory, through the backend: re-sorts, restart, reproducibility."""
+    k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
+    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
+                      PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 5
 
 
 def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):
