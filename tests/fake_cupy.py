@@ -36,11 +36,7 @@ class ndarray(np.ndarray):
     """A device array: a NumPy array whose `.get()` gives a host copy."""
 
     def get(self, stream=None, order="C", out=None, blocking=True):
-        host = np.array(self.view(np.ndarray), copy=True, order=order)
-        if out is not None:
-            out[...] = host
-            return out
-        return host
+        return asnumpy(self, stream, order, out, blocking)
 
 
 def _dev(a) -> ndarray:
@@ -128,35 +124,49 @@ class _Function:
 _KERNEL = re.compile(r'extern\s+"C"\s+void\s+(\w+)\s*\(')
 
 
+def cpu_text(flags, code: str) -> str:
+    """Kernel text for the CPU: the CUDA shim, the launcher, the -D flags as #defines, then the code."""
+    from pydem.backends import kernel_loader as kl
+    return (EMU / "cuda_shim.h").read_text() + '#include "launch.h"\n' + kl.defines_header(flags) + code
+
+
+def cpu_build(text: str, folder: Path, stem: str, shared: bool = False, append=None) -> Path:
+    """`text` built with g++ once per text into folder/stem-HASH (a library when `shared`), with
+    `append(text)` added to the source when given: one set of compiler flags for every CPU build of
+    the kernels (no FMA contraction, as the shim says)."""
+    tag = hashlib.sha256(text.encode()).hexdigest()[:20]
+    out = Path(folder) / (f"{stem}-{tag}" + (".so" if shared else ""))
+    if not out.exists():
+        src = out.with_name(out.name + ".cpp")
+        src.write_text(text + (append(text) if append else ""))
+        tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
+        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(EMU)]
+                           + (["-shared", "-fPIC"] if shared else []) + ["-o", str(tmp), str(src)],
+                           capture_output=True, text=True)
+        if r.returncode:
+            raise RuntimeError(f"g++ could not build the kernels for the CPU:\n{r.stderr[-3000:]}")
+        os.replace(tmp, out)
+    return out
+
+
+def _launch_wrappers(text: str) -> str:
+    """extern "C" launch and signature functions for every kernel the preprocessed text defines."""
+    pre = subprocess.run([GXX, "-std=c++17", "-E", "-P", "-I", str(EMU), "-x", "c++", "-"], input=text,
+                         capture_output=True, text=True)
+    if pre.returncode:
+        raise RuntimeError(f"g++ could not preprocess the kernels:\n{pre.stderr[-3000:]}")
+    return "\n" + "".join(
+        f'extern "C" void emu_launch_{k}(int g, int b, void** a) {{ emu_launch_args({k}, g, b, a); }}\n'
+        f'extern "C" int emu_signature_{k}(long long* s, int* p, int c) {{ return emu_signature({k}, s, p, c); }}\n'
+        for k in sorted(set(_KERNEL.findall(pre.stdout))))
+
+
 class RawModule:
     """kernels/*.cu text compiled with g++ for the CPU (cached by the text and flags)."""
 
     def __init__(self, code, options=(), name_expressions=None):
-        from pydem.backends import kernel_loader as kl
-        flags = [o for o in options if o.startswith("-D")]
-        head = (EMU / "cuda_shim.h").read_text() + '#include "launch.h"\n' + kl.defines_header(flags)
-        text = head + code
-        tag = hashlib.sha256(text.encode()).hexdigest()[:20]
-        lib = _CACHE / f"mod-{tag}.so"
-        if not lib.exists():
-            src = _CACHE / f"mod-{tag}.cpp"
-            pre = subprocess.run([GXX, "-std=c++17", "-E", "-P", "-I", str(EMU), "-x", "c++", "-"], input=text,
-                                 capture_output=True, text=True)
-            if pre.returncode:
-                raise RuntimeError(f"g++ could not preprocess the kernels:\n{pre.stderr[-3000:]}")
-            names = sorted(set(_KERNEL.findall(pre.stdout)))
-            wrappers = "".join(
-                f'extern "C" void emu_launch_{k}(int g, int b, void** a) {{ emu_launch_args({k}, g, b, a); }}\n'
-                f'extern "C" int emu_signature_{k}(long long* s, int* p, int c) {{ return emu_signature({k}, s, p, c); }}\n'
-                for k in names)
-            src.write_text(text + "\n" + wrappers)
-            tmp = lib.with_suffix(f".{os.getpid()}.tmp")
-            r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-shared", "-fPIC",
-                                "-I", str(EMU), "-o", str(tmp), str(src)], capture_output=True, text=True)
-            if r.returncode:
-                raise RuntimeError(f"g++ could not build the kernels for the CPU:\n{r.stderr[-3000:]}")
-            os.replace(tmp, lib)
-        self._lib = ctypes.CDLL(str(lib))
+        text = cpu_text([o for o in options if o.startswith("-D")], code)
+        self._lib = ctypes.CDLL(str(cpu_build(text, _CACHE, "mod", shared=True, append=_launch_wrappers)))
 
     def get_function(self, name):
         return _Function(self._lib, name)
@@ -180,7 +190,20 @@ class Event:
         return None
 
 
-class Stream:
+class _Synchronous:
+    """A stream or device whose work is always done (launches run to the end before they return)."""
+
+    def synchronize(self):
+        return None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
+class Stream(_Synchronous):
     def __init__(self, null=False, non_blocking=False, ptds=False):
         pass
 
@@ -192,32 +215,14 @@ class Stream:
     def wait_event(self, event):
         return None
 
-    def synchronize(self):
-        return None
 
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
-
-
-class Device:
+class Device(_Synchronous):
     def __init__(self, device=None):
         self.id = 0
         self.compute_capability = "90"
 
-    def synchronize(self):
-        return None
-
     def use(self):
         return None
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 class _Pool:

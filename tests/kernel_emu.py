@@ -11,8 +11,6 @@ builds every wall too), no history, and the scene's own -D flags from kernel_loa
 """
 from __future__ import annotations
 
-import hashlib
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -22,8 +20,8 @@ from pydem.backends import kernel_loader as kl
 from pydem.backends.cuda_backend import CudaBackend, contact_table, state_buffers
 from pydem.model import Model, initial_arrays
 
-GXX = shutil.which("g++")
-EMU = Path(__file__).parent / "emu"
+from fake_cupy import EMU, GXX, cpu_build, cpu_text
+
 SLOT_MASK = 0x7FFFFFFF
 SLOT_TOUCH = 0x80000000
 
@@ -83,18 +81,7 @@ def _kernel_text() -> str:
 
 
 def _executable(flags, workdir: Path) -> Path:
-    text = (EMU / "cuda_shim.h").read_text() + kl.defines_header(flags) + _kernel_text() \
-        + (EMU / "step_driver.h").read_text()
-    tag = hashlib.sha256(text.encode()).hexdigest()[:16]
-    exe = workdir / f"emu-{tag}"
-    if not exe.exists():
-        src = workdir / f"emu-{tag}.cpp"
-        src.write_text(text)
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(EMU), "-o", str(exe), str(src)],
-                           capture_output=True, text=True)
-        if r.returncode:
-            raise RuntimeError(f"g++ could not build the emulated kernels:\n{r.stderr[-3000:]}")
-    return exe
+    return cpu_build(cpu_text(flags, _kernel_text() + (EMU / "step_driver.h").read_text()), workdir, "emu")
 
 
 class NeedsSlots(Exception):
