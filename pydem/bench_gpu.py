@@ -209,8 +209,8 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
     stepping = probe.bytes_per_particle() + 16     # + the permutation and the sort's temporary
-    probe.slots = history_capacity(np.asarray(arrays["radius"]), probe.f.walls)
-    starting = 1.05 * (probe.bytes_per_particle() + 12)   # what the backend's own check asks before its first list
+    first = history_capacity(np.asarray(arrays["radius"]), probe.f.walls)
+    starting = 1.05 * (probe.bytes_per_particle(first) + 12)   # what the backend's own check asks before its first list
     per = max(stepping, starting)
     cells_per = 8 * probe.ncells / probe.n         # the cell count grows with N as the volume does
     del probe

@@ -151,8 +151,9 @@ class CudaBackend:
         self.k_id_order = perm_mod.get_function("id_order")
 
     # ---- memory ---------------------------------------------------------------------------------
-    def bytes_per_particle(self) -> int:
-        """Bytes of device state per particle (without cell ranges and sort scratch)."""
+    def bytes_per_particle(self, slots: int | None = None) -> int:
+        """Bytes of device state per particle (without cell ranges and sort scratch), with this list
+        capacity or `slots`."""
         r, c, i = np.dtype(self.rdt).itemsize, np.dtype(self.cdt).itemsize, np.dtype(self.idt).itemsize
         f = self.f
         lin = 3 * r if f.extrapolate_linear else 0
@@ -163,7 +164,7 @@ class CudaBackend:
             b += 2 * r
         if f.materials > 1:
             b += 4
-        b += 1 + self.slots * (4 + (3 * c if f.friction else 0))
+        b += 1 + (slots or self.slots) * (4 + (3 * c if f.friction else 0))
         return b
 
     def _oom_message(self):
