@@ -137,6 +137,7 @@ def cpu_build(text: str, folder: Path, stem: str, shared: bool = False, append=N
     tag = hashlib.sha256(text.encode()).hexdigest()[:20]
     out = Path(folder) / (f"{stem}-{tag}" + (".so" if shared else ""))
     if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
         src = out.with_name(out.name + ".cpp")
         src.write_text(text + (append(text) if append else ""))
         tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
