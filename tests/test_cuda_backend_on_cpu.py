@@ -44,6 +44,11 @@ def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
                       PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 5
 
 
+def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
+    """CudaSubdomainBackend: several subdomains of one process, and two MPI ranks, on one (stand-in) GPU."""
+    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py") >= 5
+
+
 def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):
     # without the 1e5-step gas (3 minutes here; its 20,000-step version runs)
     assert _gpu_tests(tmp_path, "tests/test_stability.py", "-k", "cuda and not 1e5") >= 13

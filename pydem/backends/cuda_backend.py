@@ -437,6 +437,10 @@ class CudaBackend:
         return ids, np.argsort(ids, kind="stable")
 
     def state(self) -> dict:
+        return self._all_rows_state()
+
+    def _all_rows_state(self) -> dict:
+        """state() of every particle this backend holds (a subdomain's state() keeps its owned ones)."""
         return self._state_from(self._state_copy())
 
     def state_deferred(self):
@@ -602,7 +606,7 @@ class CudaBackend:
         return dict(id=rid[o], partner=rpart[o], xi=rxi[o])
 
     def contacts(self) -> dict:
-        st = self.state()
+        st = self._all_rows_state()
         _, rid, rpart, rxi = self._rows()
         sid = st["id"]
         pos, r = st["position"], st["radius"]
@@ -633,7 +637,7 @@ class CudaBackend:
         vh = VH[o, :3]
         rdt = self.rdt
         dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
-        st = self.state()
+        st = self._all_rows_state()
         out = dict(id=ids[o], x=X[o, :3], v_half=vh, x_ref=X[o, :3],
                    radius=st["radius"].astype(rdt), mass=st["mass"].astype(rdt),
                    material=st["material"], cuda_v_est=ve)

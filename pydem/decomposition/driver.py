@@ -35,7 +35,7 @@ from ..errors import ConfigError, InstabilityError
 from ..model import Model, initial_arrays
 from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
-from .halo import DYNAMIC_FIELDS, ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
+from .halo import ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
 from .partition import imbalance, make_partitioner, ranks_that_wrote
 from .subdomain import SubdomainBackend
 from .transport import LocalTransport
@@ -68,12 +68,16 @@ class MultiDomainSimulation(Driver):
 
     partitioner: "hilbert" | "slice" | a Partitioner; block: cells per block edge;
     transport: LocalTransport(n) (default) or MPITransport() under mpiexec;
-    rebalance_threshold: max/mean load that triggers a rebalance at a redistribution.
+    rebalance_threshold: max/mean load that triggers a rebalance at a redistribution;
+    backend: "numpy" (SubdomainBackend) or "cuda" (CudaSubdomainBackend: subdomain k of this process on
+    GPU k mod the device count; packs stay on the GPUs under LocalTransport).
     """
 
     def __init__(self, scene, n_domains: int | None = None, partitioner="hilbert", transport=None, block: int = 1,
                  rebalance_threshold: float = 1.2, check_ownership: bool = False, partitioner_options=None,
-                 _raw: dict | None = None, _step: int = 0):
+                 backend: str = "numpy", _raw: dict | None = None, _step: int = 0):
+        if backend not in ("numpy", "cuda"):
+            raise ConfigError("run.backend", backend, "a subdomain runs on numpy or cuda")
         if transport is None:
             transport = LocalTransport(n_domains or 1)
         if n_domains is not None and transport.size != n_domains:
@@ -93,7 +97,7 @@ class MultiDomainSimulation(Driver):
         self.n_migrated = 0
         self.step = 0
         self.wall_time = 0.0
-        self.backend_name = "numpy"
+        self.backend_name = backend
 
         arrays = initial_arrays(scene)
         self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,
@@ -113,12 +117,20 @@ class MultiDomainSimulation(Driver):
         self.doms = []
         for r in transport.ranks:
             sel = owner == r
-            self.doms.append(Subdomain(r, SubdomainBackend(m, {k: v[sel] for k, v in arrays.items()})))
+            self.doms.append(Subdomain(r, self._backend(r, {k: v[sel] for k, v in arrays.items()})))
         self._redistribute()
         for d in self.doms:
             d.backend.prime()
         if self.check_ownership:
             self.verify_ownership()
+
+    def _backend(self, rank: int, arrays: dict):
+        """Rank `rank`'s subdomain backend over `arrays` (initial_arrays layout)."""
+        if self.backend_name == "numpy":
+            return SubdomainBackend(self.model, arrays)
+        from .cuda_subdomain import CudaSubdomainBackend, device_for
+        return CudaSubdomainBackend(self.model, arrays, device=device_for(rank, self.transport),
+                                    host_packs=not isinstance(self.transport, LocalTransport))
 
     # ---- checkpoint / restart --------------------------------------------------------------------
     def raw_state(self) -> dict:
@@ -164,7 +176,7 @@ class MultiDomainSimulation(Driver):
         self.doms = []
         for r in self.transport.ranks:
             sel = owner == r
-            b = SubdomainBackend(m, {k: v[np.isin(arrays["id"], ids[sel])] for k, v in arrays.items()})
+            b = self._backend(r, {k: v[np.isin(arrays["id"], ids[sel])] for k, v in arrays.items()})
             sub = {k: np.asarray(v)[sel] for k, v in raw.items() if not k.startswith(("history_", "decomposition_"))}
             keep = np.isin(rows_all["id"], ids[sel])
             sub.update({f"history_{f}": v[keep] for f, v in rows_all.items()})
@@ -250,18 +262,11 @@ class MultiDomainSimulation(Driver):
         self.n_redistributions += 1
 
     def _refresh_ghosts(self):
-        sends = []
-        for d in self.doms:
-            b = d.backend
-            fields = [f for f in DYNAMIC_FIELDS if getattr(b, f, None) is not None]
-            sends.append({q: {f: getattr(b, f)[idx] for f in fields} for q, idx in d.send_idx.items()})
+        sends = [{q: d.backend.dynamic_rows(idx) for q, idx in d.send_idx.items()} for d in self.doms]
         recvs = self.transport.exchange(sends, sources=[d.sources for d in self.doms])
         for d, got in zip(self.doms, recvs):
-            b = d.backend
             for s, pack in got.items():
-                idx = d.recv_idx[s]
-                for f, val in pack.items():
-                    getattr(b, f)[idx] = val
+                d.backend.set_dynamic_rows(d.recv_idx[s], pack)
 
     def _advance(self, nsteps: int) -> None:
         lim = (0.5 * self.model.skin) ** 2

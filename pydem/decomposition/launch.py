@@ -51,12 +51,10 @@ def make_driver(scene, spec, backend: str | None = None, raw: dict | None = None
         sim = Simulation(scene, backend=backend, _raw=raw, _step=step)
         return sim, RankInfo()
     name = backend or scene.options.backend
-    if name != "numpy":
-        raise ConfigError("run.backend", name, "several MPI ranks run the NumPy subdomain backend for now; the "
-                          "CUDA subdomain backend is not written yet (run a single process on one GPU, or backend = numpy)")
     from .driver import MultiDomainSimulation
     from .transport import MPITransport
     transport = MPITransport()
     sim = MultiDomainSimulation(scene, partitioner=spec.decomposition if spec else "hilbert", transport=transport,
-                                rebalance_threshold=spec.rebalance_threshold if spec else 1.2, _raw=raw, _step=step)
+                                rebalance_threshold=spec.rebalance_threshold if spec else 1.2, backend=name,
+                                _raw=raw, _step=step)
     return sim, RankInfo(transport)

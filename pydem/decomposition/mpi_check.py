@@ -1,9 +1,11 @@
 """Run a small scene over MPI ranks and compare with the single-domain run (rank 0 reports).
 
-    mpiexec -n 2 python -m pydem.decomposition.mpi_check [--steps 200] [--partitioner hilbert]
+    mpiexec -n 2 python -m pydem.decomposition.mpi_check [--steps 200] [--partitioner hilbert] [--backend cuda]
 
 Prints one JSON line on rank 0 (max relative position error, contact sets equal, max xi error,
-migrations, ghosts per rank) and exits 1 when the runs differ or ownership breaks.
+migrations, ghosts per rank) and exits 1 when the runs differ or ownership breaks. The reference is
+the single-domain NumPy run; with --backend cuda the ranks run CUDA subdomains (ranks of one node
+share its GPUs round robin) and xi is held to the GPU parity tolerance (1e-5 relative) instead of 1e-12.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--partitioner", default="hilbert")
+    ap.add_argument("--backend", default="numpy", choices=("numpy", "cuda"))
     args = ap.parse_args(argv)
     from mpi4py import MPI
     from ..simulation import Simulation
@@ -43,20 +46,25 @@ def main(argv=None):
     comm = MPI.COMM_WORLD
     scene = gas_scene()
     md = MultiDomainSimulation(scene, comm.Get_size(), partitioner=args.partitioner, transport=MPITransport(comm),
-                               check_ownership=True, rebalance_threshold=1.05)
+                               check_ownership=True, rebalance_threshold=1.05, backend=args.backend)
     md.run(args.steps)
     st, ct, stats = md.state(), md.contacts(), md.stats()
     if comm.Get_rank() != 0:
         return 0
-    ref = Simulation(scene)
+    ref = Simulation(scene, backend="numpy")
     ref.run(args.steps)
     a, c = ref.state(), ref.contacts()
-    err = float(np.max(np.abs(a["position"] - st["position"])) / np.max(np.abs(a["position"])))
+    d = st["position"] - a["position"]
+    box = md.model.hi - md.model.lo
+    for ax in np.flatnonzero(md.model.periodic):       # each run wraps periodic axes at its own rebuilds
+        d[:, ax] -= box[ax] * np.round(d[:, ax] / box[ax])
+    err = float(np.max(np.abs(d)) / np.max(np.abs(a["position"])))
     same = bool(np.array_equal(c["i"], ct["i"]) and np.array_equal(c["j"], ct["j"])
                 and np.array_equal(c["wall_particle"], ct["wall_particle"]))
     xi_err = float(np.max(np.abs(c["xi"] - ct["xi"]), initial=0.0)) if same else None
-    ok = same and err < 1e-9 and np.array_equal(a["id"], st["id"]) and (xi_err is not None and xi_err < 1e-12)
-    print(json.dumps(dict(ranks=comm.Get_size(), steps=args.steps, rel_position_error=err, contacts_equal=same,
+    xi_tol = 1e-12 if args.backend == "numpy" else 1e-5 * float(np.max(np.abs(c["xi"]), initial=1e-30))
+    ok = same and err < 1e-9 and np.array_equal(a["id"], st["id"]) and (xi_err is not None and xi_err < xi_tol)
+    print(json.dumps(dict(ranks=comm.Get_size(), steps=args.steps, backend=args.backend, rel_position_error=err, contacts_equal=same,
                           n_contacts=int(len(c["i"])), xi_error=xi_err, ok=bool(ok), **stats)))
     sys.stdout.flush()
     return 0 if ok else 1

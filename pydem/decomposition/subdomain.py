@@ -16,7 +16,7 @@ import numpy as np
 
 from ..backends.numpy_backend import NumpyBackend
 from ..errors import InstabilityError
-from .halo import PARTICLE_FIELDS
+from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
 class SubdomainBackend(NumpyBackend):
@@ -97,6 +97,15 @@ class SubdomainBackend(NumpyBackend):
         keep = np.isin(raw["id"], own)
         hkeep = np.isin(raw["history_id"], own)
         return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
+
+    def dynamic_rows(self, idx) -> dict:
+        """The arrays a ghost refresh sends, at local rows `idx`."""
+        return {f: getattr(self, f)[idx] for f in DYNAMIC_FIELDS if getattr(self, f, None) is not None}
+
+    def set_dynamic_rows(self, idx, pack: dict):
+        """Write a refresh's arrays (dynamic_rows of the owner) into local rows `idx`."""
+        for f, val in pack.items():
+            getattr(self, f)[idx] = val
 
     def local_index(self, ids) -> np.ndarray:
         """Local rows of the given ids (all must be present)."""

@@ -53,7 +53,7 @@ class LocalTransport(Transport):
             for dst, pack in out.items():
                 if dst == src:
                     raise ValueError(f"rank {src} sends to itself")
-                copy = {k: np.array(v, copy=True) for k, v in pack.items()}
+                copy = {k: v.copy() for k, v in pack.items()}     # NumPy, or CuPy arrays of a device
                 self.bytes_moved += sum(v.nbytes for v in copy.values())
                 self.messages += 1
                 recvs[dst][src] = copy

@@ -1,0 +1,241 @@
+"""One rank's share of the particles on a GPU: a CudaBackend over owned + ghost particles.
+
+The CUDA twin of `SubdomainBackend` (subdomain.py), with the same methods the driver calls. The
+kernels are the single-GPU ones, unchanged: every particle held (owned or ghost) is stepped, forces
+on owned particles are complete (their partners are all held), and ghosts are overwritten by their
+owners' rows before the next step. What differs from the single-GPU backend:
+
+- The list is rebuilt only when the driver redistributes (`load_local`), never on the backend's own
+  path test, because a rebuild changes which rows are ghosts.
+- The driver's skin test reads `max_displacement2()`: here the kernel's path length (a bound on the
+  displacement), scaled so the driver's skin/2 threshold fires where CudaBackend re-sorts (0.4 skin,
+  or sooner when the last step's growth says the next one could pass skin/2).
+- Errors the kernels record for ghost rows are dropped (the ghost's owner checks its own particle).
+- A ghost refresh moves the kernel's own rows that partners read (X, V, W, and VH for the path): on the
+  GPUs under LocalTransport (a device-to-device copy, peer-to-peer between GPUs of one process), through
+  host memory under MPI (`host_packs`). Migration packs go through host memory (NumPy), as the
+  driver's redistribution works on them there; redistributions are rare (the skin test).
+
+Rows are in the backend's Hilbert order, which changes only at `load_local`, so the driver's halo
+indices (`local_index`) stay valid between redistributions.
+"""
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+from ..backends.cuda_backend import CudaBackend
+from ..errors import ConfigError
+
+# The kernel's rows a ghost refresh carries: (attribute, a ping-pong pair?). A partner's thread reads
+# only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
+# length) goes too, so that a ghost's path, which the skin test's maximum includes, stays its owner's
+# (a ghost at the halo's edge, integrated with part of its forces, would drift). AP, WH and ALP only
+# feed the ghost's own integration, which the next refresh overwrites: they stay behind.
+_REFRESH = (("X", True), ("V", True), ("VH", False), ("W", True))
+
+
+def device_for(rank: int, transport) -> int:
+    """The GPU of subdomain `rank`: its rank on this node modulo the node's device count (MPI ranks
+    sharing a node share its GPUs round robin; subdomains of one process spread over its GPUs)."""
+    import cupy as cp
+    count = cp.cuda.runtime.getDeviceCount()
+    local = rank
+    comm = getattr(transport, "comm", None)
+    if comm is not None:                     # rank within this node
+        local = comm.Split_type(transport.MPI.COMM_TYPE_SHARED, key=comm.Get_rank()).Get_rank()
+    return int(local % max(1, count))
+
+
+class CudaSubdomainBackend(CudaBackend):
+    name = "cuda-subdomain"
+
+    def __init__(self, model, arrays: dict, device: int = 0, host_packs: bool = False):
+        import cupy as cp
+        self.device_id = int(device)
+        self.host_packs = bool(host_packs)
+        self._owned_ids = None                    # None: every row is owned (before the first halo)
+        with cp.cuda.Device(self.device_id):
+            super().__init__(model, arrays)
+
+    def _on_device(self):
+        return self.cp.cuda.Device(self.device_id) if hasattr(self, "cp") else contextlib.nullcontext()
+
+    # ---- hooks into CudaBackend ----------------------------------------------------------------
+    def _resort(self):
+        super()._resort()
+        self.id = self.ids.get().astype(np.int64)          # row order is fixed until the next load_local
+        self.owned = np.ones(self.n, bool) if self._owned_ids is None else np.isin(self.id, self._owned_ids)
+        self._path_seen = 0.0
+
+    def _raise_errors(self):
+        """CudaBackend's error report, without the records of ghost rows."""
+        e = self.err.get()
+        if e[0] == 0:
+            return
+        k = int(min(e[1], 14))
+        keep = [q for q in range(k) if self.owned[int(e[3 + 2 * q])]]
+        if len(keep) == k or e[1] > 14:          # (records lost to the cap: report what is there)
+            return super()._raise_errors()
+        if not keep:
+            self.err.fill(0)
+            return
+        rec = np.zeros_like(e)
+        rec[1] = len(keep)
+        for a, q in enumerate(keep):
+            rec[2 + 2 * a], rec[3 + 2 * a] = e[2 + 2 * q], e[3 + 2 * q]
+            rec[0] |= e[2 + 2 * q] & 0xFF
+        self.err[...] = self.cp.asarray(rec)
+        super()._raise_errors()
+
+    # ---- stepping (the driver decides when to rebuild) ----------------------------------------------
+    def prime(self):
+        with self._on_device():
+            super().prime()
+
+    def advance(self, nsteps: int, step0: int):
+        with self._on_device():
+            self._release_finished_copies()
+            for q in range(nsteps):
+                self.step = step0 + q
+                self._launch(0, self.step)
+                self._swap()
+            self.step = step0 + nsteps
+            self._stepped = "prev"
+            self._raise_errors()
+
+    def max_displacement2(self) -> float:
+        """A bound on the squared displacement since the last build, as the driver's test reads it:
+        (skin/2)^2 is passed when the path passes 0.4 skin, or when the path plus twice the last step's
+        growth passes skin/2 (CudaBackend's re-sort rule at a check every step)."""
+        with self._on_device():
+            p = self._path_max()
+        grow, self._path_seen = max(p - self._path_seen, 0.0), p
+        return max(p / 0.8, p + 2.0 * grow) ** 2
+
+    # ---- ghost refresh ---------------------------------------------------------------------------------
+    def _buffer(self, name, pingpong):
+        a = getattr(self, name)
+        return a[self.cur] if pingpong else a     # (None: W without rotation)
+
+    def dynamic_rows(self, idx) -> dict:
+        """The kernel's rows at local rows `idx` (device arrays; NumPy with host_packs)."""
+        cp = self.cp
+        with self._on_device():
+            i = cp.asarray(idx)
+            out = {}
+            for name, pp in _REFRESH:
+                a = self._buffer(name, pp)
+                if a is not None:
+                    out[name] = a[i]
+            return {k: v.get() for k, v in out.items()} if self.host_packs else out
+
+    def set_dynamic_rows(self, idx, pack: dict):
+        cp = self.cp
+        with self._on_device():
+            i = cp.asarray(idx)
+            for name, pp in _REFRESH:
+                if name in pack:
+                    self._buffer(name, pp)[i] = cp.asarray(pack[name])      # (a copy from another GPU)
+
+    # ---- migration and halo -----------------------------------------------------------------------------
+    @property
+    def x_ref(self) -> np.ndarray:
+        """Positions of the rows now (the list was built at the last load_local; raw_state's x_ref)."""
+        with self._on_device():
+            return self.X[self.cur][:, :3].get().astype(np.float64)
+
+    def owned_pack(self) -> dict:
+        """Every row of the owned particles (host arrays), plus their contact history rows."""
+        with self._on_device():
+            o = np.flatnonzero(self.owned)
+            X, V, VH = self.X[self.cur].get()[o], self.V[self.cur].get()[o], self.VH.get()[o]
+            pack = dict(id=self.id[o].copy(), x=np.ascontiguousarray(X[:, :3]),
+                        v_est=np.stack([X[:, 3], V[:, 0], V[:, 1]], 1), v_half=VH)
+            if self.AP is not None:
+                pack["a_prev"] = np.ascontiguousarray(self.AP.get().T[o])
+            if self.f.rotation:
+                pack["w_est"], pack["w_half"] = self.W[self.cur].get()[o], self.WH.get()[o]
+                if self.ALP is not None:
+                    pack["alpha_prev"] = np.ascontiguousarray(self.ALP.get().T[o])
+            if self.f.polydisperse:
+                pack["radius"], pack["mass"] = self.rad.get()[o], self.mass.get()[o]
+            if self.mat is not None:
+                pack["material"] = self.mat.get()[o]
+            pack.update({f"rows_{k}": v for k, v in self.owned_history_rows().items()})
+            return pack
+
+    def owned_history_rows(self) -> dict:
+        with self._on_device():
+            rows = self.history_rows()
+        keep = np.isin(rows["id"], self.id[self.owned])
+        return {k: v[keep] for k, v in rows.items()}
+
+    def load_local(self, owned: dict, ghosts: dict | None, rows: dict, x_ref_field: str | None = None):
+        """Replace the rows with `owned` + `ghosts` packs (owned_pack layout) and rebuild the list at
+        their positions. (`x_ref_field` is the NumPy subdomain's: there the list of a restart is built
+        where the checkpointed run built it; here, as on one GPU, a restart rebuilds at its positions.)"""
+        parts = [owned] if ghosts is None else [owned, ghosts]
+        pk = {k: np.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
+        n = len(pk["id"])
+        if n == 0:
+            raise ConfigError("decomposition.n_domains", None, "a CUDA subdomain holds no particles here; "
+                              "run fewer ranks for this scene")
+        mono = lambda key, v: pk[key] if key in pk else np.full(n, v)
+        radius, mass = mono("radius", self._r0), mono("mass", self._m0)
+        material = mono("material", 0).astype(np.int32)
+        wh = pk["w_half"][:, :3] if "w_half" in pk else np.zeros((n, 3))
+        arrays = dict(id=pk["id"], position=pk["x"], velocity=pk["v_half"][:, :3], angular_velocity=wh,
+                      radius=radius, mass=mass, material=material)
+        raw = dict(id=pk["id"], x=pk["x"], v_half=pk["v_half"][:, :3], cuda_v_est=pk["v_est"], radius=radius,
+                   mass=mass, material=material)
+        for k in ("a_prev", "alpha_prev"):
+            if k in pk:
+                raw[k] = pk[k]
+        if "w_half" in pk:
+            raw.update(w_half=wh, cuda_w_est=pk["w_est"][:, :3])
+        held = pk["id"]
+        keep = np.isin(rows["id"], held) & ((rows["partner"] < 0) | np.isin(rows["partner"], held))
+        raw.update({f"history_{k}": np.asarray(v)[keep] for k, v in rows.items()})
+        self._owned_ids = np.sort(owned["id"])
+        step = self.step
+        with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
+            CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots)
+            self.load_raw_state(raw)
+        self.step = step
+
+    def local_index(self, ids) -> np.ndarray:
+        """Local rows of the given ids (all must be present)."""
+        o = np.argsort(self.id, kind="stable")
+        return o[np.searchsorted(self.id[o], ids)]
+
+    # ---- what the driver gathers ---------------------------------------------------------------------
+    def _owned_only(self, out: dict) -> dict:
+        keep = np.isin(out["id"], self.id[self.owned])
+        return {k: v[keep] for k, v in out.items()}
+
+    def state(self) -> dict:
+        with self._on_device():
+            return self._owned_only(self._all_rows_state())
+
+    def owned_raw_state(self) -> dict:
+        with self._on_device():
+            raw = self.raw_state()
+        own = self.id[self.owned]
+        keep, hkeep = np.isin(raw["id"], own), np.isin(raw["history_id"], own)
+        return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
+
+    def load_raw_state(self, raw: dict):
+        with self._on_device():
+            super().load_raw_state(raw)
+
+    def contacts(self) -> dict:
+        """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
+        with self._on_device():
+            c = super().contacts()
+        own = self.id[self.owned]
+        kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
+        out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
+        out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
+        return out

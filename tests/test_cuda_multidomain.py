@@ -1,0 +1,136 @@
+"""MultiDomainSimulation on the CUDA backend (CudaSubdomainBackend) against the single-domain runs.
+
+GPU tests (gpu_util.py's rule); CI runs them on the CPU through tests/fake_cupy.py. Several subdomains
+in one process share the one GPU (or stand-in) here, as several MPI ranks on one node would.
+Independent values: the single-domain NumPy reference (positions to 1e-9 relative, equal contact
+sets, xi) and the single-domain CUDA run of the same scene.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gpu_util import gpu  # noqa: F401  (fixture)
+
+from pydem import Simulation
+from pydem.decomposition import MultiDomainSimulation
+from pydem.decomposition.mpi_check import gas_scene
+from parity_scenes import dense_frictional, rel
+
+pytestmark = pytest.mark.gpu
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _compare(ref, md, pos_tol, xi_tol):
+    a, b = ref.state(), md.state()
+    assert np.array_equal(a["id"], b["id"])                               # nothing lost, nothing doubled
+    # periodic axes are wrapped at each backend's own rebuilds: compare positions by minimum image
+    m = md.model
+    d = b["position"] - a["position"]
+    for ax in np.flatnonzero(m.periodic):
+        d[:, ax] -= (m.hi - m.lo)[ax] * np.round(d[:, ax] / (m.hi - m.lo)[ax])
+    assert np.linalg.norm(d) / np.linalg.norm(a["position"]) < pos_tol
+    assert rel(b["velocity"], a["velocity"]) < 1e-6
+    ca, cb = ref.contacts(), md.contacts()
+    assert np.array_equal(ca["i"], cb["i"]) and np.array_equal(ca["j"], cb["j"])          # same contact set
+    assert np.array_equal(ca["wall_particle"], cb["wall_particle"]) and np.array_equal(ca["wall"], cb["wall"])
+    assert np.allclose(cb["xi"], ca["xi"], rtol=xi_tol, atol=1e-12)
+    assert np.allclose(cb["wall_xi"], ca["wall_xi"], rtol=xi_tol, atol=1e-12)
+    return len(ca["i"])
+
+
+@pytest.mark.parametrize("n, part", [(2, "hilbert"), (3, "slice")])
+def test_dense_frictional_on_cuda_subdomains_matches_single_domain(gpu, n, part):
+    scene = dense_frictional()
+    md = MultiDomainSimulation(scene, n, partitioner=part, backend="cuda", check_ownership=True)
+    md.run(100)
+    ref = Simulation(scene, backend="numpy")
+    ref.run(100)
+    assert _compare(ref, md, 1e-9, 1e-5) > 300
+    one = Simulation(scene, backend="cuda")
+    one.run(100)
+    _compare(one, md, 1e-9, 1e-5)
+    st = md.stats()
+    assert sum(st["owned"]) == md.n and min(st["ghosts"]) > 0 and min(st["owned"]) > 0
+
+
+def test_moving_periodic_scene_on_cuda_subdomains(gpu):
+    """Spheres at ~2 m/s cross cells, subdomains and periodic boundaries with friction and walls:
+    migrations carry state and history, and ids are checked every step."""
+    scene = gas_scene(n=(5, 5, 5), speed=2.0)
+    md = MultiDomainSimulation(scene, 2, backend="cuda", check_ownership=True, rebalance_threshold=1.05)
+    md.run(300)
+    ref = Simulation(scene, backend="numpy")
+    ref.run(300)
+    _compare(ref, md, 1e-9, 1e-5)
+    assert md.n_migrated > 5 and md.n_redistributions > 5
+
+
+def test_cuda_subdomain_restart_continues(gpu):
+    """A gathered checkpoint of CUDA subdomains continues on CUDA subdomains (the list is rebuilt at the
+    restart, as on one GPU, so the continuation matches the reference to the parity tolerance)."""
+    scene = gas_scene(n=(4, 4, 4), speed=2.0)
+    md = MultiDomainSimulation(scene, 2, backend="cuda", check_ownership=True)
+    md.run(100)
+    again = MultiDomainSimulation(scene, 2, backend="cuda", check_ownership=True, _raw=md.raw_state(), _step=md.step)
+    again.run(100)
+    ref = Simulation(scene, backend="numpy")
+    ref.run(200)
+    assert again.step == 200
+    _compare(ref, again, 1e-9, 1e-5)
+
+
+def test_ghost_refresh_moves_device_rows(gpu):
+    """After a refresh every ghost row on the GPU equals its owner's row (the kernel's own buffers)."""
+    scene = gas_scene(n=(4, 4, 4), speed=2.0)
+    md = MultiDomainSimulation(scene, 2, backend="cuda")
+    md.run(20)
+    md._refresh_ghosts()
+    owners = {d.rank: d.backend for d in md.doms}
+    checked = 0
+    for d in md.doms:
+        for src, idx in d.recv_idx.items():
+            mine = d.backend.dynamic_rows(idx)
+            theirs = owners[src].dynamic_rows(owners[src].local_index(d.backend.id[idx]))
+            for k in mine:
+                assert np.array_equal(np.asarray(mine[k].get() if hasattr(mine[k], "get") else mine[k]),
+                                      np.asarray(theirs[k].get() if hasattr(theirs[k], "get") else theirs[k])), k
+            checked += len(idx)
+    assert checked > 0
+
+
+_CHILD = """import os, sys
+sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
+if os.environ.get("PYDEM_FAKE_CUPY") == "1":      # CI: the stand-in in every rank, as conftest.py does
+    import fake_cupy
+    fake_cupy.install()
+from pydem.decomposition.mpi_check import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.mpi
+def test_mpi_ranks_sharing_one_gpu(gpu):
+    """Two MPI ranks on CUDA subdomains of the one GPU (device_for: node rank mod device count) against
+    the single-domain NumPy run: ownership checked every step, equal contact sets, positions to 1e-9."""
+    pytest.importorskip("mpi4py")
+    exe = shutil.which("mpiexec") or shutil.which("mpirun")
+    if exe is None:
+        pytest.skip("mpiexec not found")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    cmd = [exe, "-n", "2", sys.executable, "-c", _CHILD, "--steps", "150", "--backend", "cuda"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no report (rc {res.returncode}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    rep = json.loads(lines[-1])
+    assert res.returncode == 0 and rep["ok"], rep
+    assert rep["backend"] == "cuda" and rep["contacts_equal"] and rep["rel_position_error"] <= 1e-9
+    assert sum(rep["owned"]) == 125 and min(rep["ghosts"]) > 0
