@@ -35,6 +35,8 @@ def add_arguments(p):
     p.add_argument("--quick", action="store_true", help="work-precision: a reduced sweep")
     p.add_argument("--snapshot-overhead", action="store_true",
                    help="time a run writing a snapshot every 1,000 steps against one writing none (issue 5)")
+    p.add_argument("--domains", type=int, nargs="+", metavar="K",
+                   help="time sc-dense on K subdomains of one process against the single-domain run")
     p.add_argument("--peer-bundle", metavar="TAR_XZ",
                    help="also run DEM-Engine from this bundle on the same scene and N; print the ratio")
 
@@ -72,6 +74,8 @@ def main(args) -> int:
         return 0
     if args.snapshot_overhead:
         return _snapshot_overhead(args, out)
+    if args.domains:
+        return _domains(args, out)
     results = []
     sides = list(args.n)
     if args.largest and args.backend != "cuda":
@@ -139,4 +143,25 @@ def _snapshot_overhead(args, out: Path) -> int:
               f"{r['copy_only_state_seconds']:.2f} s; the first snapshot of a run (warm-up, not timed above) "
               f"{r['first_snapshot_stepping_seconds']:.3f} s on the stepping thread", flush=True)
     (out / "snapshot_overhead.json").write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def _domains(args, out: Path) -> int:
+    """sc-dense at each --n on K subdomains (--domains) against one domain, the chosen backend."""
+    from . import bench_scenes
+    from .decomposition.bench import domains_bench
+    if min(args.domains) < 1:
+        raise ConfigError("--domains", min(args.domains), "must be >= 1")
+    results = []
+    for n_side in args.n:
+        scene = bench_scenes.sc_dense(n_side, friction=not args.frictionless, precision=args.precision,
+                                      backend=args.backend)
+        for r in domains_bench(scene, args.domains, args.backend, args.steps, args.warmup):
+            results.append(r)
+            what = "one domain (Simulation)" if r["domains"] == 0 else f"{r['domains']} subdomains"
+            extra = "" if r["domains"] == 0 else (f", {r['ghosts']} ghosts, {r['redistributions']} redistributions; "
+                                                 f"{r['ratio_to_single']:.2f} x the one-domain rate")
+            print(f"{r['backend']:6s} sc-dense N={r['n']:<10d} {what:24s} {r['particle_steps_per_s']:.3e} "
+                  f"particle-steps/s ({r['wall_s']:.2f} s){extra}", flush=True)
+    (out / "domains.json").write_text(json.dumps(results, indent=2))
     return 0

@@ -74,3 +74,18 @@ def test_largest_needs_the_cuda_backend(tmp_path):
     p = subprocess.run([sys.executable, "-m", "pydem", "bench", "--largest", "--out", str(tmp_path)],
                        capture_output=True, text=True)
     assert p.returncode == 2 and "--largest" in p.stderr and "cuda" in p.stderr
+
+
+def test_domains_bench_times_subdomains_against_one_domain(tmp_path):
+    """`pydem bench --domains`: every particle on the subdomains (ghosts on each), the ratio is the two
+    measured walls, and the one-domain reference is a plain Simulation."""
+    from pydem.decomposition.bench import domains_bench
+    rows = domains_bench(sc_dense(6, backend="numpy"), [2, 3], "numpy", steps=20, warmup=5)
+    assert [r["domains"] for r in rows] == [0, 2, 3]
+    for r in rows:
+        assert r["n"] == 216 and r["particle_steps_per_s"] == pytest.approx(216 * 20 / r["wall_s"])
+    for r in rows[1:]:
+        assert r["ghosts"] > 0 and r["ratio_to_single"] == pytest.approx(rows[0]["wall_s"] / r["wall_s"])
+    res = subprocess.run([sys.executable, "-m", "pydem", "bench", "--domains", "0", "--out", str(tmp_path)],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode != 0 and "--domains" in res.stderr
