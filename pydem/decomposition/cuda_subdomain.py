@@ -27,6 +27,7 @@ import numpy as np
 
 from ..backends.cuda_backend import CudaBackend
 from ..errors import ConfigError
+from .subdomain import owned_contacts, owned_raw
 
 # The kernel's rows a ghost refresh carries: (attribute, a ping-pong pair?). A partner's thread reads
 # only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
@@ -221,10 +222,7 @@ class CudaSubdomainBackend(CudaBackend):
 
     def owned_raw_state(self) -> dict:
         with self._on_device():
-            raw = self.raw_state()
-        own = self.id[self.owned]
-        keep, hkeep = np.isin(raw["id"], own), np.isin(raw["history_id"], own)
-        return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
+            return owned_raw(self.raw_state(), self.id[self.owned])
 
     def load_raw_state(self, raw: dict):
         with self._on_device():
@@ -233,9 +231,4 @@ class CudaSubdomainBackend(CudaBackend):
     def contacts(self) -> dict:
         """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
         with self._on_device():
-            c = super().contacts()
-        own = self.id[self.owned]
-        kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
-        out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
-        out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
-        return out
+            return owned_contacts(super().contacts(), self.id[self.owned])

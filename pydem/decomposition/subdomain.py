@@ -19,6 +19,20 @@ from ..errors import InstabilityError
 from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
+def owned_raw(raw: dict, own) -> dict:
+    """raw_state() rows of the particles `own` (ids), with their own contact rows."""
+    keep, hkeep = np.isin(raw["id"], own), np.isin(raw["history_id"], own)
+    return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
+
+
+def owned_contacts(c: dict, own) -> dict:
+    """The contacts a rank reports: pairs whose smaller id is in `own`, walls of particles in `own`."""
+    kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
+    out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
+    out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
+    return out
+
+
 class SubdomainBackend(NumpyBackend):
     name = "numpy-subdomain"
 
@@ -92,11 +106,7 @@ class SubdomainBackend(NumpyBackend):
 
     def owned_raw_state(self) -> dict:
         """raw_state() of the owned particles only, with their own contact rows."""
-        raw = self.raw_state()
-        own = self.id[self.owned]
-        keep = np.isin(raw["id"], own)
-        hkeep = np.isin(raw["history_id"], own)
-        return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
+        return owned_raw(self.raw_state(), self.id[self.owned])
 
     def dynamic_rows(self, idx) -> dict:
         """The arrays a ghost refresh sends, at local rows `idx`."""
@@ -119,9 +129,4 @@ class SubdomainBackend(NumpyBackend):
 
     def contacts(self) -> dict:
         """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
-        c = super().contacts()
-        own = self.id[self.owned]
-        kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
-        out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
-        out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
-        return out
+        return owned_contacts(super().contacts(), self.id[self.owned])
