@@ -106,31 +106,74 @@ def test_ghost_refresh_moves_device_rows(gpu):
     assert checked > 0
 
 
-_CHILD = """import os, sys
-sys.path.insert(0, os.path.join(os.getcwd(), "tests"))
-if os.environ.get("PYDEM_FAKE_CUPY") == "1":      # CI: the stand-in in every rank, as conftest.py does
+# a rank's program: `main` of the given module, with the CPU stand-in installed first when the tests
+# run through it (as conftest.py does in this process)
+_CHILD = """import importlib, os, sys
+sys.path.insert(0, os.path.join(%r, "tests"))
+if os.environ.get("PYDEM_FAKE_CUPY") == "1":
     import fake_cupy
     fake_cupy.install()
-from pydem.decomposition.mpi_check import main
-sys.exit(main(sys.argv[1:]))
-"""
+sys.exit(importlib.import_module(sys.argv[1]).main(sys.argv[2:]))
+""" % str(ROOT)
 
 
-@pytest.mark.mpi
-def test_mpi_ranks_sharing_one_gpu(gpu):
-    """Two MPI ranks on CUDA subdomains of the one GPU (device_for: node rank mod device count) against
-    the single-domain NumPy run: ownership checked every step, equal contact sets, positions to 1e-9."""
+def _ranks(n, module, args, cwd):
     pytest.importorskip("mpi4py")
     exe = shutil.which("mpiexec") or shutil.which("mpirun")
     if exe is None:
         pytest.skip("mpiexec not found")
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
                OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    cmd = [exe, "-n", "2", sys.executable, "-c", _CHILD, "--steps", "150", "--backend", "cuda"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=ROOT)
+    cmd = ([exe, "-n", str(n)] if n > 1 else []) + [sys.executable, "-c", _CHILD, module, *args]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=cwd)
+
+
+@pytest.mark.mpi
+def test_mpi_ranks_sharing_one_gpu(gpu):
+    """Two MPI ranks on CUDA subdomains of the one GPU (device_for: node rank mod device count) against
+    the single-domain NumPy run: ownership checked every step, equal contact sets, positions to 1e-9."""
+    res = _ranks(2, "pydem.decomposition.mpi_check", ["--steps", "150", "--backend", "cuda"], ROOT)
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"no report (rc {res.returncode}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
     rep = json.loads(lines[-1])
     assert res.returncode == 0 and rep["ok"], rep
     assert rep["backend"] == "cuda" and rep["contacts_equal"] and rep["rel_position_error"] <= 1e-9
     assert sum(rep["owned"]) == 125 and min(rep["ghosts"]) > 0
+
+
+@pytest.mark.mpi
+def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
+    """`mpiexec -n 2 pydem run --backend cuda` (both ranks on the one GPU) writes the snapshot the
+    one-process CUDA run writes, to 1e-9 (minimum image on the periodic axis), and continues from its
+    own mid-run checkpoint to the same result."""
+    import h5py
+    from io_scenes import pile_toml
+
+    def final(out):
+        with h5py.File(tmp_path / out / "snap_0000000400.h5", "r") as f:
+            ids = f["particles/all/id/value"][()].ravel()
+            pos = f["particles/all/position/value"][()].reshape(-1, 3)
+        o = np.argsort(ids)
+        return ids[o], pos[o]
+
+    def close(a, b, box):
+        d = a - b
+        d[:, 0] -= box * np.round(d[:, 0] / box)
+        return np.max(np.abs(d)) <= 1e-9 * np.max(np.abs(b))
+
+    (tmp_path / "pile.toml").write_text(pile_toml(steps=400, every=200, counts=(5, 5, 6), checkpoint_every=200,
+                                                  periodic_x=True))
+    run = lambda n, args: _ranks(n, "pydem.cli", ["run", *args, "--backend", "cuda", "--quiet"], tmp_path)
+    one = run(1, ["pile.toml", "--out", "one"])
+    assert one.returncode == 0, one.stderr[-3000:]
+    two = run(2, ["pile.toml", "--out", "two"])
+    assert two.returncode == 0, two.stderr[-3000:] + two.stdout[-2000:]
+    assert "on 2 rank(s)" in two.stdout
+    ids1, p1 = final("one")
+    ids2, p2 = final("two")
+    box = 5 * 0.0015 + 0.0015
+    assert np.array_equal(ids1, ids2) and len(ids1) == 150 and close(p2, p1, box)
+    again = run(2, ["--restart", "two/checkpoint_0000000200.h5", "--out", "again"])
+    assert again.returncode == 0, again.stderr[-3000:] + again.stdout[-2000:]
+    ids3, p3 = final("again")
+    assert np.array_equal(ids3, ids1) and close(p3, p1, box)
