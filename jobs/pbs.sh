@@ -1,10 +1,10 @@
 #!/bin/bash
 # PBS job for pydem. Usage:  qsub -v SCENE=scene.toml jobs/pbs.sh
 #
-# One rank per MPI process. The CUDA backend runs one rank on one GPU (keep mpiprocs=1); the NumPy
-# backend runs one subdomain per rank (raise mpiprocs/ncpus). PBS sends SIGTERM at the walltime
-# limit: pydem writes a checkpoint and exits 75; this script then resubmits itself, and the new job
-# continues from the newest checkpoint, bit for bit.
+# One subdomain per MPI process (raise mpiprocs/ncpus; with the CUDA backend, ngpus too: ranks of a
+# node take its GPUs round robin). PBS sends SIGTERM at the walltime limit: pydem writes a checkpoint
+# and exits 75; this script then resubmits itself, and the new job continues from the newest
+# checkpoint (bit for bit on NumPy and on one GPU; CUDA subdomains rebuild their lists at a restart).
 #PBS -N pydem
 #PBS -l select=1:ncpus=4:ngpus=1:mpiprocs=1
 #PBS -l walltime=02:00:00

@@ -1,10 +1,11 @@
 #!/bin/bash
 # SLURM job for pydem. Usage:  sbatch jobs/slurm.sh SCENE.toml          (resubmits itself until done)
 #
-# One rank per task. The CUDA backend runs one rank on one GPU (keep --ntasks=1); the NumPy backend
-# runs one subdomain per rank over MPI (raise --ntasks; the scene picks `[decomposition] method`).
-# Five minutes before the time limit SLURM sends SIGUSR1: pydem writes a checkpoint and exits 75,
-# and this script requeues the job, which continues from the newest checkpoint, bit for bit.
+# One subdomain per task over MPI (raise --ntasks; the scene picks `[decomposition] method`). With the
+# CUDA backend each task runs its subdomain on its own GPU (--gpus-per-task=1; ranks that share a
+# node's GPUs take them round robin). Five minutes before the time limit SLURM sends SIGUSR1: pydem
+# writes a checkpoint and exits 75, and this script requeues the job, which continues from the newest
+# checkpoint (bit for bit on NumPy and on one GPU; CUDA subdomains rebuild their lists at a restart).
 #SBATCH --job-name=pydem
 #SBATCH --ntasks=1
 #SBATCH --gpus-per-task=1
