@@ -22,7 +22,7 @@ from gpu_util import gpu  # noqa: F401  (fixture)
 from pydem import Simulation
 from pydem.decomposition import MultiDomainSimulation
 from pydem.decomposition.mpi_check import gas_scene
-from parity_scenes import dense_frictional, rel
+from parity_scenes import dense_frictional, poly_periodic, rel
 
 pytestmark = pytest.mark.gpu
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,6 +71,66 @@ def test_moving_periodic_scene_on_cuda_subdomains(gpu):
     ref.run(300)
     _compare(ref, md, 1e-9, 1e-5)
     assert md.n_migrated > 5 and md.n_redistributions > 5
+
+
+def test_polydisperse_materials_float32_keep_their_kernels(gpu):
+    """Two materials, radii 0.3-0.42 mm, periodic x and y, float32, on 3 subdomains,
+    against the NumPy reference at the float32 parity tolerance. Each redistribution re-creates a
+    subdomain's buffers; the kernels must not be rebuilt for each (a new flag set is a new compile on a
+    GPU): the list keeps its capacity and the build keeps its first radius and mass constants, so a
+    subdomain builds its first estimate, its first list's capacity and at most one growth (5 to 7 flag
+    sets each before that rule)."""
+    scene = poly_periodic(precision="float32")
+    md = MultiDomainSimulation(scene, 3, backend="cuda", check_ownership=True, rebalance_threshold=1.05)
+    md.run(200)
+    ref = Simulation(scene, backend="numpy")
+    ref.run(200)
+    a, b = ref.state(), md.state()
+    assert np.array_equal(a["id"], b["id"])
+    box = md.model.hi - md.model.lo
+    d = b["position"] - a["position"]
+    for ax in (0, 1):
+        d[:, ax] -= box[ax] * np.round(d[:, ax] / box[ax])
+    assert np.linalg.norm(d) / np.linalg.norm(a["position"]) < 1e-5
+    assert md.n_redistributions > 8
+    for dom in md.doms:
+        assert len(dom.backend.flag_sets) <= 3, (len(dom.backend.flag_sets), md.n_redistributions)
+
+
+def test_errors_at_ghost_rows_are_left_to_their_owners(gpu):
+    """A record at a ghost row is dropped; one at an owned row stops the run naming that particle's id,
+    also when ghost records come first."""
+    from pydem.errors import InstabilityError
+    md = MultiDomainSimulation(dense_frictional(), 2, backend="cuda")
+    b = md.doms[0].backend
+    ghost, own = int(np.flatnonzero(~b.owned)[0]), int(np.flatnonzero(b.owned)[0])
+
+    def plant(rows):                             # (step << 8 | flag, row) records, as common.cuh's report()
+        e = np.zeros(32, np.uint64)
+        e[0], e[1] = 16, len(rows)
+        for q, r in enumerate(rows):
+            e[2 + 2 * q], e[3 + 2 * q] = (7 << 8) | 16, r
+        b.err[...] = gpu.asarray(e)
+    plant([ghost])
+    b.check_errors()
+    assert int(b.err.get()[0]) == 0                 # dropped and cleared
+    plant([ghost, own])
+    with pytest.raises(InstabilityError) as info:
+        b.check_errors()
+    assert info.value.step == 7 and info.value.ids == [int(b.id[own])]
+
+
+def test_an_empty_cuda_subdomain_is_a_clear_error(gpu):
+    """27 spheres in a corner of a large box on 4 slice-grid subdomains: one holds none (NumPy runs it)."""
+    from pydem import Domain, Material, Particles, Scene
+    from pydem.errors import ConfigError
+    g = (np.arange(3) + 0.5) * 1.1e-3
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    scene = Scene(Particles(pos, np.full(27, 0.5e-3)), materials=(Material(k=1000.0, restitution=0.5),),
+                  domain=Domain((0, 0, 0), (0.02, 0.02, 0.02)), dt=1e-6)
+    assert min(MultiDomainSimulation(scene, 4, partitioner="slice").stats()["owned"]) == 0
+    with pytest.raises(ConfigError, match="holds no particles"):
+        MultiDomainSimulation(scene, 4, partitioner="slice", backend="cuda")
 
 
 def test_cuda_subdomain_restart_continues(gpu):

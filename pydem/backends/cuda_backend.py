@@ -93,6 +93,7 @@ def fixed_capacity(slots):
 
 class CudaBackend:
     name = "cuda"
+    slots_floor = 0          # the first list's least capacity (a subdomain keeps its capacity when rebuilt)
 
     def __init__(self, model: Model, arrays: dict, features=None, slots: int | None = None):
         import cupy as cp
@@ -315,6 +316,9 @@ class CudaBackend:
             if self.fixed_slots and need > self.fixed_slots:
                 raise CapacityError(self._overflow_message(need))
             cap = self.fixed_slots or max(1, need + 1)
+            if self.slots_floor and not self.fixed_slots:     # a subdomain's list rebuilt: keep its capacity
+                cap = self.slots_floor if need <= self.slots_floor else \
+                    max(need + 2, int(math.ceil(self.slots_floor * 1.25)))
             self._resize(cap)
         elif need > self.slots:
             if self.fixed_slots:

@@ -13,11 +13,9 @@ def _timed(sim, steps: int, warmup: int) -> float:
     sim.run(steps=warmup, chunk=max(warmup, 1))
     t0 = time.perf_counter()
     sim.run(steps=steps, chunk=steps)
-    if hasattr(sim, "doms"):
-        for d in sim.doms:
-            d.backend.max_displacement2()        # (reads the device: the last step is done)
-    else:
-        sim.state()
+    for b in [d.backend for d in sim.doms] if hasattr(sim, "doms") else [sim.backend]:
+        if hasattr(b, "synchronize"):
+            b.synchronize()                      # the GPU's last step is done
     return time.perf_counter() - t0
 
 

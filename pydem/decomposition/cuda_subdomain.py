@@ -49,14 +49,23 @@ def device_for(rank: int, transport) -> int:
     return int(local % max(1, count))
 
 
+def _not_empty(n: int):
+    if n == 0:
+        raise ConfigError("decomposition.n_domains", None, "a CUDA subdomain holds no particles (the CUDA "
+                          "backend needs at least one); run fewer ranks for this scene")
+
+
 class CudaSubdomainBackend(CudaBackend):
     name = "cuda-subdomain"
 
     def __init__(self, model, arrays: dict, device: int = 0, host_packs: bool = False):
         import cupy as cp
+        _not_empty(len(arrays["id"]))
         self.device_id = int(device)
         self.host_packs = bool(host_packs)
         self._owned_ids = None                    # None: every row is owned (before the first halo)
+        self._first_rm = None
+        self.flag_sets = set()                    # every kernel flag set built (each is a compile on a GPU)
         with cp.cuda.Device(self.device_id):
             super().__init__(model, arrays)
 
@@ -64,6 +73,21 @@ class CudaSubdomainBackend(CudaBackend):
         return self.cp.cuda.Device(self.device_id) if hasattr(self, "cp") else contextlib.nullcontext()
 
     # ---- hooks into CudaBackend ----------------------------------------------------------------
+    def _compile(self):
+        """As CudaBackend's, with flags that stay put across redistributions (each new flag set is a new
+        compile): the list keeps its capacity (slots_floor), and a polydisperse build keeps the P_R /
+        P_M of the first construction (CudaBackend takes them from the lowest id held)."""
+        if not hasattr(self, "hidx"):
+            self.hidx = None                       # (the first construction: before _allocate)
+        if self._first_rm is None:
+            self._first_rm = (self._r0, self._m0)
+        elif self.f.polydisperse:
+            self._r0, self._m0 = self._first_rm
+        if self.slots_floor and self.hidx is None and not self.fixed_slots:
+            self.slots = self.slots_floor          # (buffers anew: build for the capacity the list keeps)
+        super()._compile()
+        self.flag_sets.add(tuple(self.flags))
+
     def _resort(self):
         super()._resort()
         self.id = self.ids.get().astype(np.int64)          # row order is fixed until the next load_local
@@ -86,7 +110,7 @@ class CudaSubdomainBackend(CudaBackend):
         rec[1] = len(keep)
         for a, q in enumerate(keep):
             rec[2 + 2 * a], rec[3 + 2 * a] = e[2 + 2 * q], e[3 + 2 * q]
-            rec[0] |= e[2 + 2 * q] & 0xFF
+            rec[0] |= np.uint64(int(e[2 + 2 * q]) & 0xFF)
         self.err[...] = self.cp.asarray(rec)
         super()._raise_errors()
 
@@ -96,6 +120,8 @@ class CudaSubdomainBackend(CudaBackend):
             super().prime()
 
     def advance(self, nsteps: int, step0: int):
+        """Launch the steps and return: the error flags are read at the next skin test or check_errors,
+        so that the GPUs of one process step at the same time (the driver loops over its subdomains)."""
         with self._on_device():
             self._release_finished_copies()
             for q in range(nsteps):
@@ -104,13 +130,22 @@ class CudaSubdomainBackend(CudaBackend):
                 self._swap()
             self.step = step0 + nsteps
             self._stepped = "prev"
+
+    def check_errors(self):
+        with self._on_device():
             self._raise_errors()
+
+    def synchronize(self):
+        with self._on_device():
+            super().synchronize()
 
     def max_displacement2(self) -> float:
         """A bound on the squared displacement since the last build, as the driver's test reads it:
         (skin/2)^2 is passed when the path passes 0.4 skin, or when the path plus twice the last step's
-        growth passes skin/2 (CudaBackend's re-sort rule at a check every step)."""
+        growth passes skin/2 (CudaBackend's re-sort rule at a check every step). The last step's errors
+        are raised first. Call once a step: it keeps the path it saw."""
         with self._on_device():
+            self._raise_errors()
             p = self._path_max()
         grow, self._path_seen = max(p - self._path_seen, 0.0), p
         return max(p / 0.8, p + 2.0 * grow) ** 2
@@ -180,9 +215,7 @@ class CudaSubdomainBackend(CudaBackend):
         parts = [owned] if ghosts is None else [owned, ghosts]
         pk = {k: np.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
         n = len(pk["id"])
-        if n == 0:
-            raise ConfigError("decomposition.n_domains", None, "a CUDA subdomain holds no particles here; "
-                              "run fewer ranks for this scene")
+        _not_empty(n)
         mono = lambda key, v: pk[key] if key in pk else np.full(n, v)
         radius, mass = mono("radius", self._r0), mono("mass", self._m0)
         material = mono("material", 0).astype(np.int32)
@@ -201,10 +234,19 @@ class CudaSubdomainBackend(CudaBackend):
         raw.update({f"history_{k}": np.asarray(v)[keep] for k, v in rows.items()})
         self._owned_ids = np.sort(owned["id"])
         step = self.step
+        if not self.fixed_slots:
+            self.slots_floor = self.slots
+        self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
             CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots)
             self.load_raw_state(raw)
         self.step = step
+
+    def _release_buffers(self):
+        for name in ("X", "V", "W"):
+            setattr(self, name, [None, None])
+        for name in ("VH", "WH", "AP", "ALP", "rad", "mass", "mat", "ids", "hcount", "hidx", "hxi", "cells"):
+            setattr(self, name, None)
 
     def local_index(self, ids) -> np.ndarray:
         """Local rows of the given ids (all must be present)."""

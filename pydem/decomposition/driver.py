@@ -191,7 +191,11 @@ class MultiDomainSimulation(Driver):
 
     # ---- stages ------------------------------------------------------------------------------------
     def _cells(self, x):
-        return self.grid.cell_coords(np.asarray(x, np.float64))
+        """Cells of positions x, wrapped on periodic axes first (a copy: a GPU checkpoint's x_ref is the
+        positions of its last step, which may sit just past a periodic face)."""
+        x = np.array(x, np.float64)
+        wrap_periodic(x, self.model.lo, self.length, self.model.periodic)
+        return self.grid.cell_coords(x)
 
     def redistribute(self):
         """Stage 2a on demand (the run calls it when the skin test fires)."""
@@ -281,6 +285,8 @@ class MultiDomainSimulation(Driver):
             self.step += 1
             if self.check_ownership:
                 self.verify_ownership()
+        for d in self.doms:              # (a GPU subdomain reports a step's errors at the next skin test)
+            d.backend.check_errors()
 
     # ---- ownership ---------------------------------------------------------------------------------
     def owned_ids(self) -> list:

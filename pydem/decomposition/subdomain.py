@@ -63,6 +63,9 @@ class SubdomainBackend(NumpyBackend):
                 if bad.any():
                     raise InstabilityError(step, self.id[keep][bad], f"left the domain on axis {'xyz'[ax]}")
 
+    def check_errors(self):                     # (advance raised them already)
+        return None
+
     # ---- what the driver reads -----------------------------------------------------------------
     def max_displacement2(self) -> float:
         """Largest squared displacement of an owned particle since the last rebuild."""

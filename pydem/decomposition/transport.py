@@ -38,6 +38,13 @@ class Transport:
         raise NotImplementedError
 
 
+def _handed_over(v):
+    """A message's copy of a pack array: NumPy arrays are copied; a device array (CuPy, a fresh gather
+    made for this message) is handed over as it is, and the receiver copies it onto its own GPU
+    (a copy here would first land on the current device)."""
+    return np.array(v, copy=True) if isinstance(v, np.ndarray) else v
+
+
 class LocalTransport(Transport):
     """All `size` subdomains in this process; messages are copies of the packs."""
 
@@ -53,7 +60,7 @@ class LocalTransport(Transport):
             for dst, pack in out.items():
                 if dst == src:
                     raise ValueError(f"rank {src} sends to itself")
-                copy = {k: v.copy() for k, v in pack.items()}     # NumPy, or CuPy arrays of a device
+                copy = {k: _handed_over(v) for k, v in pack.items()}
                 self.bytes_moved += sum(v.nbytes for v in copy.values())
                 self.messages += 1
                 recvs[dst][src] = copy
