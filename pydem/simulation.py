@@ -127,3 +127,9 @@ class Simulation(Driver):
 
     def raw_state(self) -> dict:
         return self.backend.raw_state()
+
+    def device_rows(self) -> dict:
+        """The backend's own buffers for a bit-exact restart on the same backend ({} when raw_state is
+        all it needs)."""
+        rows = getattr(self.backend, "device_rows", None)
+        return rows() if rows is not None else {}

@@ -131,7 +131,9 @@ def test_resort_carries_history(gpu):
     assert np.allclose(sc.contacts()["xi"], sn.contacts()["xi"], rtol=1e-5, atol=1e-12)
 
 
-def test_restart_exact(gpu):
+def test_restart_from_raw_state_continues(gpu):
+    """raw_state() alone (id order, as another backend's checkpoint gives): the restart re-sorts and
+    rebuilds the list at once, so float32 summation order may differ from the unbroken run."""
     scene = dense_frictional(precision="float32")
     a = Simulation(scene, backend="cuda").run(steps=60)
     raw = a.raw_state()
@@ -141,8 +143,31 @@ def test_restart_exact(gpu):
     assert np.array_equal(ha["partner"], hb["partner"]) and np.array_equal(ha["xi"], hb["xi"])
     a.run(steps=40)
     b.run(steps=40)
-    # the restart re-sorts at once, so float32 summation order may differ from the unbroken run
     assert _rel(b.state()["position"], a.state()["position"]) < 1e-6
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_restart_from_checkpoint_is_bit_identical(gpu, tmp_path, precision):
+    """A checkpoint file (raw_state + the backend's device_rows) continues bit for bit: 150 more steps
+    with re-sorts, the same positions, velocities, spins and contacts as the unbroken run (the fast
+    polydisperse frictional scene: periodic axes, walls, two materials)."""
+    from pydem.io.checkpoint import simulation_from_checkpoint, write_checkpoint
+    scene = poly_periodic(precision=precision)
+    a = Simulation(scene, backend="cuda").run(steps=467)
+    assert a.backend.n_rebuilds > 3                   # the order is no longer the first re-sort's
+    path = write_checkpoint(tmp_path / "ck.h5", a)
+    b, ck = simulation_from_checkpoint(path)
+    assert b.step == 467 and "cuda_rows_hidx" in ck["raw"]
+    r0 = a.backend.n_rebuilds
+    a.run(steps=150)
+    b.run(steps=150)
+    assert a.backend.n_rebuilds > r0                  # re-sorts happened after the restart
+    sa, sb = a.state(), b.state()
+    for k in ("id", "position", "velocity", "angular_velocity"):
+        assert np.array_equal(sa[k], sb[k]), k
+    ca, cb = a.contacts(), b.contacts()
+    for k in ("i", "j", "xi", "wall_particle", "wall_xi"):
+        assert np.array_equal(ca[k], cb[k]), k
 
 
 def test_instability_names_step_and_ids(gpu):

@@ -662,8 +662,64 @@ class CudaBackend:
         out.update({f"history_{k}": v for k, v in self.history_rows().items()})
         return out
 
+    def device_rows(self) -> dict:
+        """This backend's own buffers in their (sorted) order, for a restart that continues bit for bit:
+        raw_state() is in id order, and loading it re-sorts and rebuilds the list, which changes the
+        force summation order. With these the restart holds the same rows, list, history and path as
+        the uninterrupted run. (Checkpoints store them; other backends ignore them.)"""
+        bufs = dict(id=self.ids, X=self.X[self.cur], V=self.V[self.cur], VH=self.VH, AP=self.AP, W=self.W[self.cur],
+                    WH=self.WH, ALP=self.ALP, rad=self.rad, mass=self.mass, mat=self.mat, hcount=self.hcount,
+                    hidx=self.hidx, hxi=self.hxi, maxpath=self.maxpath)
+        if self._stepped == "prev":             # contacts() of the last step list at the previous positions
+            bufs["Xprev"] = self.X[1 - self.cur]
+        out = {f"cuda_rows_{k}": v.get() for k, v in bufs.items() if v is not None}
+        out["cuda_rows_id"] = out["cuda_rows_id"].astype(np.int64)
+        out["cuda_rows_check"] = np.array([self._path_prev, self._since_check, 1.0 if self._stepped else 0.0])
+        return out
+
+    def _load_device_rows(self, raw: dict) -> bool:
+        """Load device_rows() when they are this build's (same particles, precision and buffers); False
+        when they are not, and the raw arrays are loaded the general way."""
+        g = {k[len("cuda_rows_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("cuda_rows_")}
+        want = {"X": self.X[0], "V": self.V[0], "VH": self.VH, "AP": self.AP, "W": self.W[0], "WH": self.WH,
+                "ALP": self.ALP, "rad": self.rad, "mass": self.mass, "mat": self.mat}
+        if "hidx" not in g or len(g["id"]) != self.n:
+            return False
+        if not np.array_equal(np.sort(g["id"]), np.sort(np.asarray(raw["id"], np.int64))):
+            return False
+        for k, a in want.items():
+            if (a is None) != (k not in g) or (a is not None and (g[k].dtype != a.dtype or g[k].shape != a.shape)):
+                return False
+        if self.f.friction and ("hxi" not in g or g["hxi"].dtype != np.dtype(self.cdt)):
+            return False
+        cp = self.cp
+        self.cur = 0
+        for k in want:
+            if k in g:
+                if k in ("X", "V", "W"):
+                    getattr(self, k)[0] = cp.asarray(g[k])
+                else:
+                    setattr(self, k, cp.asarray(g[k]))
+        if "Xprev" in g:
+            self.X[1] = cp.asarray(g["Xprev"])
+        self.ids = cp.asarray(g["id"].astype(self.idt))
+        self.dense_ids = _dense(g["id"])
+        if g["hidx"].shape[0] != self.slots:
+            self.slots = int(g["hidx"].shape[0])
+            self._compile()
+        self.hcount, self.hidx = cp.asarray(g["hcount"]), cp.asarray(g["hidx"])
+        self.hxi = cp.asarray(g["hxi"]) if self.f.friction else None
+        self.maxpath = cp.asarray(g["maxpath"])
+        self._path_prev, self._since_check = float(g["check"][0]), int(g["check"][1])
+        self._stepped = ("prev" if "Xprev" in g else "cur") if g["check"][2] else False
+        self.err.fill(0)
+        return True
+
     def load_raw_state(self, raw: dict):
-        """Continue from raw arrays (from this backend exactly; from NumPy's through v_est)."""
+        """Continue from raw arrays: bit for bit from this backend's device_rows(); else from raw_state()
+        of this backend or of NumPy (through v_est), re-sorted and with the list rebuilt."""
+        if self._load_device_rows(raw):
+            return
         cp, rdt = self.cp, self.rdt
         o = np.argsort(np.asarray(raw["id"]), kind="stable")
         ids = np.asarray(raw["id"], np.int64)[o]

@@ -177,7 +177,8 @@ class MultiDomainSimulation(Driver):
         for r in self.transport.ranks:
             sel = owner == r
             b = self._backend(r, {k: v[np.isin(arrays["id"], ids[sel])] for k, v in arrays.items()})
-            sub = {k: np.asarray(v)[sel] for k, v in raw.items() if not k.startswith(("history_", "decomposition_"))}
+            sub = {k: np.asarray(v)[sel] for k, v in raw.items()     # (cuda_rows_: one GPU's own layout)
+                   if not k.startswith(("history_", "decomposition_", "cuda_rows_"))}
             keep = np.isin(rows_all["id"], ids[sel])
             sub.update({f"history_{f}": v[keep] for f, v in rows_all.items()})
             b.load_raw_state(sub)            # (drops the rows whose partner lives on another rank)

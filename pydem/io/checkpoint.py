@@ -47,7 +47,9 @@ def capture_checkpoint(sim, spec=None) -> dict:
     file can be written in the background while the simulation steps on."""
     state = sim.state()
     state["step"], state["time"] = sim.step, sim.time
-    return dict(raw={k: np.array(v) for k, v in sim.raw_state().items()}, state=state,
+    raw = sim.raw_state()
+    raw.update(getattr(sim, "device_rows", dict)())       # (the GPU's own rows: a bit-exact restart there)
+    return dict(raw={k: np.array(v) for k, v in raw.items()}, state=state,
                 meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
                 precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
                 scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
