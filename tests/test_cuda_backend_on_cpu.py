@@ -40,8 +40,10 @@ def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
     """The tuning build that launches 4 threads a particle (CudaBackend._launch's n x lanes grid) and
     stages partners in shared memory, through the backend: re-sorts, restart, reproducibility."""
     k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
+    # 7: float64 dense, poly periodic, the three restarts (raw state; checkpoint bit for bit, float32 and
+    # float64), frictionless, bit-reproducible
     assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
-                      PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 5
+                      PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 7
 
 
 def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
