@@ -27,7 +27,7 @@ import numpy as np
 
 from ..backends.cuda_backend import CudaBackend
 from ..errors import ConfigError
-from .subdomain import owned_contacts, owned_raw
+from .subdomain import owned_contacts, owned_raw, rows_of
 
 # The kernel's rows a ghost refresh carries: (attribute, a ping-pong pair?). A partner's thread reads
 # only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
@@ -249,9 +249,7 @@ class CudaSubdomainBackend(CudaBackend):
             setattr(self, name, None)
 
     def local_index(self, ids) -> np.ndarray:
-        """Local rows of the given ids (all must be present)."""
-        o = np.argsort(self.id, kind="stable")
-        return o[np.searchsorted(self.id[o], ids)]
+        return rows_of(self.id, ids)
 
     # ---- what the driver gathers ---------------------------------------------------------------------
     def _owned_only(self, out: dict) -> dict:

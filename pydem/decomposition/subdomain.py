@@ -19,6 +19,12 @@ from ..errors import InstabilityError
 from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
+def rows_of(row_ids, ids) -> np.ndarray:
+    """Local rows of the given ids (all must be present) in a backend whose rows hold `row_ids`."""
+    o = np.argsort(row_ids, kind="stable")
+    return o[np.searchsorted(row_ids[o], ids)]
+
+
 def owned_raw(raw: dict, own) -> dict:
     """raw_state() rows of the particles `own` (ids), with their own contact rows."""
     keep, hkeep = np.isin(raw["id"], own), np.isin(raw["history_id"], own)
@@ -121,9 +127,7 @@ class SubdomainBackend(NumpyBackend):
             getattr(self, f)[idx] = val
 
     def local_index(self, ids) -> np.ndarray:
-        """Local rows of the given ids (all must be present)."""
-        o = np.argsort(self.id, kind="stable")
-        return o[np.searchsorted(self.id[o], ids)]
+        return rows_of(self.id, ids)
 
     def state(self) -> dict:
         out = super().state()
