@@ -216,9 +216,12 @@ class CudaBackend:
         self.hxi = None
         self.cells = cp.zeros((self.ncells, 2), np.int32)
         self.need = cp.zeros(1, np.uint32)
-        self.maxpath = cp.zeros(1, np.uint32)
+        # the error record (32 words) and the path maximum (the low half of word 32) share one buffer, so
+        # that one copy reads both at a check (each read waits for the device)
+        self._flags = cp.zeros(33, np.uint64)
+        self.err = self._flags[:32]
+        self.maxpath = self._flags[32:].view(np.uint32)[:1]
         self._null = cp.zeros(8, np.uint64)        # stands for buffers a build does not use
-        self.err = cp.zeros(32, np.uint64)
 
     # ---- re-sort --------------------------------------------------------------------------------
     def _grid(self):
@@ -374,8 +377,16 @@ class CudaBackend:
         """Wait for the device (timings)."""
         self.cp.cuda.Device().synchronize()
 
+    def _read_flags(self):
+        """(the error record on the host, the path maximum since the last build): one device read."""
+        h = self._flags.get()
+        return h[:32], float(h[32:].view(np.uint32)[:1].view(np.float32)[0])
+
     def _path_max(self) -> float:
-        return float(self.maxpath.get().view(np.float32)[0])
+        """The path maximum; errors the kernels recorded by now are raised first (the same read)."""
+        e, p = self._read_flags()
+        self._raise_errors(e)
+        return p
 
     def advance(self, nsteps: int, step0: int):
         self._release_finished_copies()
@@ -388,7 +399,7 @@ class CudaBackend:
             # limit (skin/2): fast particles move a good part of the skin in one step
             step_rate = (p - self._path_prev) / self._since_check if self._since_check else 0.0
             if p > half_skin or p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
-                self._raise_errors()      # before the re-sort: recorded indices are in the old order
+                # (_path_max raised what was recorded: its row indices are in the order before this re-sort)
                 self._resort()
                 p = 0.0
                 interval = 1
@@ -413,8 +424,9 @@ class CudaBackend:
         self._stepped = "prev"     # contacts of the last step are those at the previous X buffer
         self._raise_errors()
 
-    def _raise_errors(self):
-        e = self.err.get()
+    def _raise_errors(self, e=None):
+        """Raise what the kernels recorded (`e`: the record, already read by _read_flags)."""
+        e = self.err.get() if e is None else e
         if e[0] == 0:
             return
         k = int(min(e[1], 14))
@@ -709,7 +721,7 @@ class CudaBackend:
             self._compile()
         self.hcount, self.hidx = cp.asarray(g["hcount"]), cp.asarray(g["hidx"])
         self.hxi = cp.asarray(g["hxi"]) if self.f.friction else None
-        self.maxpath = cp.asarray(g["maxpath"])
+        self.maxpath[...] = cp.asarray(g["maxpath"])
         self._path_prev, self._since_check = float(g["check"][0]), int(g["check"][1])
         self._stepped = ("prev" if "Xprev" in g else "cur") if g["check"][2] else False
         self.err.fill(0)

@@ -94,15 +94,15 @@ class CudaSubdomainBackend(CudaBackend):
         self.owned = np.ones(self.n, bool) if self._owned_ids is None else np.isin(self.id, self._owned_ids)
         self._path_seen = 0.0
 
-    def _raise_errors(self):
+    def _raise_errors(self, e=None):
         """CudaBackend's error report, without the records of ghost rows."""
-        e = self.err.get()
+        e = self.err.get() if e is None else e
         if e[0] == 0:
             return
         k = int(min(e[1], 14))
         keep = [q for q in range(k) if self.owned[int(e[3 + 2 * q])]]
         if len(keep) == k or e[1] > 14:          # (records lost to the cap: report what is there)
-            return super()._raise_errors()
+            return super()._raise_errors(e)
         if not keep:
             self.err.fill(0)
             return
@@ -112,7 +112,7 @@ class CudaSubdomainBackend(CudaBackend):
             rec[2 + 2 * a], rec[3 + 2 * a] = e[2 + 2 * q], e[3 + 2 * q]
             rec[0] |= np.uint64(int(e[2 + 2 * q]) & 0xFF)
         self.err[...] = self.cp.asarray(rec)
-        super()._raise_errors()
+        super()._raise_errors(rec)
 
     # ---- stepping (the driver decides when to rebuild) ----------------------------------------------
     def prime(self):
@@ -143,9 +143,8 @@ class CudaSubdomainBackend(CudaBackend):
         """A bound on the squared displacement since the last build, as the driver's test reads it:
         (skin/2)^2 is passed when the path passes 0.4 skin, or when the path plus twice the last step's
         growth passes skin/2 (CudaBackend's re-sort rule at a check every step). The last step's errors
-        are raised first. Call once a step: it keeps the path it saw."""
+        are raised first (one device read for both). Call once a step: it keeps the path it saw."""
         with self._on_device():
-            self._raise_errors()
             p = self._path_max()
         grow, self._path_seen = max(p - self._path_seen, 0.0), p
         return max(p / 0.8, p + 2.0 * grow) ** 2
