@@ -95,7 +95,9 @@ class CudaBackend:
     name = "cuda"
     slots_floor = 0          # the first list's least capacity (a subdomain keeps its capacity when rebuilt)
 
-    def __init__(self, model: Model, arrays: dict, features=None, slots: int | None = None):
+    def __init__(self, model: Model, arrays: dict, features=None, slots: int | None = None, sort: bool = True):
+        """sort=False leaves the rows unsorted and unlisted: for a caller that calls load_raw_state next
+        (which sorts and builds the list), so that the state is not sorted twice."""
         import cupy as cp
         self.cp = cp
         self.model = model
@@ -132,7 +134,8 @@ class CudaBackend:
         self.phase_events = None                  # a list to time the re-sort's phases into (pydem bench)
         self.step = 0
         self._stepped = False
-        self._resort()
+        if sort:
+            self._resort()
 
     def _compile(self):
         """Kernels for the current list capacity (memoised per flag set by the loader)."""

@@ -237,8 +237,8 @@ class CudaSubdomainBackend(CudaBackend):
             self.slots_floor = self.slots
         self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
-            CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots)
-            self.load_raw_state(raw)
+            CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots, sort=False)
+            self.load_raw_state(raw)                # (sorts and builds the list once)
         self.step = step
 
     def _release_buffers(self):
