@@ -164,7 +164,23 @@ class CudaSubdomainBackend(CudaBackend):
                 a = self._buffer(name, pp)
                 if a is not None:
                     out[name] = a[i]
-            return {k: v.get() for k, v in out.items()} if self.host_packs else out
+            if self.host_packs:
+                return {k: v.get() for k, v in out.items()}
+            if cp.cuda.runtime.getDeviceCount() > 1:
+                # another GPU's copy of these is not ordered after this GPU's gathers (a stream orders
+                # only its own device's work): wait for them. (One GPU: every subdomain's work is on its
+                # one stream, in order.)
+                cp.cuda.get_current_stream().synchronize()
+            return out
+
+    def _here(self, a):
+        """`a` on this subdomain's GPU. A pack from another GPU is copied across with cupy.copy
+        (peer to peer where the GPUs allow it, else through the driver): cupy.asarray would hand the
+        other GPU's array to the scatter kernel, which fails where peer access cannot be enabled."""
+        dev = getattr(a, "device", None)
+        if dev is not None and getattr(dev, "id", self.device_id) != self.device_id:
+            return self.cp.copy(a)
+        return self.cp.asarray(a)
 
     def set_dynamic_rows(self, idx, pack: dict):
         cp = self.cp
@@ -172,7 +188,7 @@ class CudaSubdomainBackend(CudaBackend):
             i = cp.asarray(idx)
             for name, pp in _REFRESH:
                 if name in pack:
-                    self._buffer(name, pp)[i] = cp.asarray(pack[name])      # (a copy from another GPU)
+                    self._buffer(name, pp)[i] = self._here(pack[name])
 
     # ---- migration and halo -----------------------------------------------------------------------------
     @property
