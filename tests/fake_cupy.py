@@ -32,8 +32,28 @@ GXX = shutil.which("g++")
 _CACHE = Path(os.environ.get("PYDEM_FAKE_CUPY_CACHE") or tempfile.mkdtemp(prefix="fake-cupy-"))
 
 
+# Stand-in GPUs: PYDEM_FAKE_CUPY_DEVICES of them (default 1). Each array belongs to the device that was
+# current when it was made (views: their base's), and a launch refuses an array of another device, as a
+# GPU without peer access would fail on it.
+DEVICES = int(os.environ.get("PYDEM_FAKE_CUPY_DEVICES", "1"))
+_current = [0]
+
+
 class ndarray(np.ndarray):
     """A device array: a NumPy array whose `.get()` gives a host copy."""
+
+    def __array_finalize__(self, obj):
+        self._device_id = getattr(obj, "_device_id", _current[0])
+
+    @property
+    def device(self):
+        return Device(self._device_id)
+
+    def __setitem__(self, key, value):
+        if isinstance(value, ndarray) and value._device_id != self._device_id:
+            raise TypeError(f"a write into an array of device {self._device_id} from one of device "
+                            f"{value._device_id} (copy it across first)")
+        super().__setitem__(key, value)
 
     def get(self, stream=None, order="C", out=None, blocking=True):
         return asnumpy(self, stream, order, out, blocking)
@@ -47,6 +67,11 @@ def asarray(a, dtype=None, order=None):
     if isinstance(a, ndarray) and (dtype is None or np.dtype(dtype) == a.dtype):
         return a                                   # already on the device: no copy (as CuPy)
     return np.array(np.asarray(a), dtype=dtype, copy=True, order=order or "C").view(ndarray)
+
+
+def copy(a):
+    """A copy on the current device (CuPy copies across devices)."""
+    return np.array(np.asarray(a).view(np.ndarray), copy=True, order="C").view(ndarray)
 
 
 def empty(shape, dtype=float, order="C"):
@@ -107,6 +132,9 @@ class _Function:
                     raise TypeError(f"{self.name}: argument {q} must be an array (a pointer parameter)")
                 if not a.flags.c_contiguous:
                     raise TypeError(f"{self.name}: argument {q} is not contiguous")
+                if isinstance(a, ndarray) and a._device_id != _current[0]:
+                    raise TypeError(f"{self.name}: argument {q} is on device {a._device_id}, the launch on "
+                                    f"device {_current[0]}")
                 cell = np.array([a.ctypes.data], np.uintp)
             else:
                 if isinstance(a, np.ndarray) or not isinstance(a, np.generic):
@@ -219,11 +247,23 @@ class Stream(_Synchronous):
 
 class Device(_Synchronous):
     def __init__(self, device=None):
-        self.id = 0
+        self.id = _current[0] if device is None else int(device)
+        if not 0 <= self.id < DEVICES:
+            raise RuntimeError(f"invalid device ordinal {self.id} ({DEVICES} stand-in devices)")
         self.compute_capability = "90"
+        self._outer = []
+
+    def __enter__(self):
+        self._outer.append(_current[0])
+        _current[0] = self.id
+        return self
+
+    def __exit__(self, *exc):
+        _current[0] = self._outer.pop()
+        return False
 
     def use(self):
-        return None
+        _current[0] = self.id
 
 
 class _Pool:
@@ -253,7 +293,7 @@ def get_elapsed_time(start, end):
 
 def _runtime():
     rt = types.ModuleType("cupy.cuda.runtime")
-    rt.getDeviceCount = lambda: 1
+    rt.getDeviceCount = lambda: DEVICES
     rt.memGetInfo = lambda: (16 << 30, 16 << 30)
     rt.getDeviceProperties = lambda d: {"name": b"CPU emulation (tests/fake_cupy.py)", "major": 9, "minor": 0}
     return rt
@@ -261,7 +301,7 @@ def _runtime():
 
 def _modules():
     cp = types.ModuleType("cupy")
-    for k in ("ndarray", "asarray", "empty", "empty_like", "zeros", "zeros_like", "arange", "argsort", "asnumpy",
+    for k in ("ndarray", "asarray", "copy", "empty", "empty_like", "zeros", "zeros_like", "arange", "argsort", "asnumpy",
               "RawModule", "get_default_memory_pool"):
         setattr(cp, k, globals()[k])
     for k in ("uint8", "int32", "uint32", "int64", "uint64", "float32", "float64", "dtype"):
@@ -269,6 +309,7 @@ def _modules():
     cp.__version__ = "fake (tests/fake_cupy.py)"
     cuda = types.ModuleType("cupy.cuda")
     cuda.Event, cuda.Stream, cuda.Device, cuda.get_elapsed_time = Event, Stream, Device, get_elapsed_time
+    cuda.get_current_stream = lambda device=None: Stream()
     cuda.runtime = _runtime()
     cuda.memory = types.ModuleType("cupy.cuda.memory")
     cuda.memory.OutOfMemoryError = OutOfMemoryError

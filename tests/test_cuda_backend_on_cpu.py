@@ -48,7 +48,14 @@ def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
 
 def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
     """CudaSubdomainBackend: several subdomains of one process, and two MPI ranks, on one (stand-in) GPU."""
-    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py") >= 5
+    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "not two_gpus") >= 5
+
+
+def test_cuda_subdomains_on_two_stand_in_gpus(tmp_path):
+    """The same on two stand-in devices: ghost packs cross devices, a launch with an array of another
+    device fails, migrations go through the host."""
+    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "two_gpus or moving_periodic",
+                      PYDEM_FAKE_CUPY_DEVICES="2") == 2
 
 
 def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):

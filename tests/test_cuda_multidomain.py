@@ -67,6 +67,25 @@ def test_dense_frictional_on_cuda_subdomains_matches_single_domain(gpu, n, part)
     assert sum(st["owned"]) == md.n and min(st["ghosts"]) > 0 and min(st["owned"]) > 0
 
 
+def test_subdomains_on_two_gpus(gpu):
+    """Subdomains of one process on two GPUs (subdomain k on GPU k mod 2): the ghost packs cross
+    devices and the run matches the one-GPU run and the reference. CI runs it on two stand-in devices,
+    whose launches refuse an array of another device."""
+    import cupy as cp
+    if cp.cuda.runtime.getDeviceCount() < 2:
+        pytest.skip("needs two GPUs (CI: the stand-in with PYDEM_FAKE_CUPY_DEVICES=2)")
+    scene = dense_frictional()
+    md = MultiDomainSimulation(scene, 3, partitioner="slice", backend="cuda", check_ownership=True)
+    assert [d.backend.device_id for d in md.doms] == [0, 1, 0]
+    md.run(100)
+    one = Simulation(scene, backend="cuda")
+    one.run(100)
+    _compare(one, md, 1e-9, 1e-5)
+    ref = Simulation(scene, backend="numpy")
+    ref.run(100)
+    _compare(ref, md, 1e-9, 1e-5)
+
+
 def test_moving_periodic_scene_on_cuda_subdomains(gpu):
     """Spheres at ~2 m/s cross cells, subdomains and periodic boundaries with friction and walls:
     migrations carry state and history, and ids are checked every step."""

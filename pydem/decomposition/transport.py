@@ -42,7 +42,8 @@ def _handed_over(v):
     """A message's copy of a pack array: NumPy arrays are copied; a device array (CuPy, a fresh gather
     made for this message) is handed over as it is, and the receiver copies it onto its own GPU
     (a copy here would first land on the current device)."""
-    return np.array(v, copy=True) if isinstance(v, np.ndarray) else v
+    return np.array(v, copy=True) if type(v) is np.ndarray else v      # (tests/fake_cupy's device arrays
+    #                                                                       subclass np.ndarray: handed over)
 
 
 class LocalTransport(Transport):
