@@ -132,7 +132,8 @@ def _snapshot_overhead(args, out: Path) -> int:
         r = snapshot_overhead_bench(factory, every=1000, steps=args.steps, warmup=args.warmup,
                                     out_dir=str(out / f"snapshots_{n_side}"))
         results.append(r)
-        print(f"snapshot overhead {r['backend']} N={r['n']}: {r['seconds_without']:.2f} s without, "
+        print(f"snapshot overhead {r['backend']} N={r['n']}: {r['seconds_without']:.2f} s without (mean of a "
+              f"run first and one last, {100 * r['baseline_spread']:.1f}% apart), "
               f"{r['stepping_with']:.2f} s stepping with {r['snapshots']} snapshots (stall "
               f"{100 * r['stall']:.1f}%), {r['seconds_with']:.2f} s until the last file is on disk "
               f"({100 * r['overhead']:.1f}%); {r['compression']}; writer "

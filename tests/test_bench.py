@@ -51,6 +51,8 @@ def test_snapshot_overhead_bench_takes_and_writes_what_it_reports(tmp_path):
     assert len(list((tmp_path / "warmup").glob("snap_*.h5"))) == 1  # the snapshot run's warm-up snapshot
     assert r["seconds_with"] >= r["stepping_with"] > 0 and r["seconds_without"] > 0
     assert r["stall"] == pytest.approx(r["stepping_with"] / r["seconds_without"] - 1)
+    a, b = r["baseline_seconds"]                                    # the baseline run first and last
+    assert r["seconds_without"] == pytest.approx(0.5 * (a + b)) and r["baseline_spread"] == pytest.approx(abs(b - a) / (0.5 * (a + b)))
     assert r["first_snapshot_stepping_seconds"] > 0 and r["copy_only_stepping"] > 0
 
 

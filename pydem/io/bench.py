@@ -5,7 +5,9 @@
     from pydem import Simulation
     r = snapshot_overhead_bench(lambda: Simulation(sc_dense(100, backend="cuda")), every=1000, steps=2000)
 
-Each run starts from a fresh simulation built by `sim_factory` and takes 200 warm-up steps first
+The run without snapshots goes first and again last; `seconds_without` is their mean and
+`baseline_spread` their difference over it, the drift of the machine within the bench, to hold a
+stall against. Each run starts from a fresh simulation built by `sim_factory` and takes 200 warm-up steps first
 (DESIGN.md section 6 timing rule); the runs with snapshots also take one snapshot in their warm-up,
 whose time on the stepping thread is reported as `first_snapshot_stepping_seconds` (a run pays it
 once). Two figures: `stall`, the stepping time added by taking the
@@ -79,8 +81,13 @@ def snapshot_overhead_bench(sim_factory, every: int = 1000, steps: int = 2000, w
         copy_sim, _ = _ready(sim_factory, warmup, CopyOnlyWriter, tmp)
         c = CopyOnlyWriter(Path(tmp) / "copy-only")
         t_copy, _ = _timed(copy_sim, steps, [(every, c.snapshot)], c)
+        base2, _ = _ready(sim_factory, warmup)            # the baseline again, last: drift shows
+        t_none2, _ = _timed(base2, steps, [])
+        baselines = (t_none, t_none2)
+        t_none = 0.5 * (t_none + t_none2)
         n = sim.n
         return dict(n=n, steps=steps, every=every, snapshots=len(w.written), seconds_without=t_none,
+                    baseline_seconds=baselines, baseline_spread=abs(baselines[1] - baselines[0]) / t_none,
                     seconds_with=t_snap, overhead=t_snap / t_none - 1.0, stepping_with=t_stepping,
                     stall=t_stepping / t_none - 1.0, writer_seconds=w.write_seconds,
                     writer_phase_seconds=dict(w.phase_seconds), stepping_thread_snapshot_seconds=w.queue_seconds,
