@@ -131,8 +131,11 @@ def _snapshot_overhead(args, out: Path) -> int:
                                                            precision=args.precision, backend=args.backend))
         r = snapshot_overhead_bench(factory, every=1000, steps=args.steps, warmup=args.warmup,
                                     out_dir=str(out / f"snapshots_{n_side}"))
+        if args.backend == "cuda":
+            from .bench_gpu import card_name
+            r["card"] = card_name()
         results.append(r)
-        print(f"snapshot overhead {r['backend']} N={r['n']}: {r['seconds_without']:.2f} s without (mean of a "
+        print(f"snapshot overhead {r['backend']}{' on ' + r['card'] if 'card' in r else ''} N={r['n']}: {r['seconds_without']:.2f} s without (mean of a "
               f"run first and one last, {100 * r['baseline_spread']:.1f}% apart), "
               f"{r['stepping_with']:.2f} s stepping with {r['snapshots']} snapshots (stall "
               f"{100 * r['stall']:.1f}%), {r['seconds_with']:.2f} s until the last file is on disk "
@@ -154,10 +157,17 @@ def _domains(args, out: Path) -> int:
     if min(args.domains) < 1:
         raise ConfigError("--domains", min(args.domains), "must be >= 1")
     results = []
+    card = None
+    if args.backend == "cuda":
+        from .bench_gpu import card_name
+        card = card_name()
+        print(f"card: {card}", flush=True)
     for n_side in args.n:
         scene = bench_scenes.sc_dense(n_side, friction=not args.frictionless, precision=args.precision,
                                       backend=args.backend)
         for r in domains_bench(scene, args.domains, args.backend, args.steps, args.warmup):
+            if card:
+                r["card"] = card
             results.append(r)
             what = "one domain (Simulation)" if r["domains"] == 0 else f"{r['domains']} subdomains"
             extra = "" if r["domains"] == 0 else (f", {r['ghosts']} ghosts, {r['redistributions']} redistributions; "

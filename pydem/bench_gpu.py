@@ -50,6 +50,12 @@ def build(scene_name, n_side, precision, friction):
     return model, arrays
 
 
+def card_name() -> str:
+    """The current GPU's name, as the driver gives it."""
+    import cupy as cp
+    return cp.cuda.runtime.getDeviceProperties(cp.cuda.Device().id)["name"].decode()
+
+
 def copy_bandwidth():
     import cupy as cp
     a = cp.empty(1 << 28, cp.uint8)
@@ -157,7 +163,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
     mb = min_bytes_per_step(be)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
                all_features=all_features, pre_steps=pre_steps,
-               card=cp.cuda.runtime.getDeviceProperties(0)["name"].decode(), steps=steps, warmup=warmup,
+               card=card_name(), steps=steps, warmup=warmup,
                seconds=wall, seconds_events=ev, particle_steps_per_s=n * steps / wall,
                bytes_per_particle=peak / n, state_bytes_per_particle=be.bytes_per_particle(),
                step_kernel_ms=float(np.median(ks)), resort_ms=resort_ms, resort_phases_ms=phases,
