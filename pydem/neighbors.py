@@ -55,6 +55,15 @@ def wrap_periodic(x: np.ndarray, lo, length, periodic) -> None:
         x[:, ax] = lo[ax] + np.mod(x[:, ax] - lo[ax], length[ax])
 
 
+def min_image(d: np.ndarray, length, periodic) -> np.ndarray:
+    """Differences d (N x 3) by minimum image on periodic axes (a copy). Two runs of one scene wrap
+    periodic axes at their own rebuilds, so their positions are compared this way."""
+    d = np.array(d, np.float64)
+    for ax in np.flatnonzero(periodic):
+        d[:, ax] -= length[ax] * np.round(d[:, ax] / length[ax])
+    return d
+
+
 class CellTable:
     """Where each occupied cell's run of particles starts in the sorted order, and how long it is.
 

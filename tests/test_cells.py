@@ -6,7 +6,7 @@ import pytest
 
 from pydem import Domain, Material, Particles, Scene, Simulation
 from pydem.hilbert import hilbert_keys
-from pydem.neighbors import CellGrid, build_pairs, wrap_periodic
+from pydem.neighbors import CellGrid, build_pairs, min_image, wrap_periodic
 
 
 def brute_pairs(x, r, length, periodic, skin):
@@ -89,3 +89,11 @@ def test_no_particles_no_pairs():
     cell = g.cell_coords(np.zeros((0, 3)))
     i, j, shift = build_pairs(g, np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64), g.keys(cell), cell, 1e-4)
     assert i.shape == j.shape == (0,) and shift.shape == (0, 3)
+
+
+def test_min_image_by_hand():
+    """Box 10 periodic in x and y, not in z: 9 -> -1, -6 -> 4, 5 stays (the tie rounds to even), z untouched."""
+    d = np.array([[9.0, -6.0, 9.0], [5.0, 0.4, -9.5]])
+    out = min_image(d, np.array([10.0, 10.0, 10.0]), (True, True, False))
+    assert np.allclose(out, [[-1.0, 4.0, 9.0], [5.0, 0.4, -9.5]])
+    assert d[0, 0] == 9.0                                   # a copy: the input is unchanged

@@ -22,18 +22,11 @@ from gpu_util import gpu  # noqa: F401  (fixture)
 from pydem import Simulation
 from pydem.decomposition import MultiDomainSimulation
 from pydem.decomposition.mpi_check import gas_scene
+from pydem.neighbors import min_image
 from parity_scenes import dense_frictional, poly_periodic, rel
 
 pytestmark = pytest.mark.gpu
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _min_image(d, box, axes):
-    """Position differences d by minimum image on the periodic `axes` (each run wraps at its own rebuilds)."""
-    d = d.copy()
-    for ax in axes:
-        d[:, ax] -= box[ax] * np.round(d[:, ax] / box[ax])
-    return d
 
 
 def _compare(ref, md, pos_tol, xi_tol):
@@ -41,7 +34,7 @@ def _compare(ref, md, pos_tol, xi_tol):
     assert np.array_equal(a["id"], b["id"])                               # nothing lost, nothing doubled
     # periodic axes are wrapped at each backend's own rebuilds: compare positions by minimum image
     m = md.model
-    d = _min_image(b["position"] - a["position"], m.hi - m.lo, np.flatnonzero(m.periodic))
+    d = min_image(b["position"] - a["position"], m.hi - m.lo, m.periodic)
     assert np.linalg.norm(d) / np.linalg.norm(a["position"]) < pos_tol
     assert rel(b["velocity"], a["velocity"]) < 1e-6
     ca, cb = ref.contacts(), md.contacts()
@@ -112,7 +105,7 @@ def test_polydisperse_materials_float32_keep_their_kernels(gpu):
     ref.run(200)
     a, b = ref.state(), md.state()
     assert np.array_equal(a["id"], b["id"])
-    d = _min_image(b["position"] - a["position"], md.model.hi - md.model.lo, (0, 1))
+    d = min_image(b["position"] - a["position"], md.model.hi - md.model.lo, md.model.periodic)
     assert np.linalg.norm(d) / np.linalg.norm(a["position"]) < 1e-5
     assert md.n_redistributions > 8
     for dom in md.doms:
@@ -239,7 +232,7 @@ def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
         return ids[o], pos[o]
 
     def close(a, b, box):
-        d = _min_image(a - b, [box], (0,))
+        d = min_image(a - b, [box, 0.0, 0.0], (True, False, False))
         return np.max(np.abs(d)) <= 1e-9 * np.max(np.abs(b))
 
     (tmp_path / "pile.toml").write_text(pile_toml(steps=400, every=200, counts=(5, 5, 6), checkpoint_every=200,

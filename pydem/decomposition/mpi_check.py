@@ -15,6 +15,8 @@ import sys
 
 import numpy as np
 
+from ..neighbors import min_image
+
 
 def gas_scene(n=(5, 5, 5), speed=2.0, seed=3):
     """Frictional spheres with random velocities in a box periodic in x and y, walls in z, gravity."""
@@ -54,10 +56,7 @@ def main(argv=None):
     ref = Simulation(scene, backend="numpy")
     ref.run(args.steps)
     a, c = ref.state(), ref.contacts()
-    d = st["position"] - a["position"]
-    box = md.model.hi - md.model.lo
-    for ax in np.flatnonzero(md.model.periodic):       # each run wraps periodic axes at its own rebuilds
-        d[:, ax] -= box[ax] * np.round(d[:, ax] / box[ax])
+    d = min_image(st["position"] - a["position"], md.model.hi - md.model.lo, md.model.periodic)
     err = float(np.max(np.abs(d)) / np.max(np.abs(a["position"])))
     same = bool(np.array_equal(c["i"], ct["i"]) and np.array_equal(c["j"], ct["j"])
                 and np.array_equal(c["wall_particle"], ct["wall_particle"]))
