@@ -120,6 +120,14 @@ def main(args) -> int:
     return 0
 
 
+def _card(backend: str):
+    """The GPU's name on the CUDA backend (None on the CPU)."""
+    if backend != "cuda":
+        return None
+    from .bench_gpu import card_name
+    return card_name()
+
+
 def _snapshot_overhead(args, out: Path) -> int:
     """Snapshot every 1,000 steps against none, sc-dense at each --n, the chosen backend (issue 5)."""
     from . import bench_scenes
@@ -131,9 +139,9 @@ def _snapshot_overhead(args, out: Path) -> int:
                                                            precision=args.precision, backend=args.backend))
         r = snapshot_overhead_bench(factory, every=1000, steps=args.steps, warmup=args.warmup,
                                     out_dir=str(out / f"snapshots_{n_side}"))
-        if args.backend == "cuda":
-            from .bench_gpu import card_name
-            r["card"] = card_name()
+        card = _card(args.backend)
+        if card:
+            r["card"] = card
         results.append(r)
         print(f"snapshot overhead {r['backend']}{' on ' + r['card'] if 'card' in r else ''} N={r['n']}: {r['seconds_without']:.2f} s without (mean of a "
               f"run first and one last, {100 * r['baseline_spread']:.1f}% apart), "
@@ -157,10 +165,8 @@ def _domains(args, out: Path) -> int:
     if min(args.domains) < 1:
         raise ConfigError("--domains", min(args.domains), "must be >= 1")
     results = []
-    card = None
-    if args.backend == "cuda":
-        from .bench_gpu import card_name
-        card = card_name()
+    card = _card(args.backend)
+    if card:
         print(f"card: {card}", flush=True)
     for n_side in args.n:
         scene = bench_scenes.sc_dense(n_side, friction=not args.frictionless, precision=args.precision,

@@ -36,6 +36,11 @@ class Driver:
     def n(self) -> int:
         return len(self.scene.particles)
 
+    def device_rows(self) -> dict:
+        """A backend's own buffers that a checkpoint adds to raw_state() for a bit-exact restart on the
+        same backend; none here (MultiDomainSimulation: its CUDA subdomains write none)."""
+        return {}
+
     def steps_until(self, t_end: float) -> int:
         return max(0, int(math.ceil(t_end / self.model.dt - 1e-9)) - self.step)
 

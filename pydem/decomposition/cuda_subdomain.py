@@ -63,6 +63,8 @@ class CudaSubdomainBackend(CudaBackend):
         _not_empty(len(arrays["id"]))
         self.device_id = int(device)
         self.host_packs = bool(host_packs)
+        # device packs may go to another GPU, whose copy is not ordered after this GPU's gathers
+        self._peers_read_packs = not self.host_packs and cp.cuda.runtime.getDeviceCount() > 1
         self._owned_ids = None                    # None: every row is owned (before the first halo)
         self._first_rm = None
         self.flag_sets = set()                    # every kernel flag set built (each is a compile on a GPU)
@@ -111,8 +113,7 @@ class CudaSubdomainBackend(CudaBackend):
         for a, q in enumerate(keep):
             rec[2 + 2 * a], rec[3 + 2 * a] = e[2 + 2 * q], e[3 + 2 * q]
             rec[0] |= np.uint64(int(e[2 + 2 * q]) & 0xFF)
-        self.err[...] = self.cp.asarray(rec)
-        super()._raise_errors(rec)
+        super()._raise_errors(rec)                  # (raises: rec holds owned records)
 
     # ---- stepping (the driver decides when to rebuild) ----------------------------------------------
     def prime(self):
@@ -166,7 +167,7 @@ class CudaSubdomainBackend(CudaBackend):
                     out[name] = a[i]
             if self.host_packs:
                 return {k: v.get() for k, v in out.items()}
-            if cp.cuda.runtime.getDeviceCount() > 1:
+            if self._peers_read_packs:
                 # another GPU's copy of these is not ordered after this GPU's gathers (a stream orders
                 # only its own device's work): wait for them. (One GPU: every subdomain's work is on its
                 # one stream, in order.)
@@ -177,7 +178,7 @@ class CudaSubdomainBackend(CudaBackend):
         """`a` on this subdomain's GPU. A pack from another GPU is copied across with cupy.copy
         (peer to peer where the GPUs allow it, else through the driver): cupy.asarray would hand the
         other GPU's array to the scatter kernel, which fails where peer access cannot be enabled."""
-        dev = getattr(a, "device", None)
+        dev = getattr(a, "device", None)           # (NumPy 2 arrays have one too: the string "cpu")
         if dev is not None and getattr(dev, "id", self.device_id) != self.device_id:
             return self.cp.copy(a)
         return self.cp.asarray(a)

@@ -48,7 +48,7 @@ def capture_checkpoint(sim, spec=None) -> dict:
     state = sim.state()
     state["step"], state["time"] = sim.step, sim.time
     raw = sim.raw_state()
-    raw.update(getattr(sim, "device_rows", dict)())       # (the GPU's own rows: a bit-exact restart there)
+    raw.update(sim.device_rows())                     # (the GPU's own rows: a bit-exact restart there)
     return dict(raw={k: np.array(v) for k, v in raw.items()}, state=state,
                 meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
                 precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
