@@ -149,8 +149,8 @@ def test_an_empty_cuda_subdomain_is_a_clear_error(gpu):
 
 
 def test_cuda_subdomain_restart_continues(gpu):
-    """A gathered checkpoint of CUDA subdomains continues on CUDA subdomains (the list is rebuilt at the
-    restart, as on one GPU, so the continuation matches the reference to the parity tolerance)."""
+    """Without the GPU rows (raw_state only, as a checkpoint from another backend or rank count gives),
+    CUDA subdomains continue with lists rebuilt at the restart: the reference to the parity tolerance."""
     scene = gas_scene(n=(4, 4, 4), speed=2.0)
     md = MultiDomainSimulation(scene, 2, backend="cuda", check_ownership=True)
     md.run(100)
@@ -160,6 +160,36 @@ def test_cuda_subdomain_restart_continues(gpu):
     ref.run(200)
     assert again.step == 200
     _compare(ref, again, 1e-9, 1e-5)
+
+
+@pytest.mark.parametrize("scene, n, part, steps", [
+    (lambda: gas_scene(n=(4, 4, 4), speed=2.0), 2, "hilbert", 157),
+    (lambda: poly_periodic(precision="float32"), 3, "slice", 211)])
+def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, steps):
+    """A checkpoint file of CUDA subdomains (raw_state + every rank's GPU rows and halo pattern) continues
+    bit for bit on the same ranks: after redistributions before and after the checkpoint, the same
+    positions, velocities, spins and contacts (with xi) as the unbroken run, and the same redistribution
+    count. Frictional, rotating, periodic axes and walls; float64 and float32 (polydisperse, two materials)."""
+    from pydem.io.checkpoint import read_checkpoint, write_checkpoint
+    scene = scene()
+    a = MultiDomainSimulation(scene, n, partitioner=part, backend="cuda", check_ownership=True)
+    a.run(steps)
+    r0 = a.n_redistributions
+    assert r0 > 1                                        # the rows are no longer the first build's
+    ck = read_checkpoint(write_checkpoint(tmp_path / "ck.h5", a))
+    assert "cuda_rank00001_hidx" in ck["raw"]
+    b = MultiDomainSimulation(ck["scene"], n, partitioner=part, backend="cuda", check_ownership=True,
+                              _raw=ck["raw"], _step=ck["step"])
+    assert b.step == steps and b.n_redistributions == 0     # loaded as it was, not redistributed
+    a.run(150)
+    b.run(150)
+    assert a.n_redistributions > r0 and b.n_redistributions == a.n_redistributions - r0
+    sa, sb = a.state(), b.state()
+    for k in ("id", "position", "velocity", "angular_velocity"):
+        assert np.array_equal(sa[k], sb[k]), k
+    ca, cb = a.contacts(), b.contacts()
+    for k in ("i", "j", "xi", "wall_particle", "wall_xi"):
+        assert np.array_equal(ca[k], cb[k]), k
 
 
 def test_ghost_refresh_moves_device_rows(gpu):
@@ -220,7 +250,7 @@ def test_mpi_ranks_sharing_one_gpu(gpu):
 def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
     """`mpiexec -n 2 pydem run --backend cuda` (both ranks on the one GPU) writes the snapshot the
     one-process CUDA run writes, to 1e-9 (minimum image on the periodic axis), and continues from its
-    own mid-run checkpoint to the same result."""
+    own mid-run checkpoint to the same result, bit for bit."""
     import h5py
     from io_scenes import pile_toml
 
@@ -247,7 +277,10 @@ def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
     ids2, p2 = final("two")
     box = 5 * 0.0015 + 0.0015
     assert np.array_equal(ids1, ids2) and len(ids1) == 150 and close(p2, p1, box)
+    with h5py.File(tmp_path / "two/checkpoint_0000000200.h5", "r") as f:
+        assert "cuda_rank00001_hidx" in f["checkpoint/raw"]            # both ranks' GPU rows, on rank 0's file
     again = run(2, ["--restart", "two/checkpoint_0000000200.h5", "--out", "again"])
     assert again.returncode == 0, again.stderr[-3000:] + again.stdout[-2000:]
     ids3, p3 = final("again")
     assert np.array_equal(ids3, ids1) and close(p3, p1, box)
+    assert np.array_equal(p3, p2)         # the checkpoint holds each rank's GPU rows: bit for bit

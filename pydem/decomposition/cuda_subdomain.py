@@ -58,7 +58,10 @@ def _not_empty(n: int):
 class CudaSubdomainBackend(CudaBackend):
     name = "cuda-subdomain"
 
-    def __init__(self, model, arrays: dict, device: int = 0, host_packs: bool = False):
+    def __init__(self, model, arrays: dict, device: int = 0, host_packs: bool = False, sort: bool = True,
+                 first_rm: tuple | None = None):
+        """first_rm: the polydisperse build's (P_R, P_M) to keep (a restart's image); else this
+        construction's."""
         import cupy as cp
         _not_empty(len(arrays["id"]))
         self.device_id = int(device)
@@ -66,10 +69,11 @@ class CudaSubdomainBackend(CudaBackend):
         # device packs may go to another GPU, whose copy is not ordered after this GPU's gathers
         self._peers_read_packs = not self.host_packs and cp.cuda.runtime.getDeviceCount() > 1
         self._owned_ids = None                    # None: every row is owned (before the first halo)
-        self._first_rm = None
+        self._first_rm = None if first_rm is None else (float(first_rm[0]), float(first_rm[1]))
+        self._path_seen = 0.0
         self.flag_sets = set()                    # every kernel flag set built (each is a compile on a GPU)
         with cp.cuda.Device(self.device_id):
-            super().__init__(model, arrays)
+            super().__init__(model, arrays, sort=sort)
 
     def _on_device(self):
         return self.cp.cuda.Device(self.device_id) if hasattr(self, "cp") else contextlib.nullcontext()
@@ -266,6 +270,42 @@ class CudaSubdomainBackend(CudaBackend):
 
     def local_index(self, ids) -> np.ndarray:
         return rows_of(self.id, ids)
+
+    # ---- a restart on the same ranks: the GPU's rows as they are ------------------------------------
+    def device_image(self) -> dict:
+        """Every row this subdomain holds (owned and ghost) in its row order, with the list, history and
+        path (CudaBackend.device_rows), plus the subdomain's own state: which rows it owns, the path its
+        skin test last saw, the list capacity it keeps and the polydisperse build's P_R / P_M. A restart on
+        the same ranks loads it as it is (`from_image`) and steps on bit for bit; raw_state() alone would
+        re-sort and rebuild the list at the restart, which changes the order of the force sums."""
+        with self._on_device():
+            img = {k[len("cuda_rows_"):]: v for k, v in self.device_rows().items()}
+        img["owned_ids"] = np.asarray(self.id[self.owned], np.int64)
+        img["subdomain_check"] = np.array([self._path_seen, float(self.slots_floor), *self._first_rm])
+        return img
+
+    @classmethod
+    def from_image(cls, model, arrays: dict, img: dict, device: int = 0, host_packs: bool = False):
+        """The subdomain `device_image` was taken from, or None when `img` does not fit this build
+        (another precision or feature set): the caller then restores the general way. `arrays`:
+        initial_arrays rows of the held ids (only their constants are read; the image holds the state)."""
+        held = np.asarray(img["id"], np.int64)
+        sel = np.isin(np.asarray(arrays["id"], np.int64), held)
+        if int(sel.sum()) != len(held):
+            return None
+        check = np.asarray(img["subdomain_check"], np.float64)
+        b = cls(model, {k: np.asarray(v)[sel] for k, v in arrays.items()}, device=device, host_packs=host_packs,
+                sort=False, first_rm=(check[2], check[3]))
+        with b._on_device():
+            rows = {f"cuda_rows_{k}": v for k, v in img.items() if k not in ("owned_ids", "subdomain_check")}
+            if not b._load_device_rows({"id": held, **rows}):
+                return None
+            b.id = b.ids.get().astype(np.int64)
+        b.slots_floor = int(check[1])            # (after the load: _compile would build for the floor)
+        b._owned_ids = np.sort(np.asarray(img["owned_ids"], np.int64))
+        b.owned = np.isin(b.id, b._owned_ids)
+        b._path_seen = float(check[0])
+        return b
 
     # ---- what the driver gathers ---------------------------------------------------------------------
     def _owned_only(self, out: dict) -> dict:

@@ -40,6 +40,8 @@ from .partition import imbalance, make_partitioner, ranks_that_wrote
 from .subdomain import SubdomainBackend
 from .transport import LocalTransport
 
+IMAGE_PREFIX = "cuda_rank"        # raw keys of a CUDA subdomain's GPU rows: cuda_rank<r:05d>_<buffer>
+
 
 class Subdomain:
     """One rank's backend and its halo pattern (local rows to send to / receive from each rank)."""
@@ -151,9 +153,55 @@ class MultiDomainSimulation(Driver):
         out["decomposition_domains"] = np.array([self.n_domains])
         return out
 
+    def device_rows(self) -> dict:
+        """CUDA subdomains: every rank's GPU rows as they are (CudaSubdomainBackend.device_image) and its
+        halo pattern, under `cuda_rank<r>_`, so that a restart on the same ranks, backend and precision
+        continues bit for bit (checkpoints store them beside raw_state). {} on NumPy subdomains, whose
+        restart rebuilds at x_ref exactly."""
+        if self.backend_name != "cuda":
+            return {}
+        mine = []
+        for d in self.doms:
+            img = d.backend.device_image()
+            for name, idx in (("send", d.send_idx), ("recv", d.recv_idx)):
+                peers = sorted(idx)
+                img[f"{name}_ranks"] = np.array(peers, np.int64)
+                img[f"{name}_counts"] = np.array([len(idx[q]) for q in peers], np.int64)
+                img[f"{name}_rows"] = np.concatenate([np.asarray(idx[q], np.int64) for q in peers] + [np.zeros(0, np.int64)])
+            mine.append(img)
+        images = self.transport.allgather(mine)
+        return {f"{IMAGE_PREFIX}{r:05d}_{k}": v for r, img in enumerate(images) for k, v in img.items()}
+
+    def _restore_images(self, arrays, raw) -> bool:
+        """Each rank's subdomain loaded from its image in `raw` (device_rows), when every rank has one that
+        fits this build; False (every rank) otherwise, and nothing is kept."""
+        doms = []
+        for r in self.transport.ranks:
+            pre = f"{IMAGE_PREFIX}{r:05d}_"
+            img = {k[len(pre):]: np.asarray(v) for k, v in raw.items() if k.startswith(pre)}
+            b = None
+            if img:
+                from .cuda_subdomain import CudaSubdomainBackend, device_for
+                b = CudaSubdomainBackend.from_image(self.model, arrays, img, device=device_for(r, self.transport),
+                                                    host_packs=not isinstance(self.transport, LocalTransport))
+            if b is None:
+                break
+            d = Subdomain(r, b)
+            for name in ("send", "recv"):
+                rows = np.split(img[f"{name}_rows"], np.cumsum(img[f"{name}_counts"])[:-1]) \
+                    if len(img[f"{name}_counts"]) else []
+                setattr(d, f"{name}_idx", {int(q): v for q, v in zip(img[f"{name}_ranks"], rows)})
+            doms.append(d)
+        ok = len(doms) == len(self.transport.ranks)
+        if not self.transport.allreduce([np.array([1.0 if ok else 0.0]) for _ in self.transport.ranks], "min")[0]:
+            return False
+        self.doms = doms
+        return True
+
     def _restore(self, arrays, raw, step):
         """Continue exactly: same owner table (when the rank count matches), each rank's particles and
-        halo taken from the positions of the last redistribution (x_ref), pair lists rebuilt there."""
+        halo taken from the positions of the last redistribution (x_ref), pair lists rebuilt there. CUDA
+        subdomains load their GPU rows as they were instead (device_rows), when the checkpoint has them."""
         part, m = self.partitioner, self.model
         self.step = step
         owner_table = raw.get("decomposition_owner")
@@ -164,6 +212,9 @@ class MultiDomainSimulation(Driver):
             part.owner = np.asarray(owner_table, np.int32).copy()
             part.version += 1
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
+            self.expected_ids = np.sort(np.asarray(raw["id"]))
+            if self.backend_name == "cuda" and self._restore_images(arrays, raw):
+                return
         else:                                   # another rank count: a fresh table (not bit-exact)
             counts = part.block_counts(self._cells(x_ref))
             part.rebalance(counts)
@@ -177,8 +228,8 @@ class MultiDomainSimulation(Driver):
         for r in self.transport.ranks:
             sel = owner == r
             b = self._backend(r, {k: v[np.isin(arrays["id"], ids[sel])] for k, v in arrays.items()})
-            sub = {k: np.asarray(v)[sel] for k, v in raw.items()     # (cuda_rows_: one GPU's own layout)
-                   if not k.startswith(("history_", "decomposition_", "cuda_rows_"))}
+            sub = {k: np.asarray(v)[sel] for k, v in raw.items()     # (cuda_rows_, cuda_rank: GPUs' own layouts)
+                   if not k.startswith(("history_", "decomposition_", "cuda_rows_", IMAGE_PREFIX))}
             keep = np.isin(rows_all["id"], ids[sel])
             sub.update({f"history_{f}": v[keep] for f, v in rows_all.items()})
             b.load_raw_state(sub)            # (drops the rows whose partner lives on another rank)
