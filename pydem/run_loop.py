@@ -58,7 +58,7 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             signal_check_every: int = 100, background: bool = True, out=None, output_dir: str | None = None) -> int:
     """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status."""
     from .decomposition.launch import make_driver
-    from .io import RunWriter, clean_stale_temps, read_checkpoint
+    from .io import clean_stale_temps, read_checkpoint
     from .scene_file import RunSpec
     out = out or sys.stdout
     if restart:
@@ -77,9 +77,7 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
     every = _snapshot_every(sim, spec)
     if ranks.root:
         clean_stale_temps(spec.output_dir)
-    # every rank gathers what a file holds (collectives); rank 0 alone writes it
-    writer = RunWriter(spec.output_dir, contacts=spec.contacts, background=background,
-                       resume_step=sim.step if restart else None, write=ranks.root)
+    writer = _writer(spec, sim, ranks, restart, background)
 
     caught: list[str] = []
 
@@ -121,6 +119,19 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             signal.signal(sig, old)
         if writer.background and writer.thread.is_alive():
             writer.q.put(None)
+
+
+def _writer(spec, sim, ranks, restart, background):
+    """One process: RunWriter. Several ranks: each writes its own particles of a snapshot and rank 0 joins
+    the parts (PartsWriter); with contacts, every rank gathers what a file holds and rank 0 writes it."""
+    from .io import RunWriter
+    resume = sim.step if (restart and ranks.root) else None
+    if ranks.size > 1 and not spec.contacts:
+        from .io.parts_writer import PartsWriter
+        return PartsWriter(spec.output_dir, ranks.rank, ranks.size, ranks.barrier,
+                           first_step=sim.step + 1 if restart else 0, background=background, resume_step=resume)
+    return RunWriter(spec.output_dir, contacts=spec.contacts, background=background, resume_step=resume,
+                     write=ranks.root)
 
 
 def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0, progress, out) -> int:

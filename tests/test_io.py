@@ -179,6 +179,94 @@ def test_per_rank_parts_joined_by_virtual_dataset(tmp_path, sim, monkeypatch):
         assert f["particles/all/position/value"].is_virtual
 
 
+def test_a_missing_part_is_a_clear_error(tmp_path, sim):
+    """A joined snapshot whose part file is gone would read that rank's particles as zeros: an error."""
+    st = sim.state()
+    st["step"], st["time"] = sim.step, sim.time
+    meta = snapshot_meta(sim)
+    half = np.arange(sim.n) < sim.n // 2
+    for rank, sel in enumerate((half, ~half)):
+        write_part(tmp_path / "snap_0000000120.h5", rank, {**{k: st[k][sel] for k in
+                   ("position", "velocity", "angular_velocity", "radius", "mass", "id", "material")},
+                   "step": st["step"], "time": st["time"]}, meta)
+    master = write_master(tmp_path / "snap_0000000120.h5", [int(half.sum()), int((~half).sum())], st, meta)
+    assert read_snapshot(master)["n"] == sim.n
+    part_name(master, 1).unlink()
+    with pytest.raises(SnapshotError, match=r"snap_0000000120\.rank00001\.h5 is missing"):
+        read_snapshot(master)
+
+
+class _RankView:
+    """One of two emulated ranks of `sim`: it owns the particles of one half of the box."""
+
+    def __init__(self, sim, rank):
+        self._sim, self._rank = sim, rank
+
+    def __getattr__(self, name):
+        return getattr(self._sim, name)
+
+    def local_state_deferred(self):
+        st = self._sim.state()
+        mine = (st["position"][:, 0] > np.median(st["position"][:, 0])) == bool(self._rank)
+        part = {k: v[mine][::-1] for k, v in st.items() if isinstance(v, np.ndarray)}   # (no set order)
+        part["step"], part["time"] = st["step"], st["time"]
+        return lambda: part
+
+
+def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
+    """Two ranks' PartsWriters (threads here, MPI ranks in a run): each writes its own particles, rank 0
+    joins them once both parts are on disk; a stale part of an earlier run in the folder is removed first,
+    never joined. The joined file reads as the whole state; the run folder lists it once."""
+    import threading
+    from pydem.io import parts_writer
+    from pydem.io.parts_writer import PartsWriter
+    stale = part_name(tmp_path / "snap_0000000120.h5", 1)
+    write_part(tmp_path / "snap_0000000120.h5", 1, {**{k: v[:3] for k, v in sim.state().items()
+                                                       if isinstance(v, np.ndarray)}, "step": 120, "time": 0.0},
+               snapshot_meta(sim))
+    assert stale.exists()
+    gate = threading.Barrier(2)
+    go_on = threading.Event()
+    writers = {}
+    orig = parts_writer.write_part
+
+    def slow_part(path, rank, state, meta, fsync=True):
+        if rank == 1:
+            go_on.wait(10)                         # rank 1's part comes late: rank 0 must wait for it
+        return orig(path, rank, state, meta, fsync)
+    monkeypatch.setattr(parts_writer, "write_part", slow_part)
+
+    early, failed = [], []
+
+    def rank(r):
+        try:
+            w = writers[r] = PartsWriter(tmp_path, r, 2, gate.wait)
+            w.snapshot(_RankView(sim, r))
+            if r == 0:
+                time.sleep(0.3)
+                early.append((tmp_path / "snap_0000000120.h5").exists())    # joined before rank 1's part?
+                go_on.set()
+            w.close()
+        except BaseException as exc:
+            failed.append(exc)
+            go_on.set()
+    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    assert not failed and early == [False]
+    master = tmp_path / "snap_0000000120.h5"
+    snap, st = read_snapshot(master), sim.state()
+    for k in ("id", "position", "velocity", "angular_velocity", "radius"):
+        assert np.array_equal(snap[k], st[k]), k
+    assert list_snapshots(tmp_path) == [master]
+    xdmf = ET.parse(tmp_path / "run.xdmf").getroot()
+    topo = xdmf.find(".//Topology")
+    assert topo.get("NumberOfElements") == str(sim.n)
+    assert writers[1].written == [stale] and writers[0].written[-1] == master
+
+
 def test_writer_error_is_raised_not_swallowed(tmp_path, sim):
     w = RunWriter(tmp_path)
     (tmp_path / "snap_0000000120.h5").mkdir()              # the rename onto it fails

@@ -57,8 +57,9 @@ def _snap_positions(path):
 
 
 def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path):
-    """`mpiexec -n 3 pydem run` (one subdomain a rank, Hilbert) matches the one-process run, writes one
-    snapshot per step from rank 0, and `--restart` of its mid-run checkpoint ends with the same bits."""
+    """`mpiexec -n 3 pydem run` (one subdomain a rank, Hilbert) matches the one-process run; each rank
+    writes its part of a snapshot and rank 0 the file joining them (read as one snapshot, listed once,
+    in the XDMF); `--restart` of its mid-run checkpoint ends with the same bits."""
     import numpy as np
     exe = _mpiexec()
     scene = tmp_path / "pile.toml"
@@ -76,6 +77,23 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     ids3, p3 = _snap_positions(tmp_path / "many" / "snap_0000000600.h5")
     assert np.array_equal(ids1, ids3) and len(ids1) == 288
     assert np.max(np.abs(p1 - p3)) <= 1e-9 * np.max(np.abs(p1))
+    # no gather: each rank wrote its own part, rank 0 the file joining them (what readers open)
+    import h5py
+    from pydem.io import list_snapshots, read_snapshot
+    from pydem.io.parallel import part_name
+    master = tmp_path / "many" / "snap_0000000600.h5"
+    with h5py.File(master, "r") as f:
+        v = f["particles/all/position/value"]
+        assert v.is_virtual and {s.file_name for s in v.virtual_sources()} == {part_name(master, r).name for r in range(3)}
+    counts = []
+    for r in range(3):
+        with h5py.File(part_name(master, r), "r") as f:
+            counts.append(f["particles/all/id/value"].shape[1])
+    assert sum(counts) == 288 and min(counts) > 0
+    assert [q.name for q in list_snapshots(tmp_path / "many")] == [f"snap_{k:010d}.h5" for k in (0, 300, 600)]
+    snap = read_snapshot(master)
+    assert np.array_equal(snap["id"], ids1) and np.array_equal(snap["position"], p3)
+    assert (tmp_path / "many" / "run.xdmf").read_text().count("snap_0000000600.h5:/particles") == 7
     again = run(["--restart", str(tmp_path / "many" / "checkpoint_0000000300.h5"), "--out", "again"], 3)
     assert again.returncode == 0, again.stderr + again.stdout
     _, pr = _snap_positions(tmp_path / "again" / "snap_0000000600.h5")

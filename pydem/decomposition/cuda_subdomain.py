@@ -316,6 +316,20 @@ class CudaSubdomainBackend(CudaBackend):
         with self._on_device():
             return self._owned_only(self._all_rows_state())
 
+    def state_deferred(self):
+        """CudaBackend's deferred snapshot of the rows, finished to the rows owned now (a redistribution
+        before the writer gets to it changes the rows, not the copies)."""
+        with self._on_device():
+            finish = super().state_deferred()
+        own = self.id[self.owned].copy()
+
+        def done():
+            out = finish()
+            keep = np.isin(out["id"], own)
+            return {k: v[keep] for k, v in out.items()}
+        done.wait = finish.wait
+        return done
+
     def owned_raw_state(self) -> dict:
         with self._on_device():
             return owned_raw(self.raw_state(), self.id[self.owned])

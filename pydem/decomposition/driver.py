@@ -373,7 +373,33 @@ class MultiDomainSimulation(Driver):
         self.log.append(("remove", self.step, ids.tolist()))
         self._redistribute()                   # new halo pattern (ghost copies of removed ids are gone)
 
-    # ---- gathered output -------------------------------------------------------------------------
+    # ---- output -----------------------------------------------------------------------------------
+    def local_state_deferred(self):
+        """The particles this process owns, as state() has them but in no set order and not gathered: a
+        rank's part of a snapshot (pydem/io/parts_writer.py). Copied now (on a GPU, device-to-host on
+        a copy stream of its own), finished by the function returned (the writer's thread calls it)."""
+        parts = []
+        for d in self.doms:
+            deferred = getattr(d.backend, "state_deferred", None)
+            if deferred is not None:
+                parts.append(deferred())
+            else:
+                st = d.backend.state()
+                parts.append(lambda st=st: st)
+        step, time = self.step, self.time
+
+        def done():
+            got = [p() for p in parts]
+            out = {k: np.concatenate([g[k] for g in got]) for k in got[0]}
+            out["step"], out["time"] = step, time
+            return out
+
+        def wait():                      # the copies only (a job dropped unwritten)
+            for p in parts:
+                getattr(p, "wait", lambda: None)()
+        done.wait = wait
+        return done
+
     def state(self) -> dict:
         parts = self.transport.allgather([d.backend.state() for d in self.doms])
         out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

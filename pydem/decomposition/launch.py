@@ -38,6 +38,10 @@ class RankInfo:
         import numpy as np
         return bool(self.transport.allreduce(np.array([1.0 if flag else 0.0]), "max")[0] > 0)
 
+    def barrier(self):
+        if self.transport is not None and self.size > 1:
+            self.transport.comm.Barrier()
+
     def abort(self, status: int):
         """Stop every rank (one rank alone cannot leave a collective run)."""
         if self.transport is not None and self.size > 1:

@@ -168,6 +168,12 @@ def _read(f, path, name, shape_check=None):
     obj = f[name]
     if not isinstance(obj, h5py.Dataset):
         raise SnapshotError(path, f"/{name} is a group, expected a dataset")
+    if obj.is_virtual:                   # a snapshot joined from per-rank parts: they must all be there
+        from .parallel import missing_sources
+        gone = missing_sources(obj, path)
+        if gone:
+            raise SnapshotError(path, f"/{name} joins per-rank part files, and {', '.join(gone)} is missing "
+                                      f"(it would read as zeros)")
     try:
         data = obj[()]
     except (OSError, RuntimeError, ValueError) as exc:

@@ -18,6 +18,7 @@ only needs each rank's state part and, on rank 0, the parts' particle counts.
 from __future__ import annotations
 
 from pathlib import Path
+import time
 
 import h5py
 import numpy as np
@@ -28,6 +29,50 @@ from .h5md import PARTICLE_QUANTITIES, VECTORS, value_dtype, write_h5md
 
 def part_name(path: Path, rank: int) -> Path:
     return path.with_name(f"{path.stem}.rank{rank:05d}{path.suffix}")
+
+
+def part_steps(run_dir, rank: int) -> dict:
+    """{step: path} of the part files rank `rank` has in a run folder."""
+    out = {}
+    for p in Path(run_dir).glob(f"snap_*.rank{rank:05d}.h5"):
+        try:
+            out[int(p.name.split("_")[1].split(".")[0])] = p
+        except ValueError:
+            continue
+    return out
+
+
+def wait_for_parts(path, nranks: int, timeout: float, poll: float = 0.005) -> list[int]:
+    """Wait until every rank's part of snapshot `path` is on disk; their particle counts, in rank
+    order. A part appears by an atomic rename, so one that exists is whole. OSError after `timeout`
+    seconds, naming the ranks whose parts are missing."""
+    path = Path(path)
+    t_end = time.monotonic() + timeout
+    missing = list(range(nranks))
+    while missing:
+        missing = [r for r in missing if not part_name(path, r).exists()]
+        if not missing:
+            break
+        if time.monotonic() > t_end:
+            raise OSError(f"the parts of {path.name} from ranks {missing} did not appear within {timeout:.0f} s "
+                          f"(a rank stopped, or the folder is not shared by all ranks)")
+        time.sleep(poll)
+        poll = min(2 * poll, 0.2)
+    counts = []
+    for r in range(nranks):
+        with h5py.File(part_name(path, r), "r") as f:
+            counts.append(int(f["particles/all/id/value"].shape[1]))
+    return counts
+
+
+def missing_sources(dset, file_path) -> list[str]:
+    """Source files of a virtual dataset that are not there (resolved beside `file_path`, as HDF5
+    does for a relative source name)."""
+    if not dset.is_virtual:
+        return []
+    base = Path(file_path).parent
+    names = {vs.file_name for vs in dset.virtual_sources()}
+    return sorted(n for n in names if n != "." and not (Path(n) if Path(n).is_absolute() else base / n).exists())
 
 
 def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True) -> Path:

@@ -78,7 +78,7 @@ def _reraise(path, err: BaseException):
 def _wait_for_copies(job):
     """A snapshot job that will not be written: wait for its device-to-host copies anyway, so its
     pinned buffers are not handed out again while a copy still fills them."""
-    state = job[2] if job[0] == "snapshot" else None
+    state = job[2] if job[0] in ("snapshot", "part") else None
     wait = getattr(state, "wait", None)
     if wait is not None:
         wait()

@@ -60,6 +60,8 @@ def entries_from_run(run_dir, up_to_step: int | None = None) -> list[dict]:
     import h5py
     out = []
     for p in sorted(Path(run_dir).glob("snap_*.h5")):
+        if ".rank" in p.name:             # a rank's part; its snapshot is the file joining the parts
+            continue
         try:
             with h5py.File(p, "r") as f:
                 v = f["particles/all/position/value"]
