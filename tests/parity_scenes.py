@@ -58,3 +58,13 @@ def contact_pairs(c) -> tuple[set, set]:
 def rel(a, b) -> float:
     """|a - b| / |b| over whole arrays (0 when both are zero)."""
     return float(np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300))
+
+
+def same_bits(a, b):
+    """Two runs hold the same bits: positions, velocities, spins, contact pairs and xi (a restart)."""
+    sa, sb = a.state(), b.state()
+    for k in ("id", "position", "velocity", "angular_velocity"):
+        assert np.array_equal(sa[k], sb[k]), k
+    ca, cb = a.contacts(), b.contacts()
+    for k in ("i", "j", "xi", "wall_particle", "wall_xi"):
+        assert np.array_equal(ca[k], cb[k]), k

@@ -23,7 +23,7 @@ from pydem import Simulation
 from pydem.decomposition import MultiDomainSimulation
 from pydem.decomposition.mpi_check import gas_scene
 from pydem.neighbors import min_image
-from parity_scenes import dense_frictional, poly_periodic, rel
+from parity_scenes import dense_frictional, poly_periodic, rel, same_bits
 
 pytestmark = pytest.mark.gpu
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,12 +184,7 @@ def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, 
     a.run(150)
     b.run(150)
     assert a.n_redistributions > r0 and b.n_redistributions == a.n_redistributions - r0
-    sa, sb = a.state(), b.state()
-    for k in ("id", "position", "velocity", "angular_velocity"):
-        assert np.array_equal(sa[k], sb[k]), k
-    ca, cb = a.contacts(), b.contacts()
-    for k in ("i", "j", "xi", "wall_particle", "wall_xi"):
-        assert np.array_equal(ca[k], cb[k]), k
+    same_bits(a, b)
 
 
 def test_ghost_refresh_moves_device_rows(gpu):

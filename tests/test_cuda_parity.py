@@ -14,7 +14,7 @@ import pydem
 from pydem import Domain, Options, Particles, Scene, Simulation
 from pydem.bench_scenes import sc_dense
 from parity_scenes import _box, dense_frictional, poly_periodic
-from parity_scenes import contact_pairs as _pairs, rel as _rel
+from parity_scenes import contact_pairs as _pairs, rel as _rel, same_bits
 
 pytestmark = pytest.mark.gpu
 
@@ -162,12 +162,7 @@ def test_restart_from_checkpoint_is_bit_identical(gpu, tmp_path, precision):
     a.run(steps=150)
     b.run(steps=150)
     assert a.backend.n_rebuilds > r0                  # re-sorts happened after the restart
-    sa, sb = a.state(), b.state()
-    for k in ("id", "position", "velocity", "angular_velocity"):
-        assert np.array_equal(sa[k], sb[k]), k
-    ca, cb = a.contacts(), b.contacts()
-    for k in ("i", "j", "xi", "wall_particle", "wall_xi"):
-        assert np.array_equal(ca[k], cb[k]), k
+    same_bits(a, b)
 
 
 def test_instability_names_step_and_ids(gpu):
