@@ -37,7 +37,7 @@ from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
 from .halo import ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
 from .partition import imbalance, make_partitioner, ranks_that_wrote
-from .subdomain import SubdomainBackend
+from .subdomain import SubdomainBackend, join_raw
 from .transport import LocalTransport
 
 IMAGE_PREFIX = "cuda_rank"        # raw keys of a CUDA subdomain's GPU rows: cuda_rank<r:05d>_<buffer>
@@ -138,29 +138,35 @@ class MultiDomainSimulation(Driver):
     def raw_state(self) -> dict:
         """The gathered exact-continuation state (the single-domain raw_state layout, id order) plus the
         decomposition: the owner table and the imbalance it achieved."""
-        parts = self.transport.allgather([d.backend.owned_raw_state() for d in self.doms])
-        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        hist = [k for k in out if k.startswith("history_")]
-        o = np.argsort(out["id"], kind="stable")
-        for k in out:
-            if k not in hist:
-                out[k] = out[k][o]
-        ho = np.lexsort((out["history_partner"], out["history_id"]))
-        for k in hist:
-            out[k] = out[k][ho]
-        out["decomposition_owner"] = self.partitioner.owner.copy()
-        out["decomposition_imbalance"] = np.array([self.achieved_imbalance])
-        out["decomposition_domains"] = np.array([self.n_domains])
+        out = join_raw(self.transport.allgather([self.local_raw_state()]))
+        out.update(self.decomposition_state())
         return out
+
+    def local_raw_state(self) -> dict:
+        """raw_state() of the particles this process owns, not gathered (a rank's checkpoint part)."""
+        return join_raw([d.backend.owned_raw_state() for d in self.doms])
+
+    def decomposition_state(self) -> dict:
+        """What a restart needs of the decomposition (the same on every rank)."""
+        return dict(decomposition_owner=self.partitioner.owner.copy(),
+                    decomposition_imbalance=np.array([self.achieved_imbalance]),
+                    decomposition_domains=np.array([self.n_domains]))
 
     def device_rows(self) -> dict:
         """CUDA subdomains: every rank's GPU rows as they are (CudaSubdomainBackend.device_image) and its
         halo pattern, under `cuda_rank<r>_`, so that a restart on the same ranks, backend and precision
         continues bit for bit (checkpoints store them beside raw_state). {} on NumPy subdomains, whose
         restart rebuilds at x_ref exactly."""
+        out = {}
+        for part in self.transport.allgather([self.local_device_rows()]):
+            out.update(part)
+        return out
+
+    def local_device_rows(self) -> dict:
+        """device_rows() of the subdomains of this process, not gathered."""
         if self.backend_name != "cuda":
             return {}
-        mine = []
+        out = {}
         for d in self.doms:
             img = d.backend.device_image()
             for name, idx in (("send", d.send_idx), ("recv", d.recv_idx)):
@@ -168,9 +174,8 @@ class MultiDomainSimulation(Driver):
                 img[f"{name}_ranks"] = np.array(peers, np.int64)
                 img[f"{name}_counts"] = np.array([len(idx[q]) for q in peers], np.int64)
                 img[f"{name}_rows"] = np.concatenate([np.asarray(idx[q], np.int64) for q in peers] + [np.zeros(0, np.int64)])
-            mine.append(img)
-        images = self.transport.allgather(mine)
-        return {f"{IMAGE_PREFIX}{r:05d}_{k}": v for r, img in enumerate(images) for k, v in img.items()}
+            out.update({f"{IMAGE_PREFIX}{d.rank:05d}_{k}": v for k, v in img.items()})
+        return out
 
     def _restore_images(self, arrays, raw) -> bool:
         """Each rank's subdomain loaded from its image in `raw` (device_rows), when every rank has one that

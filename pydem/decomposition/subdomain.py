@@ -31,6 +31,25 @@ def owned_raw(raw: dict, own) -> dict:
     return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
 
 
+def join_raw(parts: list) -> dict:
+    """raw_state() parts of several ranks (owned_raw layout) as one raw_state: particles in id order,
+    history rows by (id, partner). Keys that are one rank's own (its GPU image, `cuda_rank<r>_*`) and
+    keys every part holds alike are taken from the part that has them."""
+    parts = [p for p in parts if p]
+    hist = [k for k in parts[0] if k.startswith("history_")]
+    per = [k for k in parts[0] if not k.startswith(("history_", "cuda_rank", "decomposition_"))]
+    out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in per + hist}
+    o = np.argsort(out["id"], kind="stable")
+    for k in per:
+        out[k] = out[k][o]
+    ho = np.lexsort((out["history_partner"], out["history_id"]))
+    for k in hist:
+        out[k] = out[k][ho]
+    for p in parts:
+        out.update({k: v for k, v in p.items() if k.startswith(("cuda_rank", "decomposition_"))})
+    return out
+
+
 def owned_contacts(c: dict, own) -> dict:
     """The contacts a rank reports: pairs whose smaller id is in `own`, walls of particles in `own`."""
     kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
