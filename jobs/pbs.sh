@@ -4,7 +4,7 @@
 # One subdomain per MPI process (raise mpiprocs/ncpus; with the CUDA backend, ngpus too: ranks of a
 # node take its GPUs round robin). PBS sends SIGTERM at the walltime limit: pydem writes a checkpoint
 # and exits 75; this script then resubmits itself, and the new job continues from the newest
-# checkpoint (bit for bit on NumPy and on one GPU; CUDA subdomains rebuild their lists at a restart).
+# checkpoint, bit for bit (on as many ranks; on another count, to round-off).
 #PBS -N pydem
 #PBS -l select=1:ncpus=4:ngpus=1:mpiprocs=1
 #PBS -l walltime=02:00:00
@@ -14,7 +14,8 @@ SCENE=${SCENE:?qsub -v SCENE=scene.toml jobs/pbs.sh}
 OUT=${PYDEM_OUT:-runs/pydem}
 NP=$(wc -l < "${PBS_NODEFILE:-/dev/null}" 2>/dev/null || echo 1)
 [ "${NP:-0}" -ge 1 ] || NP=1
-CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | sort | tail -n 1)
+# the newest checkpoint (not a rank's part of one, checkpoint_<step>.rank<r>.h5)
+CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | grep -v '\.rank[0-9]*\.h5$' | sort | tail -n 1)
 if [ -n "$CKPT" ]; then
   ARGS=(--restart "$CKPT" --out "$OUT")
 else

@@ -5,7 +5,7 @@
 # CUDA backend each task runs its subdomain on its own GPU (--gpus-per-task=1; ranks that share a
 # node's GPUs take them round robin). Five minutes before the time limit SLURM sends SIGUSR1: pydem
 # writes a checkpoint and exits 75, and this script requeues the job, which continues from the newest
-# checkpoint (bit for bit on NumPy and on one GPU; CUDA subdomains rebuild their lists at a restart).
+# checkpoint, bit for bit (on as many ranks; on another count, to round-off).
 #SBATCH --job-name=pydem
 #SBATCH --ntasks=1
 #SBATCH --gpus-per-task=1
@@ -18,7 +18,8 @@ set -uo pipefail
 SCENE=${1:?usage: sbatch jobs/slurm.sh SCENE.toml [pydem run options]}
 shift
 OUT=${PYDEM_OUT:-runs/${SLURM_JOB_NAME:-pydem}}
-CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | sort | tail -n 1)
+# the newest checkpoint (not a rank's part of one, checkpoint_<step>.rank<r>.h5)
+CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | grep -v '\.rank[0-9]*\.h5$' | sort | tail -n 1)
 if [ -n "$CKPT" ]; then
   ARGS=(--restart "$CKPT" --out "$OUT")
 else

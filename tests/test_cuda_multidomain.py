@@ -272,8 +272,8 @@ def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
     ids2, p2 = final("two")
     box = 5 * 0.0015 + 0.0015
     assert np.array_equal(ids1, ids2) and len(ids1) == 150 and close(p2, p1, box)
-    with h5py.File(tmp_path / "two/checkpoint_0000000200.h5", "r") as f:
-        assert "cuda_rank00001_hidx" in f["checkpoint/raw"]            # both ranks' GPU rows, on rank 0's file
+    with h5py.File(tmp_path / "two/checkpoint_0000000200.rank00001.h5", "r") as f:
+        assert "cuda_rank00001_hidx" in f["checkpoint/raw"]            # rank 1's GPU rows, in its own part
     again = run(2, ["--restart", "two/checkpoint_0000000200.h5", "--out", "again"])
     assert again.returncode == 0, again.stderr[-3000:] + again.stdout[-2000:]
     ids3, p3 = final("again")

@@ -94,6 +94,11 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     snap = read_snapshot(master)
     assert np.array_equal(snap["id"], ids1) and np.array_equal(snap["position"], p3)
     assert (tmp_path / "many" / "run.xdmf").read_text().count("snap_0000000600.h5:/particles") == 7
+    # checkpoints too: three parts and the file joining them, which opens as a snapshot
+    ck = tmp_path / "many" / "checkpoint_0000000300.h5"
+    with h5py.File(ck, "r") as f:
+        assert f["checkpoint"].attrs["parts"] == 3 and f["particles/all/id/value"].is_virtual
+    assert all(part_name(ck, r).exists() for r in range(3)) and read_snapshot(ck)["n"] == 288
     again = run(["--restart", str(tmp_path / "many" / "checkpoint_0000000300.h5"), "--out", "again"], 3)
     assert again.returncode == 0, again.stderr + again.stdout
     _, pr = _snap_positions(tmp_path / "again" / "snap_0000000600.h5")
@@ -125,6 +130,7 @@ def test_signal_to_one_rank_stops_every_rank_at_one_step(tmp_path):
     """SLURM signals every task, but not at the same instant: a SIGTERM that reaches one rank only
     must still stop all ranks at the same step, with one gathered checkpoint, and exit 75."""
     import signal
+    import numpy as np
     from pydem.io import read_checkpoint
     exe = _mpiexec()
     if not Path("/proc/self/cmdline").exists():
@@ -146,7 +152,10 @@ def test_signal_to_one_rank_stops_every_rank_at_one_step(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 75, stderr + stdout
-    cks = sorted(out.glob("checkpoint_*.h5"))
+    cks = sorted(p for p in out.glob("checkpoint_*.h5") if ".rank" not in p.name)
     assert len(cks) == 1
-    ck = read_checkpoint(cks[0])
+    ck = read_checkpoint(cks[0])           # joins both ranks' parts
     assert ck["step"] % 100 == 0 and len(ck["raw"]["id"]) == 6 * 6 * 8     # every particle, from both ranks
+    assert np.array_equal(np.sort(ck["raw"]["id"]), np.arange(6 * 6 * 8))
+    assert sorted(p.name for p in out.glob(cks[0].stem + ".rank*.h5")) == \
+        [f"{cks[0].stem}.rank{r:05d}.h5" for r in (0, 1)]

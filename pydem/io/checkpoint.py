@@ -11,6 +11,9 @@
                                initial particle arrays (position, radius, velocity, ...)
     /decomposition             attrs nranks, partitioner, layout: a single-rank run writes nranks=1;
                                multi-rank runs add per-rank key ranges here (DESIGN.md section 3)
+
+Under MPI each rank writes its own particles to a part file and this file joins them (/checkpoint
+attribute parts = P; pydem/io/checkpoint_parts.py); read_checkpoint joins the parts' raw arrays.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ from .h5md import SnapshotError, _read, open_h5, write_h5md
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
 
 CHECKPOINT_FORMAT = 1
+_GZ = dict(compression="gzip", compression_opts=1, shuffle=True)
 
 
 def snapshot_meta(sim, kind="snapshot") -> dict:
@@ -57,32 +61,43 @@ def capture_checkpoint(sim, spec=None) -> dict:
 
 def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync: bool = True) -> Path:
     path = Path(path)
-    gz = dict(compression="gzip", compression_opts=1, shuffle=True)
     with atomic_path(path, fsync) as tmp:
         with h5py.File(tmp, "w") as f:
             write_h5md(f, data["state"], {**data["meta"], "write_contacts": contacts is not None}, contacts,
                        compress=True)
-            c = f.create_group("checkpoint")
-            c.attrs["step"] = data["step"]
-            c.attrs["backend"] = data["backend"]
-            c.attrs["precision"] = data["precision"]
-            c.attrs["format_version"] = CHECKPOINT_FORMAT
-            c.attrs["rng_state"] = data["rng_state"]
-            c.attrs["spec"] = data["spec"]
-            r = c.create_group("raw")
-            for k, v in data["raw"].items():
-                v = np.asarray(v)
-                r.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
-            s = f.create_group("scene")
-            s.attrs["json"] = data["scene_json"]
-            for k, v in data["scene_arrays"].items():
-                s.create_dataset(k, data=v, **(gz if v.size > 1024 else {}))
-            d = f.create_group("decomposition")
-            owner = data["raw"].get("decomposition_owner")
-            d.attrs["nranks"] = ranks_that_wrote(data["raw"])
-            d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
-            d.attrs["layout"] = "all particles in one file, id order (gathered from every rank)"
+            write_checkpoint_groups(f, data)
     return path
+
+
+def write_raw(group, raw: dict):
+    for k, v in raw.items():
+        v = np.asarray(v)
+        group.create_dataset(k, data=v, **(_GZ if v.size > 1024 else {}))
+
+
+def write_checkpoint_groups(f, data: dict, parts: int = 0):
+    """/checkpoint (attributes and raw), /scene and /decomposition of a checkpoint file; `parts` > 0:
+    the raw particle arrays are in that many per-rank part files (pydem/io/checkpoint_parts.py)."""
+    c = f.create_group("checkpoint")
+    c.attrs["step"] = data["step"]
+    c.attrs["backend"] = data["backend"]
+    c.attrs["precision"] = data["precision"]
+    c.attrs["format_version"] = CHECKPOINT_FORMAT
+    c.attrs["rng_state"] = data["rng_state"]
+    c.attrs["spec"] = data["spec"]
+    if parts:
+        c.attrs["parts"] = parts
+    write_raw(c.create_group("raw"), data["raw"])
+    s = f.create_group("scene")
+    s.attrs["json"] = data["scene_json"]
+    for k, v in data["scene_arrays"].items():
+        s.create_dataset(k, data=v, **(_GZ if v.size > 1024 else {}))
+    d = f.create_group("decomposition")
+    owner = data["raw"].get("decomposition_owner")
+    d.attrs["nranks"] = ranks_that_wrote(data["raw"])
+    d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
+    d.attrs["layout"] = (f"each rank's particles in its part file, checkpoint_<step>.rank<r>.h5 ({parts} parts)"
+                         if parts else "all particles in one file, id order (gathered from every rank)")
 
 
 def write_checkpoint(path, sim, spec=None, contacts: dict | None = None, fsync: bool = True) -> Path:
@@ -104,6 +119,9 @@ def read_checkpoint(path) -> dict:
         if "raw" not in c:
             raise SnapshotError(path, "missing /checkpoint/raw (the backend state)")
         raw = {k: _read(f, path, f"checkpoint/raw/{k}") for k in c["raw"]}
+        if int(c.attrs.get("parts", 0)):             # per-rank parts: joined as a gathered checkpoint
+            from .checkpoint_parts import read_parts_raw
+            raw = {**read_parts_raw(path, int(c.attrs["parts"])), **raw}
         for k in ("id", "x", "history_id", "history_partner", "history_xi"):
             if k not in raw:
                 raise SnapshotError(path, f"missing /checkpoint/raw/{k}")

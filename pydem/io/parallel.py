@@ -31,10 +31,10 @@ def part_name(path: Path, rank: int) -> Path:
     return path.with_name(f"{path.stem}.rank{rank:05d}{path.suffix}")
 
 
-def part_steps(run_dir, rank: int) -> dict:
-    """{step: path} of the part files rank `rank` has in a run folder."""
+def part_steps(run_dir, rank: int, prefix: str = "snap") -> dict:
+    """{step: path} of the part files rank `rank` has in a run folder (`prefix`: snap or checkpoint)."""
     out = {}
-    for p in Path(run_dir).glob(f"snap_*.rank{rank:05d}.h5"):
+    for p in Path(run_dir).glob(f"{prefix}_*.rank{rank:05d}.h5"):
         try:
             out[int(p.name.split("_")[1].split(".")[0])] = p
         except ValueError:
@@ -85,8 +85,9 @@ def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True
     return part
 
 
-def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True) -> Path:
-    """Rank 0, after all parts are on disk: the virtual snapshot joining them (the common layout)."""
+def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True, extra=None) -> Path:
+    """Rank 0, after all parts are on disk: the virtual snapshot joining them (the common layout);
+    `extra(f)` adds more to the open file (a checkpoint's groups)."""
     path = Path(path)
     n = int(sum(counts))
     fdt = value_dtype(meta.get("precision", "float64"))
@@ -96,7 +97,7 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
             empty = {q: np.zeros((0, 3) if q in VECTORS else (0,)) for q in PARTICLE_QUANTITIES}
             empty.update(id=np.zeros(0, np.int64), material=np.zeros(0, np.int32),
                          step=state_head["step"], time=state_head["time"])
-            write_h5md(f, empty, {**meta, "kind": "snapshot"}, None, compress=False)
+            write_h5md(f, empty, {"kind": "snapshot", **meta}, None, compress=False)
             for q in PARTICLE_QUANTITIES:
                 comps = (3,) if q in VECTORS else ()
                 dtype = {"id": np.int64, "material": np.int32}.get(q, fdt)
@@ -115,4 +116,6 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
             f["parameters"].attrs["n_particles"] = n
             f["parameters"].attrs["nranks"] = len(counts)
             f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
+            if extra is not None:
+                extra(f)
     return path

@@ -10,14 +10,15 @@ No collective runs for a snapshot: rank 0 waits for the parts on disk (a part ap
 rename, so one that exists is whole) and reads their particle counts from them. So no rank holds the
 whole system, no rank waits on another to step on, and a rank that fails cannot leave another's writer
 stuck in a collective. The folder must be shared by all ranks (it must be for the parts to be read as
-one file anyway). Checkpoints are still gathered (every rank's state, rank 0 writes the file), and so
-are snapshots with contacts, whose forces need the partners that other ranks own.
+one file anyway). Checkpoints go the same way (pydem/io/checkpoint_parts.py). Snapshots with contacts
+are still gathered (run_loop uses RunWriter for them): their forces need partners other ranks own.
 """
 from __future__ import annotations
 
 import time
 
-from .checkpoint import capture_checkpoint, snapshot_meta
+from .checkpoint import snapshot_meta
+from .checkpoint_parts import capture_head, capture_part, write_checkpoint_master, write_checkpoint_part
 from .h5md import value_dtype
 from .parallel import part_steps, wait_for_parts, write_master, write_part
 from .writer import RunWriter, snapshot_name
@@ -32,9 +33,10 @@ class PartsWriter(RunWriter):
         left by an earlier run in this folder (rank 0 must never join a stale part)."""
         super().__init__(out_dir, write=True, max_pending=2 * max_pending, **kw)  # (rank 0: part + master jobs)
         self.rank, self.nranks = int(rank), int(nranks)
-        for step, p in part_steps(self.dir, self.rank).items():
-            if step >= first_step:
-                p.unlink()
+        for prefix in ("snap", "checkpoint"):
+            for step, p in part_steps(self.dir, self.rank, prefix).items():
+                if step >= first_step:
+                    p.unlink()
         barrier()
 
     def _snapshot(self, sim):
@@ -48,27 +50,31 @@ class PartsWriter(RunWriter):
             self._submit(("master", path, dict(step=sim.step, time=sim.time), meta, precision))
 
     def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False):
-        """Gathered (a collective on every rank); rank 0 writes the file."""
+        """Each rank writes its part (pydem/io/checkpoint_parts.py), rank 0 the file joining them; no
+        collective. wait: return once this rank's files are on disk (rank 0: the joining file too)."""
         path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
-        data = capture_checkpoint(sim, spec)
+        self._submit(("checkpoint-part", path, capture_part(sim)))
         if self.rank == 0:
-            self._submit(("checkpoint", path, data))
+            self._submit(("checkpoint-master", path, capture_head(sim, spec)))
         if wait:
             self.flush()
         return path
 
     def _do(self, job):
-        if job[0] not in ("part", "master"):
-            return super()._do(job)
         t0 = time.perf_counter()
-        if job[0] == "part":
+        if job[0] == "checkpoint-part":
+            written = write_checkpoint_part(job[1], self.rank, job[2], fsync=self.fsync)
+        elif job[0] == "checkpoint-master":
+            written = write_checkpoint_master(job[1], wait_for_parts(job[1], self.nranks, PART_WAIT_S), job[2],
+                                              fsync=self.fsync)
+        elif job[0] == "part":
             _, path, state, meta = job
             state = state()
             t1 = time.perf_counter()
             written = write_part(path, self.rank, state, meta, fsync=self.fsync)
             self.phase_seconds["state"] += t1 - t0
             self.phase_seconds["file"] += time.perf_counter() - t1
-        else:
+        elif job[0] == "master":
             _, path, head, meta, precision = job
             counts = wait_for_parts(path, self.nranks, PART_WAIT_S)
             t1 = time.perf_counter()
@@ -77,6 +83,8 @@ class PartsWriter(RunWriter):
                                                    n=int(sum(counts)), float_bytes=value_dtype(precision)().itemsize)
             write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
             self.phase_seconds["index"] += time.perf_counter() - t1
+        else:
+            return super()._do(job)
         self.written.append(written)
         self.write_seconds += time.perf_counter() - t0
 

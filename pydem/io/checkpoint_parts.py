@@ -1,0 +1,76 @@
+"""Checkpoints of many ranks without a gather: each rank writes its part, rank 0 the file joining them.
+
+    checkpoint_<step>.rank<r>.h5   rank r's own particles: the H5MD particles (as a snapshot part) and
+                                   /checkpoint/raw, its owned rows of raw_state() (with their contact
+                                   history) and, on GPUs, its device image (cuda_rank<r>_*)
+    checkpoint_<step>.h5           the particles as virtual datasets over the parts (it opens as a
+                                   snapshot), /checkpoint (attributes, parts = P, raw/decomposition_*),
+                                   /scene and /decomposition, as a gathered checkpoint has them
+
+`read_checkpoint` joins the parts' raw arrays into the gathered layout (`join_raw`), so a restart on
+the same rank count, on another one or in one process reads it as it would a gathered checkpoint.
+Rank 0 writes the joining file once every part is on disk (pydem/io/parallel.py: `wait_for_parts`).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from ..decomposition.subdomain import join_raw
+from .atomic import atomic_path
+from .checkpoint import rng_state, snapshot_meta, write_checkpoint_groups, write_raw
+from .h5md import SnapshotError, _read, write_h5md
+from .parallel import part_name, write_master
+from .sceneio import scene_arrays, scene_json, spec_json
+
+
+def capture_part(sim) -> dict:
+    """This rank's part (its owned particles), copied now; no collective."""
+    state = sim.local_state_deferred()()
+    raw = sim.local_raw_state()
+    raw.update(sim.local_device_rows())
+    return dict(state=state, raw={k: np.array(v) for k, v in raw.items()}, meta=snapshot_meta(sim, "checkpoint"))
+
+
+def capture_head(sim, spec) -> dict:
+    """What rank 0's joining file holds besides the parts (the same on every rank)."""
+    return dict(state=dict(step=sim.step, time=sim.time), raw=sim.decomposition_state(),
+                meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
+                precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
+                scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
+
+
+def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True) -> Path:
+    out = part_name(Path(path), rank)
+    with atomic_path(out, fsync) as tmp:
+        with h5py.File(tmp, "w") as f:
+            write_h5md(f, part["state"], {**part["meta"], "kind": "checkpoint-part", "write_contacts": False}, None)
+            f["parameters"].attrs["rank"] = rank
+            c = f.create_group("checkpoint")
+            c.attrs["rank"] = rank
+            write_raw(c.create_group("raw"), part["raw"])
+    return out
+
+
+def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = True) -> Path:
+    return write_master(path, counts, head["state"], {**head["meta"], "kind": "checkpoint"}, fsync,
+                        extra=lambda f: write_checkpoint_groups(f, head, parts=len(counts)))
+
+
+def read_parts_raw(path, parts: int) -> dict:
+    """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's."""
+    raws = []
+    for r in range(parts):
+        p = part_name(Path(path), r)
+        if not p.exists():
+            raise SnapshotError(path, f"its part {p.name} (rank {r} of {parts}) is missing")
+        try:
+            with h5py.File(p, "r") as f:
+                if "checkpoint/raw" not in f:
+                    raise SnapshotError(p, "missing /checkpoint/raw (not a checkpoint part)")
+                raws.append({k: _read(f, p, f"checkpoint/raw/{k}") for k in f["checkpoint/raw"]})
+        except OSError as exc:
+            raise SnapshotError(p, f"checkpoint part cannot be opened ({exc})") from None
+    return join_raw(raws)
