@@ -62,14 +62,15 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
     from .scene_file import RunSpec
     out = out or sys.stdout
     if restart:
-        ck = read_checkpoint(restart)
+        ck = read_checkpoint(restart, rank=_this_rank())
         spec = spec or ck["spec"] or RunSpec()
         if output_dir:
             spec = dataclasses.replace(spec, output_dir=output_dir)
         sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
         if ranks.root:
+            own = "; each rank read its own part" if "decomposition_part" in ck["raw"] else ""
             print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
-                  f"{sim.scene.options.precision}, {ranks.size} rank(s))", file=out)
+                  f"{sim.scene.options.precision}, {ranks.size} rank(s){own})", file=out)
     else:
         spec = spec or RunSpec()
         sim, ranks = make_driver(scene, spec, backend)
@@ -119,6 +120,15 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             signal.signal(sig, old)
         if writer.background and writer.thread.is_alive():
             writer.q.put(None)
+
+
+def _this_rank():
+    """(rank, ranks) under an MPI launcher with several ranks, else None (mpi4py is imported only then)."""
+    from .decomposition.launch import launched_ranks
+    if launched_ranks() <= 1:
+        return None
+    from mpi4py import MPI
+    return MPI.COMM_WORLD.Get_rank(), MPI.COMM_WORLD.Get_size()
 
 
 def _writer(spec, sim, ranks, restart, background):

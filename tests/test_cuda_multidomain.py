@@ -276,6 +276,7 @@ def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
         assert "cuda_rank00001_hidx" in f["checkpoint/raw"]            # rank 1's GPU rows, in its own part
     again = run(2, ["--restart", "two/checkpoint_0000000200.h5", "--out", "again"])
     assert again.returncode == 0, again.stderr[-3000:] + again.stdout[-2000:]
+    assert "each rank read its own part" in again.stdout
     ids3, p3 = final("again")
     assert np.array_equal(ids3, ids1) and close(p3, p1, box)
     assert np.array_equal(p3, p2)         # the checkpoint holds each rank's GPU rows: bit for bit

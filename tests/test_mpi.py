@@ -101,12 +101,14 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     assert all(part_name(ck, r).exists() for r in range(3)) and read_snapshot(ck)["n"] == 288
     again = run(["--restart", str(tmp_path / "many" / "checkpoint_0000000300.h5"), "--out", "again"], 3)
     assert again.returncode == 0, again.stderr + again.stdout
+    assert "each rank read its own part" in again.stdout          # as many ranks as parts: no join
     _, pr = _snap_positions(tmp_path / "again" / "snap_0000000600.h5")
     assert np.array_equal(pr, p3)
     # the same checkpoint continued on 4 ranks (a job resubmitted on more nodes): a fresh
     # decomposition, the same particles, the same result to round-off
     more = run(["--restart", str(tmp_path / "many" / "checkpoint_0000000300.h5"), "--out", "more"], 4)
     assert more.returncode == 0, more.stderr + more.stdout
+    assert "own part" not in more.stdout                          # 3 parts on 4 ranks: all joined
     idsf, pf = _snap_positions(tmp_path / "more" / "snap_0000000600.h5")
     assert np.array_equal(idsf, ids3)
     assert np.max(np.abs(pf - p3)) <= 1e-9 * np.max(np.abs(p3))

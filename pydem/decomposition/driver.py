@@ -209,6 +209,7 @@ class MultiDomainSimulation(Driver):
         subdomains load their GPU rows as they were instead (device_rows), when the checkpoint has them."""
         part, m = self.partitioner, self.model
         self.step = step
+        self.expected_ids = self._all_ids(raw)
         owner_table = raw.get("decomposition_owner")
         x_ref = np.asarray(raw["x_ref"], np.float64)
         written_by = ranks_that_wrote(raw)
@@ -217,16 +218,17 @@ class MultiDomainSimulation(Driver):
             part.owner = np.asarray(owner_table, np.int32).copy()
             part.version += 1
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
-            self.expected_ids = np.sort(np.asarray(raw["id"]))
             if self.backend_name == "cuda" and self._restore_images(arrays, raw):
                 return
         else:                                   # another rank count: a fresh table (not bit-exact)
             counts = part.block_counts(self._cells(x_ref))
             part.rebalance(counts)
             self.achieved_imbalance = imbalance(part.loads(counts))
-        owner = part.assign(self._cells(x_ref))
+        # a rank's own part only (read_checkpoint(rank=...)): it starts with all of its particles, and the
+        # redistribution below sends on any whose x_ref cell another rank owns
+        own_part = "decomposition_part" in raw
+        owner = np.full(len(x_ref), self.transport.ranks[0]) if own_part else part.assign(self._cells(x_ref))
         ids = np.asarray(raw["id"])
-        self.expected_ids = np.sort(ids)
         rows_all = {f: np.asarray(raw[f"history_{f}"]) for f in ROW_FIELDS}
         restored_rows = {}
         self.doms = []
@@ -241,6 +243,13 @@ class MultiDomainSimulation(Driver):
             self.doms.append(Subdomain(r, b))
             restored_rows[r] = {f: v[keep] for f, v in rows_all.items()}
         self._redistribute(restore=restored_rows)
+
+    def _all_ids(self, raw) -> np.ndarray:
+        """Every particle id of the run (sorted); gathered when `raw` is this rank's own part only."""
+        ids = np.asarray(raw["id"], np.int64)
+        if "decomposition_part" in raw:
+            ids = np.concatenate(self.transport.allgather([ids]))
+        return np.sort(ids)
 
     @property
     def n(self) -> int:

@@ -105,8 +105,10 @@ def write_checkpoint(path, sim, spec=None, contacts: dict | None = None, fsync: 
     return write_checkpoint_data(path, capture_checkpoint(sim, spec), contacts, fsync)
 
 
-def read_checkpoint(path) -> dict:
-    """-> dict(scene, spec, raw, step, backend, precision, rng_state, decomposition). Raises SnapshotError."""
+def read_checkpoint(path, rank: tuple | None = None) -> dict:
+    """-> dict(scene, spec, raw, step, backend, precision, rng_state, decomposition). Raises SnapshotError.
+    rank = (r, P): rank r of P reads only its own part of a checkpoint written in P parts (raw then holds
+    that rank's particles and `decomposition_part` = [r, P]); otherwise every part is read and joined."""
     path = Path(path)
     with open_h5(path) as f:
         if "checkpoint" not in f:
@@ -119,9 +121,14 @@ def read_checkpoint(path) -> dict:
         if "raw" not in c:
             raise SnapshotError(path, "missing /checkpoint/raw (the backend state)")
         raw = {k: _read(f, path, f"checkpoint/raw/{k}") for k in c["raw"]}
-        if int(c.attrs.get("parts", 0)):             # per-rank parts: joined as a gathered checkpoint
+        parts = int(c.attrs.get("parts", 0))
+        if parts:                                    # per-rank parts: this rank's, or all joined
             from .checkpoint_parts import read_parts_raw
-            raw = {**read_parts_raw(path, int(c.attrs["parts"])), **raw}
+            if rank is not None and int(rank[1]) == parts:
+                raw = {**read_parts_raw(path, parts, only=int(rank[0])), **raw,
+                       "decomposition_part": np.array([int(rank[0]), parts])}
+            else:
+                raw = {**read_parts_raw(path, parts), **raw}
         for k in ("id", "x", "history_id", "history_partner", "history_xi"):
             if k not in raw:
                 raise SnapshotError(path, f"missing /checkpoint/raw/{k}")

@@ -59,10 +59,11 @@ def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = T
                         extra=lambda f: write_checkpoint_groups(f, head, parts=len(counts)))
 
 
-def read_parts_raw(path, parts: int) -> dict:
-    """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's."""
+def read_parts_raw(path, parts: int, only: int | None = None) -> dict:
+    """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's (`only`:
+    of that rank's part alone)."""
     raws = []
-    for r in range(parts):
+    for r in (range(parts) if only is None else [only]):
         p = part_name(Path(path), r)
         if not p.exists():
             raise SnapshotError(path, f"its part {p.name} (rank {r} of {parts}) is missing")
