@@ -207,7 +207,7 @@ class MultiDomainSimulation(Driver):
         """Continue exactly: same owner table (when the rank count matches), each rank's particles and
         halo taken from the positions of the last redistribution (x_ref), pair lists rebuilt there. CUDA
         subdomains load their GPU rows as they were instead (device_rows), when the checkpoint has them."""
-        part, m = self.partitioner, self.model
+        part = self.partitioner
         self.step = step
         self.expected_ids = self._all_ids(raw)
         owner_table = raw.get("decomposition_owner")

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import os
 
-from ..errors import ConfigError
 
 _SIZE_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MV2_COMM_WORLD_SIZE", "MPI_LOCALNRANKS")
 

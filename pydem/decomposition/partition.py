@@ -22,7 +22,6 @@ allreduce in the driver), so every rank takes the same decision and computes the
 """
 from __future__ import annotations
 
-import itertools
 
 import numpy as np
 

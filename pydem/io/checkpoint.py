@@ -24,8 +24,10 @@ import h5py
 import numpy as np
 
 from ..decomposition.partition import ranks_that_wrote
+from ..decomposition.subdomain import join_raw
 from .atomic import atomic_path
 from .h5md import SnapshotError, _read, open_h5, write_h5md
+from .parallel import part_name
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
 
 CHECKPOINT_FORMAT = 1
@@ -123,7 +125,6 @@ def read_checkpoint(path, rank: tuple | None = None) -> dict:
         raw = {k: _read(f, path, f"checkpoint/raw/{k}") for k in c["raw"]}
         parts = int(c.attrs.get("parts", 0))
         if parts:                                    # per-rank parts: this rank's, or all joined
-            from .checkpoint_parts import read_parts_raw
             if rank is not None and int(rank[1]) == parts:
                 raw = {**read_parts_raw(path, parts, only=int(rank[0])), **raw,
                        "decomposition_part": np.array([int(rank[0]), parts])}
@@ -160,3 +161,21 @@ def simulation_from_checkpoint(path, backend: str | None = None):
         if rng is not None:
             rng.bit_generator.state = json.loads(ck["rng_state"])
     return sim, ck
+
+
+def read_parts_raw(path, parts: int, only: int | None = None) -> dict:
+    """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's (`only`:
+    of that rank's part alone)."""
+    raws = []
+    for r in (range(parts) if only is None else [only]):
+        p = part_name(Path(path), r)
+        if not p.exists():
+            raise SnapshotError(path, f"its part {p.name} (rank {r} of {parts}) is missing")
+        try:
+            with h5py.File(p, "r") as f:
+                if "checkpoint/raw" not in f:
+                    raise SnapshotError(p, "missing /checkpoint/raw (not a checkpoint part)")
+                raws.append({k: _read(f, p, f"checkpoint/raw/{k}") for k in f["checkpoint/raw"]})
+        except OSError as exc:
+            raise SnapshotError(p, f"checkpoint part cannot be opened ({exc})") from None
+    return join_raw(raws)

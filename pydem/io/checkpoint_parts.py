@@ -7,7 +7,7 @@
                                    snapshot), /checkpoint (attributes, parts = P, raw/decomposition_*),
                                    /scene and /decomposition, as a gathered checkpoint has them
 
-`read_checkpoint` joins the parts' raw arrays into the gathered layout (`join_raw`), so a restart on
+`read_checkpoint` (pydem/io/checkpoint.py) joins the parts' raw arrays into the gathered layout, so a restart on
 the same rank count, on another one or in one process reads it as it would a gathered checkpoint.
 Rank 0 writes the joining file once every part is on disk (pydem/io/parallel.py: `wait_for_parts`).
 """
@@ -18,10 +18,9 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..decomposition.subdomain import join_raw
 from .atomic import atomic_path
 from .checkpoint import rng_state, snapshot_meta, write_checkpoint_groups, write_raw
-from .h5md import SnapshotError, _read, write_h5md
+from .h5md import write_h5md
 from .parallel import part_name, write_master
 from .sceneio import scene_arrays, scene_json, spec_json
 
@@ -57,21 +56,3 @@ def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True) -> Pa
 def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = True) -> Path:
     return write_master(path, counts, head["state"], {**head["meta"], "kind": "checkpoint"}, fsync,
                         extra=lambda f: write_checkpoint_groups(f, head, parts=len(counts)))
-
-
-def read_parts_raw(path, parts: int, only: int | None = None) -> dict:
-    """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's (`only`:
-    of that rank's part alone)."""
-    raws = []
-    for r in (range(parts) if only is None else [only]):
-        p = part_name(Path(path), r)
-        if not p.exists():
-            raise SnapshotError(path, f"its part {p.name} (rank {r} of {parts}) is missing")
-        try:
-            with h5py.File(p, "r") as f:
-                if "checkpoint/raw" not in f:
-                    raise SnapshotError(p, "missing /checkpoint/raw (not a checkpoint part)")
-                raws.append({k: _read(f, p, f"checkpoint/raw/{k}") for k in f["checkpoint/raw"]})
-        except OSError as exc:
-            raise SnapshotError(p, f"checkpoint part cannot be opened ({exc})") from None
-    return join_raw(raws)

@@ -161,6 +161,16 @@ def open_h5(path) -> h5py.File:
                                   f"h5py: {exc})") from None
 
 
+def missing_sources(dset, file_path) -> list[str]:
+    """Source files of a virtual dataset that are not there (resolved beside `file_path`, as HDF5
+    does for a relative source name)."""
+    if not dset.is_virtual:
+        return []
+    base = Path(file_path).parent
+    names = {vs.file_name for vs in dset.virtual_sources()}
+    return sorted(n for n in names if n != "." and not (Path(n) if Path(n).is_absolute() else base / n).exists())
+
+
 def _read(f, path, name, shape_check=None):
     if name not in f:
         parent = name.rsplit("/", 1)[0]
@@ -169,7 +179,6 @@ def _read(f, path, name, shape_check=None):
     if not isinstance(obj, h5py.Dataset):
         raise SnapshotError(path, f"/{name} is a group, expected a dataset")
     if obj.is_virtual:                   # a snapshot joined from per-rank parts: they must all be there
-        from .parallel import missing_sources
         gone = missing_sources(obj, path)
         if gone:
             raise SnapshotError(path, f"/{name} joins per-rank part files, and {', '.join(gone)} is missing "

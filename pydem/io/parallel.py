@@ -65,16 +65,6 @@ def wait_for_parts(path, nranks: int, timeout: float, poll: float = 0.005) -> li
     return counts
 
 
-def missing_sources(dset, file_path) -> list[str]:
-    """Source files of a virtual dataset that are not there (resolved beside `file_path`, as HDF5
-    does for a relative source name)."""
-    if not dset.is_virtual:
-        return []
-    base = Path(file_path).parent
-    names = {vs.file_name for vs in dset.virtual_sources()}
-    return sorted(n for n in names if n != "." and not (Path(n) if Path(n).is_absolute() else base / n).exists())
-
-
 def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True) -> Path:
     """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only)."""
     part = part_name(Path(path), rank)
