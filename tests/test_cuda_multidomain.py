@@ -187,6 +187,32 @@ def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, 
     same_bits(a, b)
 
 
+def test_deferred_snapshot_survives_a_redistribution(gpu):
+    """A rank's snapshot copied at one step and finished on the writer thread after a redistribution has
+    changed the subdomains' rows: it is the state of the step it was taken at (owned particles only)."""
+    scene = gas_scene(n=(8, 6, 4), speed=2.0)
+    md = MultiDomainSimulation(scene, 3, partitioner="slice", backend="cuda")
+    md.run(20)
+    then = md.state()
+    finish = md.local_state_deferred()
+    rows = [d.backend.n for d in md.doms]
+    for _ in range(40):
+        if [d.backend.n for d in md.doms] != rows:
+            break
+        md.run(10)
+    assert [d.backend.n for d in md.doms] != rows             # the rows did change under the copies
+    snap = finish()
+    o = np.argsort(snap["id"])
+    assert np.array_equal(snap["id"][o], then["id"]) and snap["step"] == 20
+    for k in ("position", "velocity", "angular_velocity", "radius", "mass", "material"):
+        assert np.array_equal(snap[k][o], then[k]), k
+    for d in md.doms:                        # no room for staging arrays: plain copies, the same interface
+        d.backend._stage_in_id_order = lambda: None
+    finish = md.local_state_deferred()
+    finish.wait()
+    assert np.array_equal(np.sort(finish()["id"]), then["id"])
+
+
 def test_ghost_refresh_moves_device_rows(gpu):
     """After a refresh every ghost row on the GPU equals its owner's row (the kernel's own buffers)."""
     scene = gas_scene(n=(4, 4, 4), speed=2.0)

@@ -477,7 +477,9 @@ class CudaBackend:
         staged = self._stage_in_id_order()
         if staged is None:                       # no room even with earlier snapshots' staging freed
             copy = self._state_copy()
-            return lambda: self._state_from(copy)
+            done = lambda: self._state_from(copy)
+            done.wait = lambda: None
+            return done
         ready = cp.cuda.Event(disable_timing=True)
         ready.record()
         if getattr(self, "_copy_stream", None) is None:
@@ -557,8 +559,10 @@ class CudaBackend:
         return {k: a.get() for k, a in self._state_arrays().items()}
 
     def _state_from(self, c: dict) -> dict:
-        """state() from host copies (NumPy only: safe on another thread)."""
+        """state() from host copies (NumPy only: safe on another thread, even after a CUDA subdomain's
+        rows changed: the sizes and constants come from the copies, not from the backend now)."""
         ids = c["ids"].astype(np.int64)
+        n = len(ids)
         # already in id order (state_deferred sorts on the device): no host sort, no gathers
         o = slice(None) if bool(np.all(ids[1:] > ids[:-1])) else np.argsort(ids, kind="stable")
         X = c["X"]
@@ -573,9 +577,9 @@ class CudaBackend:
             out["radius"] = c["rad"][o].astype(np.float64)
             out["mass"] = c["mass"][o].astype(np.float64)
         else:
-            out["radius"] = np.full(self.n, float(self.rdt(self._mono("r"))))
-            out["mass"] = np.full(self.n, float(self.rdt(self._mono("m"))))
-        out["material"] = np.array(c["mat"][o]) if "mat" in c else np.zeros(self.n, np.int32)
+            out["radius"] = np.full(n, float(self.rdt(self._mono("r"))))
+            out["mass"] = np.full(n, float(self.rdt(self._mono("m"))))
+        out["material"] = np.array(c["mat"][o]) if "mat" in c else np.zeros(n, np.int32)
         if "WH" in c:
             half = self.rdt(0.5 * self.model.dt)
             out["angular_velocity"] = (c["WH"][:, :3] + half * c["ALP"].T)[o].astype(np.float64)

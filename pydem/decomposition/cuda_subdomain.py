@@ -256,6 +256,10 @@ class CudaSubdomainBackend(CudaBackend):
         step = self.step
         if not self.fixed_slots:
             self.slots_floor = self.slots
+        # snapshot copies still reading staging arrays: let them finish before those go back to the pool
+        # (the buffers made next would reuse the memory on the compute stream, which does not wait for them)
+        for ev, _ in getattr(self, "_copies_in_flight", []):
+            ev.synchronize()
         self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
             CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots, sort=False)
@@ -327,7 +331,7 @@ class CudaSubdomainBackend(CudaBackend):
             out = finish()
             keep = np.isin(out["id"], own)
             return {k: v[keep] for k, v in out.items()}
-        done.wait = finish.wait
+        done.wait = getattr(finish, "wait", lambda: None)
         return done
 
     def owned_raw_state(self) -> dict:
