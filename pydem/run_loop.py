@@ -68,9 +68,10 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             spec = dataclasses.replace(spec, output_dir=output_dir)
         sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
         if ranks.root:
-            own = "; each rank read its own part" if "decomposition_part" in ck["raw"] else ""
+            how = ["each rank read its own part"] if "decomposition_part" in ck["raw"] else []
+            how += [sim.restored] if sim.restored else []
             print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
-                  f"{sim.scene.options.precision}, {ranks.size} rank(s){own})", file=out)
+                  f"{sim.scene.options.precision}, {ranks.size} rank(s){''.join('; ' + h for h in how)})", file=out)
     else:
         spec = spec or RunSpec()
         sim, ranks = make_driver(scene, spec, backend)

@@ -23,6 +23,7 @@ class Driver:
     """What every driver shares: the step counter, time, and `run` with its observers.
 
     A subclass sets `scene`, `model`, `step`, `wall_time` and implements `_advance(nsteps)`."""
+    restored = None          # after a restart, how the state was restored when that is worth saying
 
     @property
     def dt(self) -> float:
@@ -38,7 +39,7 @@ class Driver:
 
     def device_rows(self) -> dict:
         """A backend's own buffers that a checkpoint adds to raw_state() for a bit-exact restart on the
-        same backend; none here (MultiDomainSimulation: its CUDA subdomains write none)."""
+        same backend; none here (Simulation: its backend's; MultiDomainSimulation: its CUDA ranks' images)."""
         return {}
 
     def steps_until(self, t_end: float) -> int:

@@ -181,6 +181,7 @@ def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, 
     b = MultiDomainSimulation(ck["scene"], n, partitioner=part, backend="cuda", check_ownership=True,
                               _raw=ck["raw"], _step=ck["step"])
     assert b.step == steps and b.n_redistributions == 0     # loaded as it was, not redistributed
+    assert b.restored == "GPU rows as they were"
     a.run(150)
     b.run(150)
     assert a.n_redistributions > r0 and b.n_redistributions == a.n_redistributions - r0
@@ -302,7 +303,7 @@ def test_pydem_run_on_two_ranks_with_cuda_matches_one_gpu(gpu, tmp_path):
         assert "cuda_rank00001_hidx" in f["checkpoint/raw"]            # rank 1's GPU rows, in its own part
     again = run(2, ["--restart", "two/checkpoint_0000000200.h5", "--out", "again"])
     assert again.returncode == 0, again.stderr[-3000:] + again.stdout[-2000:]
-    assert "each rank read its own part" in again.stdout
+    assert "each rank read its own part; GPU rows as they were" in again.stdout
     ids3, p3 = final("again")
     assert np.array_equal(ids3, ids1) and close(p3, p1, box)
     assert np.array_equal(p3, p2)         # the checkpoint holds each rank's GPU rows: bit for bit

@@ -301,7 +301,8 @@ class CudaSubdomainBackend(CudaBackend):
         b = cls(model, {k: np.asarray(v)[sel] for k, v in arrays.items()}, device=device, host_packs=host_packs,
                 sort=False, first_rm=(check[2], check[3]))
         with b._on_device():
-            rows = {f"cuda_rows_{k}": v for k, v in img.items() if k not in ("owned_ids", "subdomain_check")}
+            rows = {f"cuda_rows_{k}": v for k, v in img.items()       # (the halo pattern is the driver's)
+                    if k not in ("owned_ids", "subdomain_check") and not k.startswith(("send_", "recv_"))}
             if not b._load_device_rows({"id": held, **rows}):
                 return None
             b.id = b.ids.get().astype(np.int64)

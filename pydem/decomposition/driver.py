@@ -100,6 +100,7 @@ class MultiDomainSimulation(Driver):
         self.step = 0
         self.wall_time = 0.0
         self.backend_name = backend
+        self.restored = None                 # how a restart restored the subdomains (said by pydem run)
 
         arrays = initial_arrays(scene)
         self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,
@@ -219,6 +220,9 @@ class MultiDomainSimulation(Driver):
             part.version += 1
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
             if self.backend_name == "cuda" and self._restore_images(arrays, raw):
+                self.restored = "GPU rows as they were"
+                if self.check_ownership:
+                    self.verify_ownership()
                 return
         else:                                   # another rank count: a fresh table (not bit-exact)
             counts = part.block_counts(self._cells(x_ref))
@@ -243,6 +247,8 @@ class MultiDomainSimulation(Driver):
             self.doms.append(Subdomain(r, b))
             restored_rows[r] = {f: v[keep] for f, v in rows_all.items()}
         self._redistribute(restore=restored_rows)
+        self.restored = ("lists rebuilt at x_ref" if self.backend_name == "numpy" else
+                         "lists rebuilt at the restart: continues to rounding, not bit for bit")
 
     def _all_ids(self, raw) -> np.ndarray:
         """Every particle id of the run (sorted); gathered when `raw` is this rank's own part only."""
