@@ -88,7 +88,14 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             caught.append(signal.Signals(signum).name)
 
     def check_signal(s):
-        if ranks.any(bool(caught)):           # all ranks stop at the same step
+        # all ranks stop at the same step: on a signal to any rank, or when any rank's writer failed
+        signalled, failed = ranks.any_of([bool(caught), writer.error is not None])
+        if failed:
+            if writer.error is not None:
+                writer.flush()                # this rank's failure raises here (execute reports it, exit 74)
+            time.sleep(5)                     # another rank's: let it report its own error first, then stop
+            raise OutputError(spec.output_dir, OSError("another rank could not write its files"))
+        if signalled:
             if not caught:
                 caught.append("a signal to another rank")
             raise _Stop()
@@ -139,8 +146,8 @@ def _writer(spec, sim, ranks, restart, background):
     resume = sim.step if (restart and ranks.root) else None
     if ranks.size > 1 and not spec.contacts:
         from .io.parts_writer import PartsWriter
-        return PartsWriter(spec.output_dir, ranks.rank, ranks.size, ranks.barrier,
-                           first_step=sim.step + 1 if restart else 0, background=background, resume_step=resume)
+        return PartsWriter(spec.output_dir, ranks.rank, ranks.size, ranks.bcast, background=background,
+                           resume_step=resume)
     return RunWriter(spec.output_dir, contacts=spec.contacts, background=background, resume_step=resume,
                      write=ranks.root)
 

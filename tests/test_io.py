@@ -213,58 +213,88 @@ class _RankView:
         return lambda: part
 
 
-def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
-    """Two ranks' PartsWriters (threads here, MPI ranks in a run): each writes its own particles, rank 0
-    joins them once both parts are on disk; a stale part of an earlier run in the folder is removed first,
-    never joined. The joined file reads as the whole state; the run folder lists it once."""
+def _two_ranks(tmp_path, sim, monkeypatch, rank1_part):
+    """Two ranks' PartsWriters on threads (MPI ranks in a run), each taking one snapshot of `sim` and
+    closing. `rank1_part(write, rank0_looked)` stands in for rank 1 writing its part (`write()` writes it;
+    `rank0_looked` is set once rank 0 has looked whether the joining file exists, 0.3 s after its
+    snapshot). Returns (writers, exceptions by rank, [whether rank 0 saw the joining file then])."""
     import threading
     from pydem.io import parts_writer
     from pydem.io.parts_writer import PartsWriter
-    stale = part_name(tmp_path / "snap_0000000120.h5", 1)
-    write_part(tmp_path / "snap_0000000120.h5", 1, {**{k: v[:3] for k, v in sim.state().items()
-                                                       if isinstance(v, np.ndarray)}, "step": 120, "time": 0.0},
-               snapshot_meta(sim))
-    assert stale.exists()
-    gate = threading.Barrier(2)
-    go_on = threading.Event()
-    writers = {}
+    gate, shared, looked = threading.Barrier(2), {}, threading.Event()
+
+    def bcast(obj):                             # rank 0's obj on both, as comm.bcast
+        if obj is not None:
+            shared["v"] = obj
+        gate.wait()
+        return shared["v"]
     orig = parts_writer.write_part
 
-    def slow_part(path, rank, state, meta, fsync=True):
+    def write_part_(path, rank, *a, **k):
         if rank == 1:
-            go_on.wait(10)                         # rank 1's part comes late: rank 0 must wait for it
-        return orig(path, rank, state, meta, fsync)
-    monkeypatch.setattr(parts_writer, "write_part", slow_part)
-
-    early, failed = [], []
+            return rank1_part(lambda: orig(path, rank, *a, **k), looked)
+        return orig(path, rank, *a, **k)
+    monkeypatch.setattr(parts_writer, "write_part", write_part_)
+    writers, errors, early = {}, {}, []
 
     def rank(r):
         try:
-            w = writers[r] = PartsWriter(tmp_path, r, 2, gate.wait)
+            w = writers[r] = PartsWriter(tmp_path, r, 2, bcast)
             w.snapshot(_RankView(sim, r))
             if r == 0:
                 time.sleep(0.3)
-                early.append((tmp_path / "snap_0000000120.h5").exists())    # joined before rank 1's part?
-                go_on.set()
+                early.append((tmp_path / "snap_0000000120.h5").exists())
+                looked.set()
             w.close()
         except BaseException as exc:
-            failed.append(exc)
-            go_on.set()
+            errors[r] = exc
+            looked.set()
     threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
     for t in threads:
         t.start()
     for t in threads:
         t.join(30)
-    assert not failed and early == [False]
+    assert not any(t.is_alive() for t in threads)
+    return writers, errors, early
+
+
+def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
+    """Each rank writes its own particles, rank 0 joins them once both parts of this run are on disk:
+    not before rank 1's part comes, and never the part an earlier run left in the folder. The joined
+    file reads as the whole state; the run folder lists it once, the XDMF indexes it."""
+    stale = part_name(tmp_path / "snap_0000000120.h5", 1)
+    write_part(tmp_path / "snap_0000000120.h5", 1, {**{k: v[:3] for k, v in sim.state().items()
+                                                       if isinstance(v, np.ndarray)}, "step": 120, "time": 0.0},
+               snapshot_meta(sim))                   # an earlier run's part of the same step, 3 particles
+
+    def late(write, rank0_looked):                  # rank 1's part comes late: rank 0 must wait for it
+        rank0_looked.wait(10)
+        return write()
+    writers, errors, early = _two_ranks(tmp_path, sim, monkeypatch, late)
+    assert not errors and early == [False]
     master = tmp_path / "snap_0000000120.h5"
     snap, st = read_snapshot(master), sim.state()
     for k in ("id", "position", "velocity", "angular_velocity", "radius"):
         assert np.array_equal(snap[k], st[k]), k
     assert list_snapshots(tmp_path) == [master]
-    xdmf = ET.parse(tmp_path / "run.xdmf").getroot()
-    topo = xdmf.find(".//Topology")
+    topo = ET.parse(tmp_path / "run.xdmf").getroot().find(".//Topology")
     assert topo.get("NumberOfElements") == str(sim.n)
     assert writers[1].written == [stale] and writers[0].written[-1] == master
+
+
+def test_a_rank_that_cannot_write_its_part_stops_rank_0_at_once(tmp_path, sim, monkeypatch):
+    """Rank 1's part fails (a full disk): rank 0 does not wait out its timeout for it, it reports rank 1's
+    error, naming the part, as a file error; no joining file is written."""
+    from pydem.errors import OutputError
+
+    def full(write, rank0_looked):
+        raise OSError(28, "No space left on device")
+    t0 = time.monotonic()
+    writers, errors, _ = _two_ranks(tmp_path, sim, monkeypatch, full)
+    assert time.monotonic() - t0 < 20
+    assert isinstance(errors.get(1), OutputError) and isinstance(errors.get(0), OutputError)
+    assert "rank 1 could not write snap_0000000120.rank00001.h5" in str(errors[0]) and "No space left" in str(errors[0])
+    assert not (tmp_path / "snap_0000000120.h5").exists()
 
 
 def test_writer_error_is_raised_not_swallowed(tmp_path, sim):

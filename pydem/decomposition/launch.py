@@ -32,14 +32,21 @@ class RankInfo:
 
     def any(self, flag: bool) -> bool:
         """True on every rank when it is True on some rank (a collective under MPI)."""
-        if self.transport is None:
-            return bool(flag)
-        import numpy as np
-        return bool(self.transport.allreduce(np.array([1.0 if flag else 0.0]), "max")[0] > 0)
+        return self.any_of([flag])[0]
 
-    def barrier(self):
+    def bcast(self, obj):
+        """Rank 0's `obj` on every rank (a collective under MPI)."""
         if self.transport is not None and self.size > 1:
-            self.transport.comm.Barrier()
+            return self.transport.comm.bcast(obj, root=0)
+        return obj
+
+    def any_of(self, flags: list) -> list:
+        """For each flag, whether it is True on some rank (one collective for all of them)."""
+        if self.transport is None:
+            return [bool(f) for f in flags]
+        import numpy as np
+        got = self.transport.allreduce([np.array([1.0 if f else 0.0 for f in flags])], "max")
+        return [bool(v > 0) for v in got]
 
     def abort(self, status: int):
         """Stop every rank (one rank alone cannot leave a collective run)."""

@@ -125,11 +125,12 @@ def read_checkpoint(path, rank: tuple | None = None) -> dict:
         raw = {k: _read(f, path, f"checkpoint/raw/{k}") for k in c["raw"]}
         parts = int(c.attrs.get("parts", 0))
         if parts:                                    # per-rank parts: this rank's, or all joined
+            run_id = c.attrs.get("run_id")
             if rank is not None and int(rank[1]) == parts:
-                raw = {**read_parts_raw(path, parts, only=int(rank[0])), **raw,
+                raw = {**read_parts_raw(path, parts, only=int(rank[0]), run_id=run_id), **raw,
                        "decomposition_part": np.array([int(rank[0]), parts])}
             else:
-                raw = {**read_parts_raw(path, parts), **raw}
+                raw = {**read_parts_raw(path, parts, run_id=run_id), **raw}
         for k in ("id", "x", "history_id", "history_partner", "history_xi"):
             if k not in raw:
                 raise SnapshotError(path, f"missing /checkpoint/raw/{k}")
@@ -163,9 +164,9 @@ def simulation_from_checkpoint(path, backend: str | None = None):
     return sim, ck
 
 
-def read_parts_raw(path, parts: int, only: int | None = None) -> dict:
+def read_parts_raw(path, parts: int, only: int | None = None, run_id=None) -> dict:
     """The raw arrays of a checkpoint's `parts` part files, joined as a gathered checkpoint's (`only`:
-    of that rank's part alone)."""
+    of that rank's part alone). `run_id`: the joining file's; a part of another run is an error."""
     raws = []
     for r in (range(parts) if only is None else [only]):
         p = part_name(Path(path), r)
@@ -175,6 +176,10 @@ def read_parts_raw(path, parts: int, only: int | None = None) -> dict:
             with h5py.File(p, "r") as f:
                 if "checkpoint/raw" not in f:
                     raise SnapshotError(p, "missing /checkpoint/raw (not a checkpoint part)")
+                theirs = f["checkpoint"].attrs.get("run_id")
+                if run_id is not None and theirs != run_id:
+                    raise SnapshotError(path, f"its part {p.name} was written by another run (run id {theirs}, "
+                                              f"not {run_id}): a later run in this folder replaced it")
                 raws.append({k: _read(f, p, f"checkpoint/raw/{k}") for k in f["checkpoint/raw"]})
         except OSError as exc:
             raise SnapshotError(p, f"checkpoint part cannot be opened ({exc})") from None

@@ -41,7 +41,7 @@ def capture_head(sim, spec) -> dict:
                 scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
 
 
-def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True) -> Path:
+def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True, run_id: str | None = None) -> Path:
     out = part_name(Path(path), rank)
     with atomic_path(out, fsync) as tmp:
         with h5py.File(tmp, "w") as f:
@@ -49,10 +49,15 @@ def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True) -> Pa
             f["parameters"].attrs["rank"] = rank
             c = f.create_group("checkpoint")
             c.attrs["rank"] = rank
+            if run_id is not None:
+                f["parameters"].attrs["run_id"] = c.attrs["run_id"] = run_id
             write_raw(c.create_group("raw"), part["raw"])
     return out
 
 
-def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = True) -> Path:
-    return write_master(path, counts, head["state"], {**head["meta"], "kind": "checkpoint"}, fsync,
-                        extra=lambda f: write_checkpoint_groups(f, head, parts=len(counts)))
+def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = True, run_id: str | None = None) -> Path:
+    def groups(f):
+        write_checkpoint_groups(f, head, parts=len(counts))
+        if run_id is not None:
+            f["checkpoint"].attrs["run_id"] = run_id      # read_checkpoint joins only parts of this run
+    return write_master(path, counts, head["state"], {**head["meta"], "kind": "checkpoint"}, fsync, extra=groups)

@@ -31,26 +31,53 @@ def part_name(path: Path, rank: int) -> Path:
     return path.with_name(f"{path.stem}.rank{rank:05d}{path.suffix}")
 
 
-def part_steps(run_dir, rank: int, prefix: str = "snap") -> dict:
-    """{step: path} of the part files rank `rank` has in a run folder (`prefix`: snap or checkpoint)."""
-    out = {}
-    for p in Path(run_dir).glob(f"{prefix}_*.rank{rank:05d}.h5"):
-        try:
-            out[int(p.name.split("_")[1].split(".")[0])] = p
-        except ValueError:
-            continue
-    return out
+def failed_name(part: Path) -> Path:
+    """The marker a rank leaves beside a part it could not write (its run id and the error)."""
+    return part.with_name(part.name + ".failed")
 
 
-def wait_for_parts(path, nranks: int, timeout: float, poll: float = 0.005) -> list[int]:
-    """Wait until every rank's part of snapshot `path` is on disk; their particle counts, in rank
-    order. A part appears by an atomic rename, so one that exists is whole. OSError after `timeout`
-    seconds, naming the ranks whose parts are missing."""
+def mark_failed(part: Path, run_id: str, err: BaseException):
+    """Best effort (the disk may be what failed): tell rank 0 at once instead of after its timeout."""
+    try:
+        failed_name(part).write_text(f"{run_id}\n{type(err).__name__}: {err}\n")
+    except OSError:
+        pass
+
+
+def part_run_id(part: Path) -> str | None:
+    """The run id a part file was written under (None: unreadable or without one)."""
+    try:
+        with h5py.File(part, "r") as f:
+            v = f["parameters"].attrs.get("run_id")
+    except (OSError, KeyError):
+        return None
+    return v.decode() if isinstance(v, bytes) else (None if v is None else str(v))
+
+
+def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None, poll: float = 0.005) -> list[int]:
+    """Wait until every rank's part of `path` written by this run (`run_id`) is on disk; their particle
+    counts, in rank order. A part appears by an atomic rename, so one that exists is whole; one of
+    another run (an earlier run in the folder) is waited past, never joined. OSError at once when a rank
+    left a failure marker for this run, or after `timeout` seconds without progress (a part whose
+    temporary file is being written counts as progress)."""
     path = Path(path)
     t_end = time.monotonic() + timeout
     missing = list(range(nranks))
     while missing:
-        missing = [r for r in missing if not part_name(path, r).exists()]
+        still = []
+        for r in missing:
+            part = part_name(path, r)
+            if part.exists() and (run_id is None or part_run_id(part) == run_id):
+                continue
+            mark = failed_name(part)
+            if run_id is not None and mark.exists():
+                lines = mark.read_text().splitlines()
+                if lines and lines[0] == run_id:
+                    raise OSError(f"rank {r} could not write {part.name}: {' '.join(lines[1:])}")
+            if any(part.parent.glob(f".{part.name}.tmp*")):
+                t_end = max(t_end, time.monotonic() + timeout)      # being written: not stuck
+            still.append(r)
+        missing = still
         if not missing:
             break
         if time.monotonic() > t_end:
@@ -65,13 +92,15 @@ def wait_for_parts(path, nranks: int, timeout: float, poll: float = 0.005) -> li
     return counts
 
 
-def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True) -> Path:
+def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True, run_id: str | None = None) -> Path:
     """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only)."""
     part = part_name(Path(path), rank)
     with atomic_path(part, fsync) as tmp:
         with h5py.File(tmp, "w") as f:
             write_h5md(f, state_part, {**meta, "kind": "snapshot-part"}, None, compress=True)
             f["parameters"].attrs["rank"] = rank
+            if run_id is not None:
+                f["parameters"].attrs["run_id"] = run_id
     return part
 
 

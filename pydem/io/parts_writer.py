@@ -16,38 +16,34 @@ are still gathered (run_loop uses RunWriter for them): their forces need partner
 from __future__ import annotations
 
 import time
+import uuid
 
 from .checkpoint import snapshot_meta
 from .checkpoint_parts import capture_head, capture_part, write_checkpoint_master, write_checkpoint_part
-from .h5md import value_dtype
-from .parallel import part_steps, wait_for_parts, write_master, write_part
+from .parallel import mark_failed, part_name, wait_for_parts, write_master, write_part
 from .writer import RunWriter, snapshot_name
-from .xdmf import write_xdmf
 
-PART_WAIT_S = 600.0      # how long rank 0 waits for another rank's part before it calls the write failed
+PART_WAIT_S = 600.0      # how long rank 0 waits for a part with no sign of progress before the write fails
 
 
 class PartsWriter(RunWriter):
-    def __init__(self, out_dir, rank: int, nranks: int, barrier, first_step: int = 0, max_pending: int = 2, **kw):
-        """barrier(): all ranks, once, after each has removed its parts of steps from `first_step` on
-        left by an earlier run in this folder (rank 0 must never join a stale part)."""
+    def __init__(self, out_dir, rank: int, nranks: int, bcast, max_pending: int = 2, **kw):
+        """bcast(obj): rank 0's obj on every rank (a collective, once). It hands out this run's id, which
+        every part carries: rank 0 joins only parts of this run, never one an earlier run in the folder
+        left (the earlier run's files stay as they were until this run replaces them)."""
         super().__init__(out_dir, write=True, max_pending=2 * max_pending, **kw)  # (rank 0: part + master jobs)
         self.rank, self.nranks = int(rank), int(nranks)
-        for prefix in ("snap", "checkpoint"):
-            for step, p in part_steps(self.dir, self.rank, prefix).items():
-                if step >= first_step:
-                    p.unlink()
-        barrier()
+        self.run_id = bcast(uuid.uuid4().hex if self.rank == 0 else None)
 
     def _snapshot(self, sim):
         self._raise()                   # an earlier write failed: stop before taking copies
         state = sim.local_state_deferred()
-        precision = sim.scene.options.precision
         meta = {**snapshot_meta(sim), "write_contacts": False}
         path = self.dir / snapshot_name(sim.step)
         self._submit(("part", path, state, meta))
         if self.rank == 0:
-            self._submit(("master", path, dict(step=sim.step, time=sim.time), meta, precision))
+            self._submit(("master", path, dict(step=sim.step, time=sim.time, n=sim.n), meta,
+                          sim.scene.options.precision))
 
     def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False):
         """Each rank writes its part (pydem/io/checkpoint_parts.py), rank 0 the file joining them; no
@@ -55,36 +51,50 @@ class PartsWriter(RunWriter):
         path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
         self._submit(("checkpoint-part", path, capture_part(sim)))
         if self.rank == 0:
-            self._submit(("checkpoint-master", path, capture_head(sim, spec)))
+            self._submit(("checkpoint-master", path, {**capture_head(sim, spec), "n": sim.n}))
         if wait:
             self.flush()
         return path
 
+    def _joined(self, path, n: int) -> list[int]:
+        """The parts' particle counts once all of this run's parts of `path` are on disk."""
+        counts = wait_for_parts(path, self.nranks, PART_WAIT_S, run_id=self.run_id)
+        if sum(counts) != n:
+            raise OSError(f"the parts of {path.name} hold {sum(counts)} particles, not the run's {n}")
+        return counts
+
+    def _own_part(self, path, write):
+        """Write this rank's part; on failure leave a marker that rank 0's wait reports at once."""
+        try:
+            return write()
+        except Exception as exc:
+            mark_failed(part_name(path, self.rank), self.run_id, exc)
+            raise
+
     def _do(self, job):
         t0 = time.perf_counter()
-        if job[0] == "checkpoint-part":
-            written = write_checkpoint_part(job[1], self.rank, job[2], fsync=self.fsync)
-        elif job[0] == "checkpoint-master":
-            written = write_checkpoint_master(job[1], wait_for_parts(job[1], self.nranks, PART_WAIT_S), job[2],
-                                              fsync=self.fsync)
-        elif job[0] == "part":
-            _, path, state, meta = job
-            state = state()
+        kind, path = job[0], job[1]
+        if kind == "checkpoint-part":
+            written = self._own_part(path, lambda: write_checkpoint_part(path, self.rank, job[2], self.fsync,
+                                                                         run_id=self.run_id))
+        elif kind == "checkpoint-master":
+            written = write_checkpoint_master(path, self._joined(path, job[2]["n"]), job[2], self.fsync,
+                                              run_id=self.run_id)
+        elif kind == "part":
+            state = job[2]()
             t1 = time.perf_counter()
-            written = write_part(path, self.rank, state, meta, fsync=self.fsync)
+            written = self._own_part(path, lambda: write_part(path, self.rank, state, job[3], self.fsync,
+                                                              run_id=self.run_id))
             self.phase_seconds["state"] += t1 - t0
             self.phase_seconds["file"] += time.perf_counter() - t1
-        elif job[0] == "master":
-            _, path, head, meta, precision = job
-            counts = wait_for_parts(path, self.nranks, PART_WAIT_S)
+        elif kind == "master":
+            _, _, head, meta, precision = job
+            counts = self._joined(path, head["n"])
             t1 = time.perf_counter()
             written = write_master(path, counts, head, meta, fsync=self.fsync)
-            self.entries[int(head["step"])] = dict(file=path.name, step=int(head["step"]), time=float(head["time"]),
-                                                   n=int(sum(counts)), float_bytes=value_dtype(precision)().itemsize)
-            write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+            self._index(path, head["step"], head["time"], sum(counts), precision)
             self.phase_seconds["index"] += time.perf_counter() - t1
         else:
             return super()._do(job)
         self.written.append(written)
         self.write_seconds += time.perf_counter() - t0
-

@@ -189,6 +189,12 @@ class RunWriter:
                 job = None              # let its host buffers (pinned, on the GPU) go back to their pool now
                 self.q.task_done()
 
+    def _index(self, path, step, time_, n, precision):
+        """The XDMF index, with the snapshot `path` added."""
+        self.entries[int(step)] = dict(file=path.name, step=int(step), time=float(time_), n=int(n),
+                                       float_bytes=value_dtype(precision)().itemsize)
+        write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+
     def _do(self, job):
         t0 = time.perf_counter()
         if job[0] == "snapshot":
@@ -199,9 +205,7 @@ class RunWriter:
             cdata = None if frozen is None else contact_data(frozen, state, pairs=self.contacts)
             write_snapshot(path, state, meta, cdata, fsync=self.fsync)
             t2 = time.perf_counter()
-            self.entries[int(state["step"])] = dict(file=path.name, step=int(state["step"]), time=float(state["time"]),
-                                                    n=len(state["id"]), float_bytes=value_dtype(precision)().itemsize)
-            write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+            self._index(path, state["step"], state["time"], len(state["id"]), precision)
             for k, dt in (("state", t1 - t0), ("file", t2 - t1), ("index", time.perf_counter() - t2)):
                 self.phase_seconds[k] += dt
         else:
