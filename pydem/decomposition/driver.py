@@ -37,10 +37,8 @@ from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
 from .halo import ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
 from .partition import imbalance, make_partitioner, ranks_that_wrote
-from .subdomain import SubdomainBackend, join_raw
+from .subdomain import IMAGE_PREFIX, SubdomainBackend, join_raw
 from .transport import LocalTransport
-
-IMAGE_PREFIX = "cuda_rank"        # raw keys of a CUDA subdomain's GPU rows: cuda_rank<r:05d>_<buffer>
 
 
 class Subdomain:

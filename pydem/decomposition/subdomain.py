@@ -19,6 +19,9 @@ from ..errors import InstabilityError
 from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
+IMAGE_PREFIX = "cuda_rank"        # raw keys of a CUDA subdomain's GPU rows: cuda_rank<r:05d>_<buffer>
+
+
 def rows_of(row_ids, ids) -> np.ndarray:
     """Local rows of the given ids (all must be present) in a backend whose rows hold `row_ids`."""
     o = np.argsort(row_ids, kind="stable")
@@ -37,7 +40,7 @@ def join_raw(parts: list) -> dict:
     keys every part holds alike are taken from the part that has them."""
     parts = [p for p in parts if p]
     hist = [k for k in parts[0] if k.startswith("history_")]
-    per = [k for k in parts[0] if not k.startswith(("history_", "cuda_rank", "decomposition_"))]
+    per = [k for k in parts[0] if not k.startswith(("history_", IMAGE_PREFIX, "decomposition_"))]
     out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in per + hist}
     o = np.argsort(out["id"], kind="stable")
     for k in per:
@@ -46,7 +49,7 @@ def join_raw(parts: list) -> dict:
     for k in hist:
         out[k] = out[k][ho]
     for p in parts:
-        out.update({k: v for k, v in p.items() if k.startswith(("cuda_rank", "decomposition_"))})
+        out.update({k: v for k, v in p.items() if k.startswith((IMAGE_PREFIX, "decomposition_"))})
     return out
 
 

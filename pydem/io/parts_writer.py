@@ -6,12 +6,13 @@ copies as one GPU) and its writer thread writes them to `snap_<step>.rank<r>.h5`
 rank's cores. Rank 0's writer thread then writes `snap_<step>.h5`, whose datasets are virtual datasets
 over the P parts (pydem/io/parallel.py), and the XDMF index; readers see the single-writer layout.
 
-No collective runs for a snapshot: rank 0 waits for the parts on disk (a part appears by an atomic
-rename, so one that exists is whole) and reads their particle counts from them. So no rank holds the
-whole system, no rank waits on another to step on, and a rank that fails cannot leave another's writer
-stuck in a collective. The folder must be shared by all ranks (it must be for the parts to be read as
-one file anyway). Checkpoints go the same way (pydem/io/checkpoint_parts.py). Snapshots with contacts
-are still gathered (run_loop uses RunWriter for them): their forces need partners other ranks own.
+No collective runs for a snapshot: rank 0 waits for this run's parts on disk (a part appears by an
+atomic rename, so one that exists is whole; every part carries the run's id, so an earlier run's part
+is never joined) and reads their particle counts from them. So no rank holds the whole system and no
+rank waits on another to step on. A rank that cannot write its part leaves a marker that rank 0
+reports at once. The folder must be shared by all ranks (it must be for the parts to be read as one
+file anyway). Checkpoints go the same way (pydem/io/checkpoint_parts.py). Runs with contacts gather
+instead (run_loop uses RunWriter for them): their forces need partners that other ranks own.
 """
 from __future__ import annotations
 
