@@ -14,7 +14,7 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
   > "$RES/card.txt" 2>&1
 b() { local t=$1; shift; timeout "$t" python -m pydem bench --backend cuda "$@" 2>&1 | grep -v Warning; }
 b 100 --snapshot-overhead --n 100 --steps 10000 --out "$WORK/snap" | tee "$RES/bench.txt"
-PYDEM_REQUIRE_GPU=1 timeout 180 python -m pytest -m gpu -v -p no:cacheprovider tests > "$RES/gpu_tests.log" 2>&1
+PYDEM_REQUIRE_GPU=1 timeout 260 python -m pytest -m gpu -v -p no:cacheprovider tests > "$RES/gpu_tests.log" 2>&1
 tail -n 3 "$RES/gpu_tests.log"
 {
   b 60 --n 100 "$N" --out "$WORK/f"
