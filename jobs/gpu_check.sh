@@ -1,8 +1,8 @@
 #!/bin/bash
 # Everything a GPU machine should check, in one device call of at most 10 minutes (device time is
 # scarce; each piece has its own time limit, and what matters most goes first): the snapshot
-# overhead (issue 5), the GPU tests, the benchmarks of DESIGN.md section 6 (about 9 minutes in all at
-# most). PEER=1 adds DEM-Engine side by side when its bundle is there: it compiles for ~2 minutes, so
+# overhead (issue 5), the GPU tests, the benchmarks of DESIGN.md section 6 (the limits add up to 590 s;
+# on an H200 on 2026-12-17 the snapshot overhead and the benches took about 135 s together). PEER=1 adds DEM-Engine side by side when its bundle is there: it compiles for ~2 minutes, so
 # that goes past 10 minutes; run it in a call of its own (`pydem bench --peer-bundle`).
 # Usage (from the repository root on the GPU machine):  bash jobs/gpu_check.sh RESULTS_DIR [N_SIDE]
 # Writes at most 6 files into RESULTS_DIR (the device tool returns 8).
@@ -17,11 +17,11 @@ b 100 --snapshot-overhead --n 100 --steps 10000 --out "$WORK/snap" | tee "$RES/b
 PYDEM_REQUIRE_GPU=1 timeout 260 python -m pytest -m gpu -v -p no:cacheprovider tests > "$RES/gpu_tests.log" 2>&1
 tail -n 3 "$RES/gpu_tests.log"
 {
-  b 60 --n 100 "$N" --out "$WORK/f"
-  b 60 --n 100 "$N" --frictionless --out "$WORK/nf"
+  b 50 --n 100 "$N" --out "$WORK/f"
+  b 50 --n 100 "$N" --frictionless --out "$WORK/nf"
   b 40 --n "$N" --frictionless --all-features --out "$WORK/nfall"
   b 40 --scene pour --n 100 --out "$WORK/pour0"
-  b 60 --scene pour --n 100 --after 20000 --out "$WORK/pour20k"
+  b 50 --scene pour --n 100 --after 20000 --out "$WORK/pour20k"
 } | tee -a "$RES/bench.txt"
 python - "$WORK" "$RES/bench.json" <<'PY'
 import json, pathlib, sys
