@@ -101,8 +101,8 @@ def main(args) -> int:
             res["copy_bw"] = copy_bw
         results.append(res)
         print(f"{res['backend']:6s} {res['scene']:9s} N={res['n']:<10d} {'friction' if res['friction'] else 'frictionless':12s}"
-              f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)",
-              flush=True)
+              f" {res['precision']:8s} {res['particle_steps_per_s']:.3e} particle-steps/s  ({res['wall_s']:.2f} s)"
+              f"{'  all-features build' if res.get('all_features') else ''}", flush=True)
         if args.backend == "cuda":
             print(describe(res), flush=True)
         if args.peer_bundle:
