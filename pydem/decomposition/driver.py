@@ -125,13 +125,16 @@ class MultiDomainSimulation(Driver):
         if self.check_ownership:
             self.verify_ownership()
 
-    def _backend(self, rank: int, arrays: dict):
-        """Rank `rank`'s subdomain backend over `arrays` (initial_arrays layout)."""
+    def _backend(self, rank: int, arrays: dict, image: dict | None = None):
+        """Rank `rank`'s subdomain backend over `arrays` (initial_arrays layout); on CUDA with `image`,
+        the one that image was taken from (None when it does not fit this build)."""
         if self.backend_name == "numpy":
             return SubdomainBackend(self.model, arrays)
         from .cuda_subdomain import CudaSubdomainBackend, device_for
-        return CudaSubdomainBackend(self.model, arrays, device=device_for(rank, self.transport),
-                                    host_packs=not isinstance(self.transport, LocalTransport))
+        where = dict(device=device_for(rank, self.transport), host_packs=not isinstance(self.transport, LocalTransport))
+        if image is not None:
+            return CudaSubdomainBackend.from_image(self.model, arrays, image, **where)
+        return CudaSubdomainBackend(self.model, arrays, **where)
 
     # ---- checkpoint / restart --------------------------------------------------------------------
     def raw_state(self) -> dict:
@@ -183,11 +186,7 @@ class MultiDomainSimulation(Driver):
         for r in self.transport.ranks:
             pre = f"{IMAGE_PREFIX}{r:05d}_"
             img = {k[len(pre):]: np.asarray(v) for k, v in raw.items() if k.startswith(pre)}
-            b = None
-            if img:
-                from .cuda_subdomain import CudaSubdomainBackend, device_for
-                b = CudaSubdomainBackend.from_image(self.model, arrays, img, device=device_for(r, self.transport),
-                                                    host_packs=not isinstance(self.transport, LocalTransport))
+            b = self._backend(r, arrays, image=img) if img else None
             if b is None:
                 break
             d = Subdomain(r, b)
