@@ -258,7 +258,7 @@ class CudaSubdomainBackend(CudaBackend):
             self.slots_floor = self.slots
         # snapshot copies still reading staging arrays: let them finish before those go back to the pool
         # (the buffers made next would reuse the memory on the compute stream, which does not wait for them)
-        for ev, _ in getattr(self, "_copies_in_flight", []):
+        for ev, _ in self._copies_in_flight:
             ev.synchronize()
         self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
@@ -332,7 +332,7 @@ class CudaSubdomainBackend(CudaBackend):
             out = finish()
             keep = np.isin(out["id"], own)
             return {k: v[keep] for k, v in out.items()}
-        done.wait = getattr(finish, "wait", lambda: None)
+        done.wait = finish.wait
         return done
 
     def owned_raw_state(self) -> dict:

@@ -98,7 +98,6 @@ class MultiDomainSimulation(Driver):
         self.step = 0
         self.wall_time = 0.0
         self.backend_name = backend
-        self.restored = None                 # how a restart restored the subdomains (said by pydem run)
 
         arrays = initial_arrays(scene)
         self.partitioner = make_partitioner(partitioner, self.grid.ncell, self.n_domains, block=block,

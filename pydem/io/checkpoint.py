@@ -55,8 +55,12 @@ def capture_checkpoint(sim, spec=None) -> dict:
     state["step"], state["time"] = sim.step, sim.time
     raw = sim.raw_state()
     raw.update(sim.device_rows())                     # (the GPU's own rows: a bit-exact restart there)
-    return dict(raw={k: np.array(v) for k, v in raw.items()}, state=state,
-                meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
+    return dict(checkpoint_head(sim, spec), raw={k: np.array(v) for k, v in raw.items()}, state=state)
+
+
+def checkpoint_head(sim, spec=None) -> dict:
+    """What a checkpoint holds besides the particles' state and raw arrays (the same on every rank)."""
+    return dict(meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
                 precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
                 scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
 
@@ -176,7 +180,7 @@ def read_parts_raw(path, parts: int, only: int | None = None, run_id=None) -> di
             with h5py.File(p, "r") as f:
                 if "checkpoint/raw" not in f:
                     raise SnapshotError(p, "missing /checkpoint/raw (not a checkpoint part)")
-                theirs = f["checkpoint"].attrs.get("run_id")
+                theirs = f["parameters"].attrs.get("run_id")
                 if run_id is not None and theirs != run_id:
                     raise SnapshotError(path, f"its part {p.name} was written by another run (run id {theirs}, "
                                               f"not {run_id}): a later run in this folder replaced it")

@@ -15,14 +15,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import h5py
 import numpy as np
 
-from .atomic import atomic_path
-from .checkpoint import rng_state, snapshot_meta, write_checkpoint_groups, write_raw
-from .h5md import write_h5md
-from .parallel import part_name, write_master
-from .sceneio import scene_arrays, scene_json, spec_json
+from .checkpoint import checkpoint_head, snapshot_meta, write_checkpoint_groups, write_raw
+from .parallel import write_master, write_part
 
 
 def capture_part(sim) -> dict:
@@ -35,24 +31,17 @@ def capture_part(sim) -> dict:
 
 def capture_head(sim, spec) -> dict:
     """What rank 0's joining file holds besides the parts (the same on every rank)."""
-    return dict(state=dict(step=sim.step, time=sim.time), raw=sim.decomposition_state(),
-                meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
-                precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
-                scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
+    return dict(checkpoint_head(sim, spec), state=dict(step=sim.step, time=sim.time), raw=sim.decomposition_state())
 
 
 def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True, run_id: str | None = None) -> Path:
-    out = part_name(Path(path), rank)
-    with atomic_path(out, fsync) as tmp:
-        with h5py.File(tmp, "w") as f:
-            write_h5md(f, part["state"], {**part["meta"], "kind": "checkpoint-part", "write_contacts": False}, None)
-            f["parameters"].attrs["rank"] = rank
-            c = f.create_group("checkpoint")
-            c.attrs["rank"] = rank
-            if run_id is not None:
-                f["parameters"].attrs["run_id"] = c.attrs["run_id"] = run_id
-            write_raw(c.create_group("raw"), part["raw"])
-    return out
+    """A snapshot part of the rank's particles (write_part) with its raw rows under /checkpoint/raw."""
+    def raw(f):
+        c = f.create_group("checkpoint")
+        c.attrs["rank"] = rank
+        write_raw(c.create_group("raw"), part["raw"])
+    return write_part(path, rank, part["state"], part["meta"], fsync, run_id=run_id, kind="checkpoint-part",
+                      extra=raw)
 
 
 def write_checkpoint_master(path, counts: list[int], head: dict, fsync: bool = True, run_id: str | None = None) -> Path:

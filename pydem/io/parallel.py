@@ -44,14 +44,15 @@ def mark_failed(part: Path, run_id: str, err: BaseException):
         pass
 
 
-def part_run_id(part: Path) -> str | None:
-    """The run id a part file was written under (None: unreadable or without one)."""
+def part_info(part: Path) -> tuple:
+    """(run id, particle count) of a part file; (None, 0) when it cannot be read or has no run id."""
     try:
         with h5py.File(part, "r") as f:
             v = f["parameters"].attrs.get("run_id")
+            n = int(f["particles/all/id/value"].shape[1])
     except (OSError, KeyError):
-        return None
-    return v.decode() if isinstance(v, bytes) else (None if v is None else str(v))
+        return None, 0
+    return (v.decode() if isinstance(v, bytes) else (None if v is None else str(v))), n
 
 
 def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None, poll: float = 0.005) -> list[int]:
@@ -63,12 +64,15 @@ def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None,
     path = Path(path)
     t_end = time.monotonic() + timeout
     missing = list(range(nranks))
+    counts = [0] * nranks
     while missing:
         still = []
         for r in missing:
             part = part_name(path, r)
-            if part.exists() and (run_id is None or part_run_id(part) == run_id):
-                continue
+            if part.exists():
+                theirs, counts[r] = part_info(part)
+                if run_id is None or theirs == run_id:
+                    continue
             mark = failed_name(part)
             if run_id is not None and mark.exists():
                 lines = mark.read_text().splitlines()
@@ -85,22 +89,22 @@ def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None,
                           f"(a rank stopped, or the folder is not shared by all ranks)")
         time.sleep(poll)
         poll = min(2 * poll, 0.2)
-    counts = []
-    for r in range(nranks):
-        with h5py.File(part_name(path, r), "r") as f:
-            counts.append(int(f["particles/all/id/value"].shape[1]))
     return counts
 
 
-def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True, run_id: str | None = None) -> Path:
-    """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only)."""
+def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True, run_id: str | None = None,
+               kind: str = "snapshot-part", extra=None) -> Path:
+    """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only);
+    `extra(f)` adds more to the open file (a checkpoint part's raw rows)."""
     part = part_name(Path(path), rank)
     with atomic_path(part, fsync) as tmp:
         with h5py.File(tmp, "w") as f:
-            write_h5md(f, state_part, {**meta, "kind": "snapshot-part"}, None, compress=True)
+            write_h5md(f, state_part, {**meta, "kind": kind, "write_contacts": False}, None, compress=True)
             f["parameters"].attrs["rank"] = rank
             if run_id is not None:
                 f["parameters"].attrs["run_id"] = run_id
+            if extra is not None:
+                extra(f)
     return part
 
 

@@ -39,7 +39,7 @@ class PartsWriter(RunWriter):
     def _snapshot(self, sim):
         self._raise()                   # an earlier write failed: stop before taking copies
         state = sim.local_state_deferred()
-        meta = {**snapshot_meta(sim), "write_contacts": False}
+        meta = snapshot_meta(sim)
         path = self.dir / snapshot_name(sim.step)
         self._submit(("part", path, state, meta))
         if self.rank == 0:
