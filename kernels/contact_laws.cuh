@@ -37,10 +37,16 @@ __device__ __forceinline__ creal push_part(creal fn)
 __device__ __forceinline__ c3 coulomb(const Law& L, c3& xi, c3 vt, creal fn)
 {
     c3 ft = sub(scale(xi, -L.kt), scale(vt, L.gamma_t));
-    creal mag = sqrt(dot(ft, ft));
     creal cap = L.mu * (fn > (creal)0 ? fn : (creal)0);
+#ifdef FAST_CONTACT_MATH
+    const creal mag2 = dot(ft, ft);
+    if (mag2 > cap * cap) {                  // mag2 > 0 here
+        creal s = cap * rsqrtf(mag2);
+#else
+    creal mag = sqrt(dot(ft, ft));
     if (mag > cap) {
         creal s = cap / (mag > (creal)0 ? mag : (creal)1);
+#endif
         ft = scale(ft, s);
         if (L.kt > (creal)0) {
             c3 num = add(ft, scale(vt, L.gamma_t));

@@ -18,8 +18,13 @@ __device__ __forceinline__ size_t slot_at(int s, int i, int n) { return (size_t)
 // pass a store that could alias it), which takes the history's latency off the per-slot chain.
 __device__ __forceinline__ c3 xi_load(const creal* __restrict__ hxi, int s, int i, int n)
 {
+#ifdef STREAM_LOADS
+    return mk3(ld_once(hxi + ((size_t)0 * SLOTS + s) * n + i), ld_once(hxi + ((size_t)1 * SLOTS + s) * n + i),
+               ld_once(hxi + ((size_t)2 * SLOTS + s) * n + i));
+#else
     return mk3(__ldg(hxi + ((size_t)0 * SLOTS + s) * n + i), __ldg(hxi + ((size_t)1 * SLOTS + s) * n + i),
                __ldg(hxi + ((size_t)2 * SLOTS + s) * n + i));
+#endif
 }
 __device__ __forceinline__ void xi_store(creal* __restrict__ hxi, int s, int i, int n, c3 xi)
 {

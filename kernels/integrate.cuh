@@ -19,7 +19,7 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
 #ifdef GRAVITY
     ax += (real)P_GX; ay += (real)P_GY; az += (real)P_GZ;
 #endif
-    real4 v = vh[i];
+    real4 v = ld_once(vh + i);
     real4 x = x4;
     if (prime) {
         const real ph = (real)P_PRIME_HALF;
@@ -32,7 +32,7 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
     }
 #if defined(EXTRAP2)
     real px = ax, py = ay, pz = az;
-    if (!prime) { px = ap[i]; py = ap[n + i]; pz = ap[2 * (size_t)n + i]; }
+    if (!prime) { px = ld_once(ap + i); py = ld_once(ap + n + i); pz = ld_once(ap + 2 * (size_t)n + i); }
     x.w = (v.x + dt * ax) - half * px;
     const real2 ve = {(v.y + dt * ay) - half * py, (v.z + dt * az) - half * pz};
     ap[i] = ax; ap[n + i] = ay; ap[2 * (size_t)n + i] = az;
@@ -75,7 +75,7 @@ __device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
     const real ax = (real)T.x * inv_I, ay = (real)T.y * inv_I, az = (real)T.z * inv_I;
-    real4 w = wh[i];
+    real4 w = ld_once(wh + i);
     if (prime) {
         const real ph = (real)P_PRIME_HALF;
         w.x = west.x - ph * ax; w.y = west.y - ph * ay; w.z = west.z - ph * az;
@@ -85,7 +85,7 @@ __device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 
     real4 e;
 #if defined(EXTRAP2)
     real px = ax, py = ay, pz = az;
-    if (!prime) { px = alp[i]; py = alp[n + i]; pz = alp[2 * (size_t)n + i]; }
+    if (!prime) { px = ld_once(alp + i); py = ld_once(alp + n + i); pz = ld_once(alp + 2 * (size_t)n + i); }
     e.x = (w.x + dt * ax) - half * px; e.y = (w.y + dt * ay) - half * py; e.z = (w.z + dt * az) - half * pz;
     alp[i] = ax; alp[n + i] = ay; alp[2 * (size_t)n + i] = az;
 #elif defined(EXTRAP)

@@ -209,8 +209,13 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
         ++listed;
         return;
     }
+#ifdef FAST_CONTACT_MATH
+    const creal inv_dist = rsqrtf(dist2);
+    const creal dist = dist2 * inv_dist;
+#else
     const creal dist = sqrt(dist2);
     const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
+#endif
     const c3 nrm = scale(d, inv_dist);
     const creal delta = rsum - dist;
     const real rmin = me.r < r_j ? me.r : r_j;
@@ -313,7 +318,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int k = 0; k < PER; ++k) {
         const int s = lane + k * lanes;
-        ent[k] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
+        ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
     }
 
 #ifdef STAGE_PARTNERS

@@ -104,6 +104,22 @@ VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
             "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"]}
 
 
+@pytest.mark.parametrize("case", ["dense-frictional-mixed", "dense-frictionless-float32"])
+def test_fast_math_matches_the_reference(case, workdir):
+    """FAST_MATH changes float32 contact math (rsqrtf for 1/|d|, squares in the Coulomb test) by
+    rounding, which the dense packing amplifies past the other variants' 1e-5 against the default
+    build: it must meet the NumPy reference within the case's own float32 tolerances, with the same
+    contacts. (STREAM_LOADS is a plain load here; its asm runs only on a GPU.)"""
+    make, steps, relist, tol_x, tol_v, velocity = CASES[case]
+    scene = make()
+    out = emulate(scene, steps, workdir, ["-DFAST_MATH", "-DSTREAM_LOADS"], relist_every=relist)
+    ref, (pairs, walls) = _reference(scene, steps)
+    assert int(out["err"][0]) == 0
+    assert _rel_wrapped(out["state"]["position"], ref["position"], scene) < tol_x
+    assert _rel(out["state"]["velocity"], ref["velocity"]) < tol_v
+    assert pairs and contact_sets(out) == (pairs, walls)
+
+
 @pytest.mark.parametrize("scene", ["dense-frictional-float64", "poly-periodic-materials-float64",
                                    "dense-frictionless-float32"])
 def test_tuning_variants_compute_what_the_default_computes(scene, workdir):

@@ -36,7 +36,8 @@ def _flag_sets():
     # only where kernel_loader.build_tuning keeps it (it fits the shared memory), STEP_LANES threads
     # per particle
     variants = {"staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "lanes4": ["-DSTEP_LANES=4"],
-                "lanes8-staged": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"]}
+                "lanes8-staged": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
+                "fast-stream": ["-DFAST_MATH", "-DSTREAM_LOADS"]}
     for fr in (True, False):
         for prec in ("float32", "mixed"):
             m = Model.from_scene(sc_dense(4, friction=fr, precision=prec))
