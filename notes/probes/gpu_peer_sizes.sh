@@ -1,7 +1,9 @@
 #!/bin/bash
-# One GPU call (<= 10 min): DEM-Engine beside pydem on sc-dense at N = 160^3 (4.1M) in the same call,
-# then the sweep to the largest frictional lattice that fits and the small sizes. Carry .peer (the
-# bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and deme_sc_dense.py beside it).
+# One GPU call (<= 10 min): DEM-Engine beside pydem on sc-dense at N = 160^3 (4.1M) in the same call;
+# a bench-only A/B of the FAST_MATH / STREAM_LOADS step-kernel variants (default first and last), with
+# the CUDA parity tests under FAST_MATH; then the sweep from N = 1e5 to the largest frictional lattice
+# that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
+# deme_sc_dense.py beside it).
 #   bash notes/probes/gpu_peer_sizes.sh RESULTS_DIR
 set -uo pipefail
 RES=${1:?results folder}; WORK=$(mktemp -d)
@@ -10,11 +12,25 @@ export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python -c "import cupy; print('cupy', cupy.__version__)"; } \
   > "$RES/card.txt" 2>&1
 b() { local t=$1; shift; timeout "$t" python -m pydem bench --backend cuda "$@" 2>&1 | grep -v Warning; }
+ab() {   # $1 = variant flags, $2 = out name, rest = bench args
+  local v=$1 o=$2; shift 2
+  echo "== variant: ${v:-default} $*"
+  PYDEM_KERNEL_DEFINES="$v" b 60 "$@" --out "$WORK/$o" | grep -A4 "^cuda"
+}
 {
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
-  b 60 --n 47 100 --frictionless --out "$WORK/nf"
-  b 40 --n 47 --out "$WORK/fr"
-  b 180 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
+  ab "" ab0 --n 160
+  ab "-DFAST_MATH" ab1 --n 160
+  ab "-DFAST_MATH -DSTREAM_LOADS" ab2 --n 160
+  ab "-DSTREAM_LOADS" ab3 --n 160
+  ab "" ab4 --n 160
+  ab "" nf0 --n 160 --frictionless
+  ab "-DFAST_MATH" nf1 --n 160 --frictionless
+  ab "" nf2 --n 160 --frictionless
+  echo "== parity under -DFAST_MATH -DSTREAM_LOADS"
+  PYDEM_KERNEL_DEFINES="-DFAST_MATH -DSTREAM_LOADS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q -p no:cacheprovider \
+    tests/test_cuda_parity.py 2>&1 | tail -n 3
+  b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
 } | tee "$RES/peer_sizes.txt"
 python - "$WORK" "$RES/peer_sizes.json" <<'PY'
 import json, pathlib, sys
