@@ -152,6 +152,7 @@ class CudaBackend:
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
         self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
+        self.k_gather_rows = {s: perm_mod.get_function(f"gather_rows_{s}") for s in (4, 8)}
         self.k_id_order = perm_mod.get_function("id_order")
 
     # ---- memory ---------------------------------------------------------------------------------
@@ -241,6 +242,19 @@ class CudaBackend:
         self._gather_into(a, perm, tmp)
         a[...] = tmp
 
+    def _gather_table(self, table, perm, scratch):
+        """Every row of a [..., n] table (the list entries, the history) through the permutation, as
+        many rows a launch as the byte scratch holds."""
+        n = self.n
+        assert table.flags.c_contiguous, "a list table must be C-contiguous (its rows are gathered in place)"
+        rows = table.reshape(-1, n)
+        fit = max(1, scratch.nbytes // (n * rows.itemsize))
+        for q in range(0, rows.shape[0], fit):
+            m = min(fit, rows.shape[0] - q)
+            tmp = scratch[:m * n * rows.itemsize].view(rows.dtype).reshape(m, n)
+            self.k_gather_rows[rows.itemsize](*self._grid(), (rows[q:q + m], perm, tmp, np.int32(n), np.int32(m)))
+            rows[q:q + m] = tmp
+
     def _mark(self, phase):
         """An event at the end of a re-sort phase, when a caller collects them (the bench's breakdown)."""
         if self.phase_events is not None:
@@ -292,10 +306,8 @@ class CudaBackend:
                     self._gather_row(a[q], perm, scratch)
         if f.friction and self.hidx is not None:
             self._gather_row(self.hcount, perm, scratch)
-            for q in range(self.slots):
-                self._gather_row(self.hidx[q], perm, scratch)
-                for comp in range(3):
-                    self._gather_row(self.hxi[comp, q], perm, scratch)
+            self._gather_table(self.hidx, perm, scratch)
+            self._gather_table(self.hxi, perm, scratch)
         self._mark("carry rows")
         self.cells.fill(0)
         self.k_ranges(*self._grid(), (self.X[c], self.cells, np.int32(n)))
