@@ -89,6 +89,10 @@ def test_moving_periodic_scene_on_cuda_subdomains(gpu):
     ref.run(300)
     _compare(ref, md, 1e-9, 1e-5)
     assert md.n_migrated > 5 and md.n_redistributions > 5
+    for d in md.doms:             # ghost rows keep no list (their forces would be discarded); owned rows do
+        b = d.backend
+        cnt = b.hcount.get()
+        assert (~b.owned).any() and not cnt[~b.owned].any() and cnt[b.owned].any()
 
 
 def test_polydisperse_materials_float32_keep_their_kernels(gpu):

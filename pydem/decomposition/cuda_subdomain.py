@@ -5,6 +5,9 @@ kernels are the single-GPU ones, unchanged: every particle held (owned or ghost)
 on owned particles are complete (their partners are all held), and ghosts are overwritten by their
 owners' rows before the next step. What differs from the single-GPU backend:
 
+- Ghost rows keep no list (their count is zeroed after each build): a ghost is integrated with no
+  contact force, and its rows are replaced by its owner's before they are read again.
+
 - The list is rebuilt only when the driver redistributes (`load_local`), never on the backend's own
   path test, because a rebuild changes which rows are ghosts.
 - The driver's skin test reads `max_displacement2()`: here the kernel's path length (a bound on the
@@ -99,6 +102,11 @@ class CudaSubdomainBackend(CudaBackend):
         self.id = self.ids.get().astype(np.int64)          # row order is fixed until the next load_local
         self.owned = np.ones(self.n, bool) if self._owned_ids is None else np.isin(self.id, self._owned_ids)
         self._path_seen = 0.0
+        if self.hcount is not None and not self.owned.all():
+            # ghost rows keep no list: their forces would be discarded (a ghost's rows come from its
+            # owner before every step), so their slots would only cost the gathers and contact math of
+            # ghost-ghost and ghost-owned pairs. An owned row's list, ghost partners included, is whole.
+            self.hcount[self.cp.asarray(np.flatnonzero(~self.owned))] = 0
 
     def _raise_errors(self, e=None):
         """CudaBackend's error report, without the records of ghost rows."""
