@@ -1,7 +1,7 @@
 #!/bin/bash
 # One GPU call (<= 10 min): DEM-Engine beside pydem on sc-dense at N = 160^3 (4.1M) in the same call;
 # a bench-only A/B of the FAST_MATH / STREAM_LOADS step-kernel variants (default first and last), with
-# the CUDA parity tests under FAST_MATH; then the sweep from N = 1e5 to the largest frictional lattice
+# the CUDA parity tests under FAST_MATH; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
 # deme_sc_dense.py beside it).
 #   bash notes/probes/gpu_peer_sizes.sh RESULTS_DIR
@@ -30,6 +30,7 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   echo "== parity under -DFAST_MATH -DSTREAM_LOADS"
   PYDEM_KERNEL_DEFINES="-DFAST_MATH -DSTREAM_LOADS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q -p no:cacheprovider \
     tests/test_cuda_parity.py 2>&1 | tail -n 3
+  b 50 --n 100 --domains 2 4 --steps 500 --warmup 50 --out "$WORK/domains"
   b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
 } | tee "$RES/peer_sizes.txt"
 python - "$WORK" "$RES/peer_sizes.json" <<'PY'
