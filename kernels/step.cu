@@ -376,7 +376,14 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
         if constexpr (!stage) {
             cur = next;
+#ifdef PREFETCH_ALWAYS
+            // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a
+            // slot past the count has entry 0, so row 0 is read and never used, and the loads and the
+            // copy into `cur` need no predicate: fewer moves and branches a slot)
+            if (k + 1 < PER) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
+#else
             if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
+#endif
         }
         slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);
     }

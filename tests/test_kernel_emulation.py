@@ -101,7 +101,9 @@ def test_emulated_resort_pipeline_matches_the_reference(case, every, workdir):
 
 
 VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
-            "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"]}
+            "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
+            "prefetch-always-stream": ["-DPREFETCH_ALWAYS", "-DSTREAM_LOADS"],
+            "prefetch-always-lanes4": ["-DPREFETCH_ALWAYS", "-DSTEP_LANES=4"]}
 
 
 @pytest.mark.parametrize("case", ["dense-frictional-mixed", "dense-frictionless-float32"])
@@ -112,7 +114,7 @@ def test_fast_math_matches_the_reference(case, workdir):
     contacts. (STREAM_LOADS is a plain load here; its asm runs only on a GPU.)"""
     make, steps, relist, tol_x, tol_v, velocity = CASES[case]
     scene = make()
-    out = emulate(scene, steps, workdir, ["-DFAST_MATH", "-DSTREAM_LOADS"], relist_every=relist)
+    out = emulate(scene, steps, workdir, ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"], relist_every=relist)
     ref, (pairs, walls) = _reference(scene, steps)
     assert int(out["err"][0]) == 0
     assert _rel_wrapped(out["state"]["position"], ref["position"], scene) < tol_x
