@@ -4,6 +4,8 @@
 # the CUDA parity tests under FAST_MATH; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
 # deme_sc_dense.py beside it).
+# The pieces run in the order they matter (the call's 10-minute limit may cut the last ones; what was
+# printed comes back).
 #   bash notes/probes/gpu_peer_sizes.sh RESULTS_DIR
 set -uo pipefail
 RES=${1:?results folder}; WORK=$(mktemp -d)
@@ -21,18 +23,18 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   ab "" ab0 --n 160
   ab "-DFAST_MATH" ab1 --n 160
-  ab "-DPREFETCH_ALWAYS" ab2 --n 160
-  ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab3 --n 160
-  ab "-DSTREAM_LOADS" ab4 --n 160
-  ab "" ab5 --n 160
+  ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
+  ab "" ab3 --n 160
+  b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
   ab "" nf0 --n 160 --frictionless
   ab "-DFAST_MATH -DPREFETCH_ALWAYS" nf1 --n 160 --frictionless
-  ab "" nf2 --n 160 --frictionless
   echo "== parity under -DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS"
   PYDEM_KERNEL_DEFINES="-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
     -p no:cacheprovider tests/test_cuda_parity.py 2>&1 | tail -n 3
+  ab "-DPREFETCH_ALWAYS" ab4 --n 160
+  ab "-DSTREAM_LOADS" ab5 --n 160
+  ab "" ab6 --n 160
   b 50 --n 100 --domains 2 4 --steps 500 --warmup 50 --out "$WORK/domains"
-  b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
 } | tee "$RES/peer_sizes.txt"
 python - "$WORK" "$RES/peer_sizes.json" <<'PY'
 import json, pathlib, sys
