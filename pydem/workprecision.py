@@ -34,7 +34,6 @@ float64, over the steps where the error is above round-off).
 from __future__ import annotations
 
 import csv
-import io
 import math
 import time
 import warnings

@@ -326,7 +326,6 @@ class CudaBackend:
 
     def _build(self, perm):
         """Count the list, size it (first build) or grow it (later builds; an error when fixed), write it."""
-        cp = self.cp
         self.need.fill(0)
         self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 0)))
         need = int(self.need.get()[0])
