@@ -302,8 +302,7 @@ class CudaBackend:
                 self._gather_row(a, perm, scratch)
         for a in (self.AP, self.ALP):
             if a is not None:
-                for q in range(3):
-                    self._gather_row(a[q], perm, scratch)
+                self._gather_table(a, perm, scratch)
         if f.friction and self.hidx is not None:
             self._gather_row(self.hcount, perm, scratch)
             self._gather_table(self.hidx, perm, scratch)
