@@ -82,6 +82,27 @@ __device__ __forceinline__ void copy_async_wait_all()
 }
 #endif
 
+// STAGE_WINDOW=H (a tuning variant, off by default; notes/gpu.md): the block's particles and H more on
+// each side (in sorted order) are copied into shared memory with coalesced loads before any slot is
+// computed; a listed partner inside that window is read from shared memory, one outside it from
+// global memory. Particles are sorted along a Hilbert curve, so most partners are near in the order
+// (sc-dense, 128 particles a block: 76% inside the block alone, 82% with H = 32, 84% with H = 64).
+// Shared memory: (STEP_BLOCK / STEP_LANES + 2H) x (sizeof real4 + real2 [+ real4 with ROTATION]).
+#ifdef STAGE_WINDOW
+#ifdef STAGE_PARTNERS
+#error "STAGE_WINDOW and STAGE_PARTNERS are two ways of staging partners: build with one of them"
+#endif
+static_assert(STAGE_WINDOW >= 0, "STAGE_WINDOW is the halo in particles on each side, >= 0");
+#define WINDOW_LEN (STEP_BLOCK / STEP_LANES + 2 * STAGE_WINDOW)
+#ifdef ROTATION
+#define WINDOW_BYTES (WINDOW_LEN * (2 * sizeof(real4) + sizeof(real2)))
+#else
+#define WINDOW_BYTES (WINDOW_LEN * (sizeof(real4) + sizeof(real2)))
+#endif
+static_assert(WINDOW_BYTES <= 48 * 1024, "STAGE_WINDOW: the window does not fit 48 KB of static shared memory; "
+                                         "use a smaller halo or STEP_BLOCK");
+#endif
+
 // minimum-image offset on a periodic axis (the list was built within one image shift)
 __device__ __forceinline__ real image(real d, real L)
 {
@@ -99,9 +120,18 @@ struct Own { real4 x; real2 v; c3 vel; c3 w; real4 w4; real r; real m; int mat; 
 // slots' loads are kept in flight at once.
 struct Partner { real4 x; real2 v; real4 w; c3 xi; };
 
+// A window (STAGE_WINDOW): rows [base, base + WINDOW_LEN) of xc, vc, wc in shared memory (those in
+// [0, n)); without STAGE_WINDOW it is empty and every partner is read from global memory.
+struct Window {
+#ifdef STAGE_WINDOW
+    const real4* x; const real2* v; const real4* w; int base;
+#endif
+};
+
 __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n, bool prime,
                                               const real4* __restrict__ xc, const real2* __restrict__ vc,
-                                              const real4* __restrict__ wc, const creal* __restrict__ hxi)
+                                              const real4* __restrict__ wc, const creal* __restrict__ hxi,
+                                              const Window& win)
 {
     const unsigned int code = e & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
@@ -109,10 +139,27 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
 #else
     const int j = (int)code;
 #endif
+#ifdef STAGE_WINDOW
+    const unsigned int at = (unsigned int)(j - win.base);
+    if (at < (unsigned int)WINDOW_LEN) {
+        p.x = win.x[at];
+        p.v = win.v[at];
+#ifdef ROTATION
+        p.w = win.w[at];
+#endif
+    } else {
+        p.x = xc[j];
+        p.v = vc[j];
+#ifdef ROTATION
+        p.w = wc[j];
+#endif
+    }
+#else
     p.x = xc[j];
     p.v = vc[j];
 #ifdef ROTATION
     p.w = wc[j];
+#endif
 #endif
 #ifdef FRICTION
     p.xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
@@ -286,6 +333,37 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     const int i = lanes == 1 ? (int)(blockIdx.x * blockDim.x + threadIdx.x)
                              : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
     const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
+    Window win;
+#ifdef STAGE_WINDOW
+    // the whole block stages its window (so no thread may leave before the barrier); the listing mode
+    // (2, one thread per particle, run only for contact output) reads global memory as the default does
+    __shared__ real4 w_x[mode == 2 ? 1 : WINDOW_LEN];
+    __shared__ real2 w_v[mode == 2 ? 1 : WINDOW_LEN];
+#ifdef ROTATION
+    __shared__ real4 w_w[mode == 2 ? 1 : WINDOW_LEN];
+#endif
+    win.base = mode == 2 ? -WINDOW_LEN - 1 : (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
+    if (mode != 2) {
+        for (int t = threadIdx.x; t < WINDOW_LEN; t += STEP_BLOCK) {
+            const int j = win.base + t;
+            if (j >= 0 && j < n) {
+                w_x[t] = xc[j];
+                w_v[t] = vc[j];
+#ifdef ROTATION
+                w_w[t] = wc[j];
+#endif
+            }
+        }
+        __syncthreads();
+    }
+    win.x = w_x;
+    win.v = w_v;
+#ifdef ROTATION
+    win.w = w_w;
+#else
+    win.w = nullptr;
+#endif
+#endif
     if (i >= n) return;                          // a group's lanes leave together (STEP_BLOCK % lanes == 0)
     constexpr bool prime = mode == 1;
     Own me;
@@ -355,7 +433,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
     Partner next;
     if constexpr (!stage) {
-        if (lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi);
+        if (lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi, win);
     }
 #pragma unroll
     for (int k = 0; k < PER; ++k) {
@@ -380,9 +458,9 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
             // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a
             // slot past the count has entry 0, so row 0 is read and never used, and the loads and the
             // copy into `cur` need no predicate: fewer moves and branches a slot)
-            if (k + 1 < PER) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
+            if (k + 1 < PER) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi, win);
 #else
-            if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi);
+            if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi, win);
 #endif
         }
         slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);

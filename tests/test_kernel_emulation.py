@@ -103,7 +103,9 @@ def test_emulated_resort_pipeline_matches_the_reference(case, every, workdir):
 VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
             "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
             "prefetch-always-stream": ["-DPREFETCH_ALWAYS", "-DSTREAM_LOADS"],
-            "prefetch-always-lanes4": ["-DPREFETCH_ALWAYS", "-DSTEP_LANES=4"]}
+            "prefetch-always-lanes4": ["-DPREFETCH_ALWAYS", "-DSTEP_LANES=4"],
+            # a small block and halo, so that the emulated scenes have partners outside the window too
+            "window": ["-DSTAGE_WINDOW=8", "-DSTEP_BLOCK=32"], "window-lanes2": ["-DSTAGE_WINDOW=16", "-DSTEP_LANES=2"]}
 
 
 @pytest.mark.parametrize("case", ["dense-frictional-mixed", "dense-frictionless-float32"])

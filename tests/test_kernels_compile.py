@@ -37,7 +37,8 @@ def _flag_sets():
     # per particle
     variants = {"staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "lanes4": ["-DSTEP_LANES=4"],
                 "lanes8-staged": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
-                "fast-stream": ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"]}
+                "fast-stream": ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"],
+                "window64": ["-DSTAGE_WINDOW=64"], "window32-lanes4": ["-DSTAGE_WINDOW=32", "-DSTEP_LANES=4"]}
     for fr in (True, False):
         for prec in ("float32", "mixed"):
             m = Model.from_scene(sc_dense(4, friction=fr, precision=prec))

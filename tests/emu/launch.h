@@ -1,5 +1,5 @@
 // launch.h: a kernel launch on the CPU for tests/emu/cuda_shim.h: a grid of blocks, each block warp
-// by warp, each warp's 32 threads as fibers (tests/kernel_emu.py, tests/fake_cupy.py).
+// by block, each block's threads as fibers (tests/kernel_emu.py, tests/fake_cupy.py).
 #pragma once
 #include <cstddef>
 #include <functional>
@@ -7,7 +7,7 @@
 #include <utility>
 
 static std::function<void()> emu_kernel;
-static char emu_stacks[32][1 << 18];
+static char emu_stacks[EMU_MAX_BLOCK][1 << 18];
 
 static void emu_trampoline()
 {
@@ -16,37 +16,38 @@ static void emu_trampoline()
     swapcontext(&emu_fibers[emu_lane].ctx, &emu_scheduler);
 }
 
-// one launch of `grid` blocks of `block` threads; a warp's lanes run as fibers, lane 31 first (so
-// nothing may depend on lane order)
+// one launch of `grid` blocks of `block` threads; a block's threads run as fibers, the last first (so
+// nothing may depend on thread order)
 static void emu_launch(int grid, int block, std::function<void()> k)
 {
+    if (block < 1 || block > EMU_MAX_BLOCK || block % 32) emu_fail("a block must be whole warps, at most 1024 threads");
     emu_kernel = k;
+    emu_nthreads = block;
     blockDim = {(unsigned)block, 1, 1};
     for (int b = 0; b < grid; ++b) {
         blockIdx = {(unsigned)b, 0, 0};
-        for (int w = 0; w < block / 32; ++w) {
-            for (int l = 0; l < 32; ++l) {
-                EmuFiber& f = emu_fibers[l];
-                f.done = false;
-                f.seq = 0;
-                f.tid = {(unsigned)(w * 32 + l), 0, 0};
-                getcontext(&f.ctx);
-                f.ctx.uc_stack.ss_sp = emu_stacks[l];
-                f.ctx.uc_stack.ss_size = sizeof emu_stacks[l];
-                f.ctx.uc_link = nullptr;
-                makecontext(&f.ctx, emu_trampoline, 0);
-            }
-            for (int round = 0;; ++round) {
-                bool all = true;
-                for (int l = 31; l >= 0; --l)
-                    if (!emu_fibers[l].done) {
-                        emu_lane = l;
-                        swapcontext(&emu_scheduler, &emu_fibers[l].ctx);
-                        all = false;
-                    }
-                if (all) break;
-                if (round > 100000) emu_fail("a warp never finished (a shuffle waits for ever)");
-            }
+        for (int l = 0; l < block; ++l) {
+            EmuFiber& f = emu_fibers[l];
+            f.done = false;
+            f.seq = 0;
+            f.bars = 0;
+            f.tid = {(unsigned)l, 0, 0};
+            getcontext(&f.ctx);
+            f.ctx.uc_stack.ss_sp = emu_stacks[l];
+            f.ctx.uc_stack.ss_size = sizeof emu_stacks[l];
+            f.ctx.uc_link = nullptr;
+            makecontext(&f.ctx, emu_trampoline, 0);
+        }
+        for (int round = 0;; ++round) {
+            bool all = true;
+            for (int l = block - 1; l >= 0; --l)
+                if (!emu_fibers[l].done) {
+                    emu_lane = l;
+                    swapcontext(&emu_scheduler, &emu_fibers[l].ctx);
+                    all = false;
+                }
+            if (all) break;
+            if (round > 100000) emu_fail("a block never finished (a shuffle or barrier waits for ever)");
         }
     }
 }
