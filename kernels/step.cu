@@ -54,6 +54,9 @@ static_assert(STEP_BLOCK % 32 == 0, "STEP_BLOCK must be a multiple of 32 (whole 
 static_assert(STAGE_BYTES <= 48 * 1024, "STAGE_PARTNERS: slots x STEP_BLOCK too large for 48 KB of static "
                                         "shared memory; use a smaller STEP_BLOCK or more STEP_LANES");
 
+#endif
+
+#if defined(STAGE_PARTNERS) || defined(STAGE_WINDOW)
 // one asynchronous global -> shared copy of a whole object (its size a multiple of 8 bytes)
 template <typename T>
 __device__ __forceinline__ void copy_async(T* smem, const T* gmem)
@@ -330,41 +333,18 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
                   "STEP_LANES must be a power of two up to 32");
     static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
     // n * lanes threads may pass 2^31: the lanes build counts threads in 64 bits
-    const int i = lanes == 1 ? (int)(blockIdx.x * blockDim.x + threadIdx.x)
-                             : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
+    const int i_at = lanes == 1 ? (int)(blockIdx.x * blockDim.x + threadIdx.x)
+                                : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
     const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
-    Window win;
 #ifdef STAGE_WINDOW
-    // the whole block stages its window (so no thread may leave before the barrier); the listing mode
-    // (2, one thread per particle, run only for contact output) reads global memory as the default does
-    __shared__ real4 w_x[mode == 2 ? 1 : WINDOW_LEN];
-    __shared__ real2 w_v[mode == 2 ? 1 : WINDOW_LEN];
-#ifdef ROTATION
-    __shared__ real4 w_w[mode == 2 ? 1 : WINDOW_LEN];
-#endif
-    win.base = mode == 2 ? -WINDOW_LEN - 1 : (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
-    if (mode != 2) {
-        for (int t = threadIdx.x; t < WINDOW_LEN; t += STEP_BLOCK) {
-            const int j = win.base + t;
-            if (j >= 0 && j < n) {
-                w_x[t] = xc[j];
-                w_v[t] = vc[j];
-#ifdef ROTATION
-                w_w[t] = wc[j];
-#endif
-            }
-        }
-        __syncthreads();
-    }
-    win.x = w_x;
-    win.v = w_v;
-#ifdef ROTATION
-    win.w = w_w;
+    // every thread of the block takes part in staging the window: one past the end loads the last
+    // row's data (never used) and leaves after the barrier (a block exists only where n >= 1)
+    const bool live = i_at < n;
+    const int i = live ? i_at : n - 1;
 #else
-    win.w = nullptr;
+    if (i_at >= n) return;                       // a group's lanes leave together (STEP_BLOCK % lanes == 0)
+    const int i = i_at;
 #endif
-#endif
-    if (i >= n) return;                          // a group's lanes leave together (STEP_BLOCK % lanes == 0)
     constexpr bool prime = mode == 1;
     Own me;
     me.x = xc[i];
@@ -398,6 +378,43 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
         const int s = lane + k * lanes;
         ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
     }
+    Window win;
+#ifdef STAGE_WINDOW
+    // the whole block stages its window after its own rows' loads are issued (so they overlap), and no
+    // thread leaves before the barrier; the listing mode (2, one thread per particle, run only for
+    // contact output) reads global memory as the default does
+    __shared__ real4 w_x[mode == 2 ? 1 : WINDOW_LEN];
+    __shared__ real2 w_v[mode == 2 ? 1 : WINDOW_LEN];
+#ifdef ROTATION
+    __shared__ real4 w_w[mode == 2 ? 1 : WINDOW_LEN];
+#endif
+    win.base = mode == 2 ? -WINDOW_LEN - 1 : (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
+    if (mode != 2) {
+        // every copy of the thread in flight at once (cp.async: no registers held), then one wait
+#pragma unroll
+        for (int r = 0; r < (WINDOW_LEN + STEP_BLOCK - 1) / STEP_BLOCK; ++r) {
+            const int t = (int)threadIdx.x + r * STEP_BLOCK;
+            const int j = win.base + t;
+            if (t < WINDOW_LEN && j >= 0 && j < n) {
+                copy_async(&w_x[t], xc + j);
+                copy_async(&w_v[t], vc + j);
+#ifdef ROTATION
+                copy_async(&w_w[t], wc + j);
+#endif
+            }
+        }
+        copy_async_wait_all();
+        __syncthreads();
+    }
+    win.x = w_x;
+    win.v = w_v;
+#ifdef ROTATION
+    win.w = w_w;
+#else
+    win.w = nullptr;
+#endif
+    if (!live) return;
+#endif
 
 #ifdef STAGE_PARTNERS
     // every slot's partner data goes to shared memory first (all in flight at once); each thread stages

@@ -1,9 +1,10 @@
 """kernels/step.cu, cells.cu and nlist.cu run on the CPU (tests/kernel_emu.py: g++ through a CUDA
-shim, warps as fibers), so CI, which has no GPU, checks what the kernels compute:
+shim, a block's threads as fibers), so CI, which has no GPU, checks what the kernels compute:
 - against the NumPy reference (an independent implementation of the same physics): the states
   after prime + N steps, and the contact pair sets, under the scenes' own -D flags, with the list
   rebuilt by brute force or by the device's own re-sort pipeline;
-- the tuning variants (STEP_LANES threads per particle, STAGE_PARTNERS staging) against the
+- the tuning variants (STEP_LANES threads per particle, STAGE_PARTNERS and STAGE_WINDOW staging,
+  FAST_MATH, PREFETCH_ALWAYS, STREAM_LOADS) against the
   default build: the same list, touch bits, contacts and error flags, states equal to rounding.
 The GPU runs the same comparisons for real (tests/test_cuda_parity.py); this catches a wrong
 kernel before a GPU is lent."""
@@ -161,3 +162,43 @@ int main() {
     subprocess.run([GXX, "-std=c++17", "-w", "-o", str(exe), str(src)], check=True)
     r = subprocess.run([str(exe)], capture_output=True, text=True)
     assert r.returncode == 3 and "EMU FAIL: the source lane is not in the mask" in r.stderr
+
+
+BARRIER_PROBE = """
+#include "launch.h"
+#include <cstdio>
+// each thread writes its slot of a shared row, then reads its neighbour's (across warps: thread 31
+// reads thread 32's, which runs in another warp); LEAVE makes thread 5 return before the barrier
+static int out[128];
+static void probe(int leave)
+{
+    __shared__ int row[128];
+    const int t = (int)threadIdx.x;
+    row[t] = 1000 + t;
+    if (leave && t == 5) return;
+    __syncthreads();
+    out[t] = row[(t + 1) % 128];
+}
+int main(int argc, char** argv)
+{
+    const int leave = argc > 1;
+    emu_launch(1, 128, [&]() { probe(leave); });
+    for (int t = 0; t < 128; ++t)
+        if (out[t] != 1000 + (t + 1) % 128) { printf("thread %d read %d\\n", t, out[t]); return 1; }
+    return 0;
+}
+"""
+
+
+def test_the_emulator_runs_a_block_with_syncthreads(tmp_path):
+    """STAGE_WINDOW's threads read what other warps of the block wrote before a __syncthreads: the
+    shim runs a block's threads together and holds each at the barrier until all have reached it, and
+    fails a block in which a thread leaves without reaching it."""
+    src = tmp_path / "barrier.cpp"
+    src.write_text(f'#include "{EMU / "cuda_shim.h"}"\n' + BARRIER_PROBE)
+    exe = tmp_path / "barrier"
+    subprocess.run([GXX, "-std=c++17", "-w", "-I", str(EMU), "-o", str(exe), str(src)], check=True)
+    ok = subprocess.run([str(exe)], capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    bad = subprocess.run([str(exe), "leave"], capture_output=True, text=True)
+    assert bad.returncode == 3 and "EMU FAIL: a thread left the block before a __syncthreads" in bad.stderr
