@@ -23,7 +23,7 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   ab "" ab0 --n 160
   ab "-DSTAGE_WINDOW=64" w64 --n 160
-  ab "-DSTAGE_WINDOW=32" w32 --n 160
+  ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
   ab "-DFAST_MATH" ab1 --n 160
   ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   ab "-DSTAGE_WINDOW=64 -DFAST_MATH -DPREFETCH_ALWAYS" w64f --n 160
