@@ -144,26 +144,21 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
 #endif
 #ifdef STAGE_WINDOW
     const unsigned int at = (unsigned int)(j - win.base);
-    if (at < (unsigned int)WINDOW_LEN) {
+    if (at < (unsigned int)WINDOW_LEN) {           // in the window: from shared memory
         p.x = win.x[at];
         p.v = win.v[at];
 #ifdef ROTATION
         p.w = win.w[at];
 #endif
-    } else {
+    } else
+#endif
+    {
         p.x = xc[j];
         p.v = vc[j];
 #ifdef ROTATION
         p.w = wc[j];
 #endif
     }
-#else
-    p.x = xc[j];
-    p.v = vc[j];
-#ifdef ROTATION
-    p.w = wc[j];
-#endif
-#endif
 #ifdef FRICTION
     p.xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
 #endif
