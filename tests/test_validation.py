@@ -1,7 +1,6 @@
 """Every validation rule: one clear line naming field, value and rule; exit status 2, no traceback."""
 import subprocess
 import sys
-import textwrap
 
 import numpy as np
 import pytest

@@ -280,16 +280,16 @@ class CudaBackend:
         del packed
         spare = [self.X[nx]] + ([self.W[nx]] if f.rotation else [])
 
-        def rot(a):
+        def rot(a, order):
             dst = spare.pop()
-            self._gather_into(a, perm, dst)
+            self._gather_into(a, order, dst)
             spare.append(a)
             return dst
-        self.X[c] = rot(self.X[c])
-        self.VH = rot(self.VH)
+        self.X[c] = rot(self.X[c], perm)
+        self.VH = rot(self.VH, perm)
         if f.rotation:
-            self.W[c] = rot(self.W[c])
-            self.WH = rot(self.WH)
+            self.W[c] = rot(self.W[c], perm)
+            self.WH = rot(self.WH, perm)
         self.X[nx] = spare.pop()
         if f.rotation:
             self.W[nx] = spare.pop()
