@@ -134,7 +134,7 @@ def test_kernel_sources_found_in_an_installed_layout(tmp_path):
 @pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
 def test_host_stage_bytes_is_the_kernels(tmp_path):
     """kernel_loader.stage_bytes (which decides whether a build keeps STAGE_PARTNERS) counts what
-    step.cu's STAGE_BYTES counts: 9 slots x 128 threads x 40 B (float32 with rotation) = 45 KB
+    step_tuning.cuh's STAGE_BYTES counts: 9 slots x 128 threads x 40 B (float32 with rotation) = 45 KB
     builds, 10 slots (50 KB) hits the kernel's own 48 KB check."""
     m = Model.from_scene(sc_dense(4, friction=True, precision="float32"))
     fits = kl.defines(m, 5e-4, 1.3e-6, slots=9) + ["-DSTAGE_PARTNERS"]

@@ -196,7 +196,7 @@ STATIC_SHARED_BYTES = 48 * 1024
 
 
 def stage_bytes(flags) -> int:
-    """Shared memory a block of the STAGE_PARTNERS step variant needs (as step.cu's STAGE_BYTES)."""
+    """Shared memory a block of the STAGE_PARTNERS step variant needs (as step_tuning.cuh's STAGE_BYTES)."""
     names = {split_define(f)[0] for f in flags}
     real = 8 if "REAL_DOUBLE" in names else 4
     lanes = define_value(flags, "STEP_LANES", 1)
