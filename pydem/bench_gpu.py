@@ -28,6 +28,7 @@ from dataclasses import replace
 import numpy as np
 
 from . import bench_scenes
+from .backends import kernel_loader as kl
 from .model import Model
 from .physics import particle_masses
 
@@ -79,6 +80,22 @@ def live_contacts(be) -> float:
     s = be.cp.arange(be.slots, dtype=np.int32)[:, None]
     live = (s < cnt[None, :]) & ((be.hidx >> 31) != 0)
     return float(live.sum(0).mean().get())
+
+
+def window_share(be, halo: int = 64) -> float:
+    """Share of listed partners whose sorted index lies within `halo` rows of their particle's step
+    block (its first row - halo .. its last row + halo): what the STAGE_WINDOW variant reads from
+    shared memory instead of global memory. Walls and a thread past the count do not count."""
+    cp, n = be.cp, be.n
+    per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
+    first = (cp.arange(n, dtype=np.int64) // per_block) * per_block
+    cnt = be.hcount.astype(np.int32)
+    s = cp.arange(be.slots, dtype=np.int32)[:, None]
+    j = (be.hidx & 0x7FFFFFFF).astype(np.int64)
+    pair = (s < cnt[None, :]) & (j < n)                         # wall codes lie above every index
+    near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
+    listed = int(pair.sum().get())
+    return float(near.sum().get()) / listed if listed else 0.0
 
 
 def min_bytes_per_step(be) -> float:
@@ -159,6 +176,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
     resort_ms = cp.cuda.get_elapsed_time(marks[0][1], marks[-1][1])
     be._raise_errors()
     mb = min_bytes_per_step(be)
+    halo = kl.define_value(kl.tuning_defines(), "STAGE_WINDOW", 64)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
                all_features=all_features, pre_steps=pre_steps,
                card=card_name(), steps=steps, warmup=warmup,
@@ -168,6 +186,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                n_rebuilds=rebuilds,
                slots=be.slots,
                mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
+               window_halo=halo, window_share=window_share(be, halo),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
                issue_min_bytes=issue_min_bytes(be), issue_bw=issue_min_bytes(be) * n * steps / wall,
                velocity_estimate=model.features.extrapolate_linear and "extrapolated2" or
@@ -196,7 +215,8 @@ def describe(r: dict) -> str:
         f"after {r['warmup']} warm-up, {r['velocity_estimate']}",
         f"  memory: {r['bytes_per_particle']:.0f} B per particle at the peak while stepping "
         f"(state {r['state_bytes_per_particle']:.0f} B; list {r['mean_listed']:.1f} partners of "
-        f"{r['slots']} slots)",
+        f"{r['slots']} slots; {r.get('window_share', 0) * 100:.0f}% of partners within "
+        f"{r.get('window_halo', 64)} rows of their step block)",
         f"  per step {per_step:.3f} ms: step kernel {r['step_kernel_ms']:.3f} ms, re-sorts {sort_share:.3f} ms "
         f"({r['n_rebuilds']} of {r['resort_ms']:.2f} ms: {phases} ms), the rest {max(rest, 0.0):.3f} ms",
         f"  bandwidth: {r['achieved_bw'] / 1e12:.2f} TB/s of this design's {r['min_bytes_per_step']:.0f} B per "

@@ -33,7 +33,7 @@ def _gpu_tests(tmp_path, *args, **env_extra):
 
 
 def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 18
+    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 22
 
 
 def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):

@@ -245,3 +245,31 @@ def test_sc_dense_smoke_float32(gpu):
     c = sim.contacts()
     assert len(c["i"]) == 3 * 12 * 12 * 11        # sc lattice: 3 n^2 (n-1) neighbour pairs
     assert len(c["wall_particle"]) == 6 * 12 * 12
+
+
+@pytest.mark.parametrize("halo", [0, 16])
+def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
+    """bench's window_share (the share of STAGE_WINDOW's shared-memory reads) against a brute-force
+    count over the backend's sorted positions: every pair within r_i + r_j + skin (the list's rule)."""
+    from pydem.backends.cuda_backend import CudaBackend
+    from pydem.bench_gpu import build, window_share
+    model, arrays = build("sc-dense", 10, "float64", True)
+    be = CudaBackend(model, arrays)
+    be.prime()
+    x = be.X[be.cur].get()[:, :3]
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=2)
+    i, j = np.nonzero((d < 2 * model.r_max + model.skin) & ~np.eye(len(x), dtype=bool))
+    per_block = be.step_block // be.step_lanes
+    first = i // per_block * per_block
+    want = np.mean((j >= first - halo) & (j < first + per_block + halo))
+    assert len(i) == int(be.hcount.get().astype(int).sum() - _wall_entries(be))
+    assert 0.5 < want < 0.95                           # (10^3 lattice: 0.80 at halo 0, 0.83 at 16)
+    assert window_share(be, halo) == pytest.approx(want, abs=1e-12)
+
+
+def _wall_entries(be):
+    """List entries of walls (codes above every particle index) in a frictional list."""
+    cnt = be.hcount.get().astype(int)
+    idx = be.hidx.get() & 0x7FFFFFFF
+    s = np.arange(be.slots)[:, None]
+    return int(((s < cnt[None, :]) & (idx >= be.n)).sum())
