@@ -46,6 +46,14 @@ def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
                       PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 7
 
 
+def test_gpu_parity_tests_pass_with_a_window_of_partners(tmp_path):
+    """The STAGE_WINDOW build through the backend (blocks of 32 with 8 rows each side, so that partners
+    fall inside and outside the window), with the next slot always prefetched."""
+    k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
+    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
+                      PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DPREFETCH_ALWAYS") == 7
+
+
 def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
     """CudaSubdomainBackend: several subdomains of one process, and two MPI ranks, on one (stand-in) GPU."""
     assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "not two_gpus") >= 5
