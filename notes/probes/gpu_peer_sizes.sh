@@ -1,7 +1,7 @@
 #!/bin/bash
-# One GPU call (<= 10 min): DEM-Engine beside pydem on sc-dense at N = 160^3 (4.1M) in the same call;
-# a bench-only A/B of the STAGE_WINDOW / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
-# and last), with the CUDA parity tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
+# One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
+# and last) at N = 160^3 (4.1M); DEM-Engine beside pydem on sc-dense at the same N in the same call; the CUDA parity
+# tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
 # deme_sc_dense.py beside it).
 # The pieces run in the order they matter (the call's 10-minute limit may cut the last ones; what was
@@ -20,14 +20,14 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   PYDEM_KERNEL_DEFINES="$v" b 60 "$@" --out "$WORK/$o" | grep -A4 "^cuda"
 }
 {
-  b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   ab "" ab0 --n 160
   ab "-DSTAGE_WINDOW=64" w64 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
   ab "-DFAST_MATH" ab1 --n 160
-  ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   ab "-DSTAGE_WINDOW=64 -DFAST_MATH -DPREFETCH_ALWAYS" w64f --n 160
   ab "" ab3 --n 160
+  b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
+  ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
   ab "" nf0 --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64" nfw64 --n 160 --frictionless
