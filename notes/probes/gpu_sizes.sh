@@ -3,7 +3,7 @@
 # merged JSON (the device tool returns at most 8 files):
 #   bash notes/probes/gpu_sizes.sh RESULTS_DIR
 # sc-dense frictional and frictionless over N = 47^3 (1.0e5) .. 160^3 (4.1M), frictionless through
-# the all-features build, pour at 1M, the largest frictional lattice that fits (200 timed steps after 20: at
+# the all-features build, pour at 1M, the largest frictional lattice (sc-dense, then pour) that fits (200 timed steps after 20: at
 # ~3e8 particles the DESIGN.md count of 2000 would take minutes), and --domains 2 4 at 1M.
 set -uo pipefail
 RES=${1:?results folder}; WORK=$(mktemp -d)
@@ -17,6 +17,7 @@ b() { local t=$1; shift; timeout "$t" python -m pydem bench --backend cuda "$@" 
   b 50 --n 160 --frictionless --all-features --out "$WORK/nfall"
   b 50 --scene pour --n 100 --out "$WORK/pour"
   b 190 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
+  b 150 --scene pour --largest --n 47 --steps 200 --warmup 20 --out "$WORK/pour-largest"
 } | tee "$RES/sizes.txt"
 python - "$WORK" "$RES/sizes.json" <<'PY'
 import json, pathlib, sys
