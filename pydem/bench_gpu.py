@@ -72,13 +72,17 @@ def copy_bandwidth():
     return 2 * (1 << 28) / t
 
 
+def listed_slots(be):
+    """(slots, N) mask of the list entries in use (slot s of particle i: s < its count)."""
+    s = be.cp.arange(be.slots, dtype=np.int32)[:, None]
+    return s < be.hcount.astype(np.int32)[None, :]
+
+
 def live_contacts(be) -> float:
     """Mean touching list entries per particle (frictional lists keep the touching bit)."""
     if not be.f.friction or be.hidx is None:
         return 0.0
-    cnt = be.hcount.astype(np.int32)
-    s = be.cp.arange(be.slots, dtype=np.int32)[:, None]
-    live = (s < cnt[None, :]) & ((be.hidx >> 31) != 0)
+    live = listed_slots(be) & ((be.hidx >> 31) != 0)
     return float(live.sum(0).mean().get())
 
 
@@ -89,10 +93,8 @@ def window_share(be, halo: int = 64) -> float:
     cp, n = be.cp, be.n
     per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
     first = (cp.arange(n, dtype=np.int64) // per_block) * per_block
-    cnt = be.hcount.astype(np.int32)
-    s = cp.arange(be.slots, dtype=np.int32)[:, None]
     j = (be.hidx & 0x7FFFFFFF).astype(np.int64)
-    pair = (s < cnt[None, :]) & (j < n)                         # wall codes lie above every index
+    pair = listed_slots(be) & (j < n)                           # wall codes lie above every index
     near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
     listed = int(pair.sum().get())
     return float(near.sum().get()) / listed if listed else 0.0
