@@ -41,10 +41,11 @@ struct Own { real4 x; real2 v; c3 vel; c3 w; real4 w4; real r; real m; int mat; 
 // slots' loads are kept in flight at once.
 struct Partner { real4 x; real2 v; real4 w; c3 xi; };
 
-__device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n, bool prime,
+template <int mode>
+__device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n,
                                               const real4* __restrict__ xc, const real2* __restrict__ vc,
                                               const real4* __restrict__ wc, const creal* __restrict__ hxi,
-                                              const Window& win)
+                                              Window& win)
 {
     const unsigned int code = e & SLOT_MASK;
 #if defined(FRICTION) && NWALLS > 0
@@ -53,14 +54,7 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
     const int j = (int)code;
 #endif
 #ifdef STAGE_WINDOW
-    const unsigned int at = (unsigned int)(j - win.base);
-    if (at < (unsigned int)WINDOW_LEN) {           // in the window: from shared memory
-        p.x = win.x[at];
-        p.v = win.v[at];
-#ifdef ROTATION
-        p.w = win.w[at];
-#endif
-    } else
+    if (!staged_rows<mode>(p.x, p.v, p.w, j, win))      // from shared memory when the block staged them
 #endif
     {
         p.x = xc[j];
@@ -70,7 +64,7 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
 #endif
     }
 #ifdef FRICTION
-    p.xi = (!prime && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+    p.xi = (mode != 1 && (e & SLOT_TOUCH)) ? slot_xi<mode>(hxi, s, i, n, win) : mk3(0, 0, 0);   // (prime: zero)
 #endif
 }
 
@@ -275,7 +269,11 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
+#ifdef STAGE_WINDOW
+    const int cnt = live ? (int)hcount[i] : 0;   // (a thread past the end stages no column of its own)
+#else
     const int cnt = hcount[i];
+#endif
     constexpr int PER = (SLOTS + lanes - 1) / lanes;      // slots of one lane: k-th is slot lane + k * lanes
     unsigned int ent[PER];
 #pragma unroll
@@ -283,7 +281,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
         const int s = lane + k * lanes;
         ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
     }
-    const Window win = stage_window<mode, lanes>(xc, vc, wc, n);
+    Window win = stage_window<mode, lanes>(xc, vc, wc, hxi, ent, cnt, lane, i, n);
 #ifdef STAGE_WINDOW
     if (!live) return;
 #endif
@@ -322,7 +320,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
     Partner next;
     if constexpr (!stage) {
-        if (lane < cnt) fetch_partner(next, ent[0], lane, i, n, prime, xc, vc, wc, hxi, win);
+        if (lane < cnt) fetch_partner<mode>(next, ent[0], lane, i, n, xc, vc, wc, hxi, win);
     }
 #pragma unroll
     for (int k = 0; k < PER; ++k) {
@@ -347,9 +345,9 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
             // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a
             // slot past the count has entry 0, so row 0 is read and never used, and the loads and the
             // copy into `cur` need no predicate: fewer moves and branches a slot)
-            if (k + 1 < PER) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi, win);
+            if (k + 1 < PER) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
 #else
-            if (k + 1 < PER && s + lanes < cnt) fetch_partner(next, ent[k + 1], s + lanes, i, n, prime, xc, vc, wc, hxi, win);
+            if (k + 1 < PER && s + lanes < cnt) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
 #endif
         }
         slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);

@@ -3,6 +3,7 @@
 // sets others (kernel_loader.py reads STEP_BLOCK and STEP_LANES from the flags for its launches).
 #pragma once
 #include "common.cuh"
+#include "history.cuh"
 
 #ifndef STEP_MINBLOCKS
 #ifdef FRICTION
@@ -38,23 +39,21 @@ static_assert(STAGE_BYTES <= 48 * 1024, "STAGE_PARTNERS: slots x STEP_BLOCK too 
 #endif
 
 #if defined(STAGE_PARTNERS) || defined(STAGE_WINDOW)
-// one asynchronous global -> shared copy of a whole object (its size a multiple of 8 bytes)
+// one asynchronous global -> shared copy of a whole object (its size a multiple of 4 bytes), in the
+// widest pieces (16, 8 or 4 bytes) that divide it
 template <typename T>
 __device__ __forceinline__ void copy_async(T* smem, const T* gmem)
 {
-    static_assert(sizeof(T) % 8 == 0, "copy_async copies 8- or 16-byte pieces");
+    static_assert(sizeof(T) % 4 == 0, "copy_async copies 4-, 8- or 16-byte pieces");
 #ifdef PYDEM_CPU_EMULATION           // tests/emu: the kernel compiled as C++ on the CPU
     *smem = *gmem;
 #else
+    constexpr int piece = sizeof(T) % 16 == 0 ? 16 : (sizeof(T) % 8 == 0 ? 8 : 4);
     const unsigned int dst = (unsigned int)__cvta_generic_to_shared(smem);
     const char* src = reinterpret_cast<const char*>(gmem);
 #pragma unroll
-    for (int b = 0; b < (int)sizeof(T); b += (sizeof(T) % 16 == 0 ? 16 : 8)) {
-        if (sizeof(T) % 16 == 0)
-            asm volatile("cp.async.ca.shared.global [%0], [%1], 16;\n" ::"r"(dst + b), "l"(src + b));
-        else
-            asm volatile("cp.async.ca.shared.global [%0], [%1], 8;\n" ::"r"(dst + b), "l"(src + b));
-    }
+    for (int b = 0; b < (int)sizeof(T); b += piece)
+        asm volatile("cp.async.ca.shared.global [%0], [%1], %2;\n" ::"r"(dst + b), "l"(src + b), "n"(piece));
 #endif
 }
 
@@ -71,36 +70,112 @@ __device__ __forceinline__ void copy_async_wait_all()
 // computed; a listed partner inside that window is read from shared memory, one outside it from
 // global memory. Particles are sorted along a Hilbert curve, so most partners are near in the order
 // (sc-dense, 128 particles a block: 76% inside the block alone, 82% with H = 32, 84% with H = 64).
-// Shared memory: (STEP_BLOCK / STEP_LANES + 2H) x (sizeof real4 + real2 [+ real4 with ROTATION]).
+// Shared memory: (STEP_BLOCK / STEP_LANES + 2H) x ROW_BYTES.
+//
+// STAGE_REST=K (with STAGE_WINDOW; a tuning variant, off by default): the rest of what a thread's slots
+// read is staged too, into the thread's own column of shared memory, in flight with the window's
+// copies (one wait): the history xi of its touching slots, and the rows of its first K partners
+// outside the window (any later ones are read from global memory). So no slot waits on global memory:
+// the pipelined default keeps two slots' loads in flight, and each slot's wait is a round trip.
+// Shared memory: STEP_BLOCK x (K x ROW_BYTES + slots a lane x 3 x sizeof(creal) with FRICTION).
+#ifdef ROTATION
+#define ROW_BYTES (2 * sizeof(real4) + sizeof(real2))      // a partner's staged rows: X, V, W
+#else
+#define ROW_BYTES (sizeof(real4) + sizeof(real2))
+#endif
 #ifdef STAGE_WINDOW
 #ifdef STAGE_PARTNERS
 #error "STAGE_WINDOW and STAGE_PARTNERS are two ways of staging partners: build with one of them"
 #endif
 static_assert(STAGE_WINDOW >= 0, "STAGE_WINDOW is the halo in particles on each side, >= 0");
 #define WINDOW_LEN (STEP_BLOCK / STEP_LANES + 2 * STAGE_WINDOW)
-#ifdef ROTATION
-#define WINDOW_BYTES (WINDOW_LEN * (2 * sizeof(real4) + sizeof(real2)))
+#define WINDOW_BYTES (WINDOW_LEN * ROW_BYTES)
+#ifdef STAGE_REST
+static_assert(STAGE_REST >= 1, "STAGE_REST is the number of partners outside the window staged a thread, >= 1");
+#define REST_PER ((SLOTS + STEP_LANES - 1) / STEP_LANES)
+#ifdef FRICTION
+#define REST_BYTES (STEP_BLOCK * (STAGE_REST * ROW_BYTES + REST_PER * 3 * sizeof(creal)))
 #else
-#define WINDOW_BYTES (WINDOW_LEN * (sizeof(real4) + sizeof(real2)))
+#define REST_BYTES (STEP_BLOCK * STAGE_REST * ROW_BYTES)
 #endif
-static_assert(WINDOW_BYTES <= 48 * 1024, "STAGE_WINDOW: the window does not fit 48 KB of static shared memory; "
-                                         "use a smaller halo or STEP_BLOCK");
+#else
+#define REST_BYTES 0
+#endif
+// the host (kernel_loader.build_tuning) leaves the staging flags out of builds where this fails
+static_assert(WINDOW_BYTES + REST_BYTES <= 48 * 1024, "STAGE_WINDOW / STAGE_REST: the staged rows do not fit 48 KB "
+                                                      "of static shared memory; use a smaller halo, K or STEP_BLOCK");
+#elif defined(STAGE_REST)
+#error "STAGE_REST stages what lies outside the window: build it with STAGE_WINDOW"
 #endif
 
 // A window (STAGE_WINDOW): rows [base, base + WINDOW_LEN) of xc, vc, wc in shared memory (those in
-// [0, n)); without STAGE_WINDOW it is empty and every partner is read from global memory.
+// [0, n)); with STAGE_REST also the thread's column (its first K partners outside the window, counted
+// in slot order by `out`, and its slots' xi). Without STAGE_WINDOW it is empty: every partner and
+// history row is read from global memory.
 struct Window {
 #ifdef STAGE_WINDOW
     const real4* x; const real2* v; const real4* w; int base;
+#ifdef STAGE_REST
+    const real4* ox; const real2* ov; const real4* ow; const creal* xi; int out;   // (steps only)
+#endif
 #endif
 };
 
+#ifdef STAGE_WINDOW
+// Partner j's rows from shared memory when the block staged them (false: read them from global memory).
+// Called for a thread's slots in slot order, as stage_window staged them. The listing (mode 2) stages none.
+template <int mode>
+__device__ __forceinline__ bool staged_rows(real4& x, real2& v, real4& w, int j, Window& win)
+{
+    if (mode == 2) return false;
+    const unsigned int at = (unsigned int)(j - win.base);
+    if (at < (unsigned int)WINDOW_LEN) {
+        x = win.x[at];
+        v = win.v[at];
+#ifdef ROTATION
+        w = win.w[at];
+#endif
+        return true;
+    }
+#ifdef STAGE_REST
+    const int o = win.out++;                      // the o-th partner outside the window
+    if (o < STAGE_REST) {
+        const int c = o * STEP_BLOCK + (int)threadIdx.x;
+        x = win.ox[c];
+        v = win.ov[c];
+#ifdef ROTATION
+        w = win.ow[c];
+#endif
+        return true;
+    }
+#endif
+    return false;
+}
+#endif
+
+#ifdef FRICTION
+// xi of slot s of particle i: staged by the step (STAGE_REST) or from global memory.
+template <int mode>
+__device__ __forceinline__ c3 slot_xi(const creal* __restrict__ hxi, int s, int i, int n, const Window& win)
+{
+#ifdef STAGE_REST
+    if (mode == 0) {
+        const int c = (s / STEP_LANES) * 3 * STEP_BLOCK + (int)threadIdx.x;
+        return mk3(win.xi[c], win.xi[c + STEP_BLOCK], win.xi[c + 2 * STEP_BLOCK]);
+    }
+#endif
+    return xi_load(hxi, s, i, n);
+}
+#endif
+
 // The block's window, staged: every thread of the block must call it (it holds a barrier). Call it
-// after the thread's own rows' loads are issued, so that they overlap the staging. The listing mode
-// (2, one thread per particle, run only for contact output) stages nothing and reads global memory.
+// after the thread's own rows and its list entries ent[] (cnt listed) are loaded, so that those
+// loads overlap the staging. The listing mode (2, one thread per particle, run only for contact
+// output) stages nothing and reads global memory.
 template <int mode, int lanes>
 __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, const real2* __restrict__ vc,
-                                               const real4* __restrict__ wc, int n)
+                                               const real4* __restrict__ wc, const creal* __restrict__ hxi,
+                                               const unsigned int* ent, int cnt, int lane, int i, int n)
 {
     Window win;
 #ifdef STAGE_WINDOW
@@ -109,7 +184,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
 #ifdef ROTATION
     __shared__ real4 w_w[mode == 2 ? 1 : WINDOW_LEN];
 #endif
-    win.base = mode == 2 ? -WINDOW_LEN - 1 : (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
+    win.base = (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
     if (mode != 2) {
         // every copy of the thread in flight at once (cp.async: no registers held), then one wait
 #pragma unroll
@@ -124,6 +199,63 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
 #endif
             }
         }
+    }
+#ifdef STAGE_REST
+    constexpr int PER = (SLOTS + lanes - 1) / lanes;
+    constexpr int COL = mode == 2 ? 1 : STEP_BLOCK;
+    __shared__ real4 r_x[STAGE_REST * COL];
+    __shared__ real2 r_v[STAGE_REST * COL];
+#ifdef ROTATION
+    __shared__ real4 r_w[STAGE_REST * COL];
+#endif
+#ifdef FRICTION
+    __shared__ creal r_xi[mode == 0 ? PER * 3 * STEP_BLOCK : 1];
+#endif
+    if (mode != 2) {
+        const int t = (int)threadIdx.x;
+        int o = 0;
+#pragma unroll
+        for (int k = 0; k < PER; ++k) {
+            const int s = lane + k * lanes;
+            if (s >= cnt) break;
+            const unsigned int code = ent[k] & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+            const int j = IS_WALL(code) ? i : (int)code;
+#else
+            const int j = (int)code;
+#endif
+#ifdef FRICTION
+            if (mode == 0 && (ent[k] & SLOT_TOUCH)) {
+#pragma unroll
+                for (int c = 0; c < 3; ++c)
+                    copy_async(&r_xi[(k * 3 + c) * STEP_BLOCK + t], hxi + ((size_t)c * SLOTS + s) * n + i);
+            }
+#endif
+            if ((unsigned int)(j - win.base) >= (unsigned int)WINDOW_LEN && o < STAGE_REST) {
+                copy_async(&r_x[o * STEP_BLOCK + t], xc + j);
+                copy_async(&r_v[o * STEP_BLOCK + t], vc + j);
+#ifdef ROTATION
+                copy_async(&r_w[o * STEP_BLOCK + t], wc + j);
+#endif
+                ++o;
+            }
+        }
+    }
+    win.ox = r_x;
+    win.ov = r_v;
+#ifdef ROTATION
+    win.ow = r_w;
+#else
+    win.ow = nullptr;
+#endif
+#ifdef FRICTION
+    win.xi = r_xi;                               // (the step's only: the prime's history is zero)
+#else
+    win.xi = nullptr;
+#endif
+    win.out = 0;
+#endif
+    if (mode != 2) {
         copy_async_wait_all();
         __syncthreads();
     }

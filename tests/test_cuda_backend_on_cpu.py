@@ -48,10 +48,11 @@ def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
 
 def test_gpu_parity_tests_pass_with_a_window_of_partners(tmp_path):
     """The STAGE_WINDOW build through the backend (blocks of 32 with 8 rows each side, so that partners
-    fall inside and outside the window), with the next slot always prefetched."""
+    fall inside and outside the window), with one partner outside it staged a thread (STAGE_REST: a
+    second one is read from global memory) and the next slot always prefetched."""
     k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
     assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
-                      PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DPREFETCH_ALWAYS") == 7
+                      PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS") == 7
 
 
 def test_cuda_subdomains_pass_on_the_cpu(tmp_path):

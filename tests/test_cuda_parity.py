@@ -265,6 +265,19 @@ def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
     assert len(i) == int(be.hcount.get().astype(int).sum() - _wall_entries(be))
     assert 0.5 < want < 0.95                           # (10^3 lattice: 0.80 at halo 0, 0.83 at 16)
     assert window_share(be, halo) == pytest.approx(want, abs=1e-12)
+    # STAGE_REST: also the first `rest` partners outside the window of each thread (lane l of a particle
+    # computes its slots l, l + lanes, ...), in slot order
+    cnt, idx, lanes = be.hcount.get().astype(int), be.hidx.get() & 0x7FFFFFFF, be.step_lanes
+    for rest in (1, 2):
+        staged = 0
+        for p in range(be.n):
+            lo, hi = p // per_block * per_block - halo, p // per_block * per_block + per_block + halo
+            for lane in range(lanes):
+                partners = [int(q) for q in idx[lane:cnt[p]:lanes, p] if q < be.n]
+                outside = [q for q in partners if not lo <= q < hi]
+                staged += len(partners) - len(outside) + min(rest, len(outside))
+        assert window_share(be, halo, rest) == pytest.approx(staged / len(i), abs=1e-12)
+        assert window_share(be, halo, rest) > window_share(be, halo)
 
 
 def _wall_entries(be):

@@ -38,13 +38,17 @@ def _flag_sets():
     variants = {"staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "lanes4": ["-DSTEP_LANES=4"],
                 "lanes8-staged": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
                 "fast-stream": ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"],
-                "window64": ["-DSTAGE_WINDOW=64"], "window32-lanes4": ["-DSTAGE_WINDOW=32", "-DSTEP_LANES=4"]}
+                "window64": ["-DSTAGE_WINDOW=64"], "window32-lanes4": ["-DSTAGE_WINDOW=32", "-DSTEP_LANES=4"],
+                "window64-rest2": ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"],
+                "window32-rest2-lanes4": ["-DSTAGE_WINDOW=32", "-DSTAGE_REST=2", "-DSTEP_LANES=4"]}
     for fr in (True, False):
         for prec in ("float32", "mixed"):
             m = Model.from_scene(sc_dense(4, friction=fr, precision=prec))
             for vname, extra in variants.items():
                 fl = kl.defines(m, 5e-4, 1.3e-6, slots=10) + extra
                 if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(fl) > kl.STATIC_SHARED_BYTES:
+                    continue
+                if "-DSTAGE_REST=2" in extra and sum(kl.window_bytes(fl)) > kl.STATIC_SHARED_BYTES:
                     continue
                 sets[f"sc-dense-{'fric' if fr else 'nofric'}-{prec}-{vname}{TUNED}"] = fl
     on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
@@ -144,3 +148,21 @@ def test_host_stage_bytes_is_the_kernels(tmp_path):
     name_over, _, rc_over, err_over = _compile(("over", "step.cu", over, tmp_path))
     assert rc_ok == 0, err_ok
     assert rc_over != 0 and "too large for 48 KB" in err_over
+
+
+@pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
+def test_host_window_bytes_are_the_kernels(tmp_path):
+    """kernel_loader.window_bytes (which decides whether a build keeps STAGE_WINDOW and STAGE_REST)
+    counts what step_tuning.cuh counts: float32 with rotation (40 B a row), a window of 128 + 2 x 64
+    rows and 2 partners a thread beside 18 slots' xi builds (48,128 B); 19 slots (49,664 B) hits the
+    kernel's own 48 KB check."""
+    m = Model.from_scene(sc_dense(4, friction=True, precision="float32"))
+    flags = ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]
+    fits = kl.defines(m, 5e-4, 1.3e-6, slots=18) + flags
+    over = kl.defines(m, 5e-4, 1.3e-6, slots=19) + flags
+    assert kl.window_bytes(fits) == (256 * 40, 128 * (2 * 40 + 18 * 12))
+    assert sum(kl.window_bytes(fits)) == 48128 <= kl.STATIC_SHARED_BYTES < sum(kl.window_bytes(over)) == 49664
+    _, _, rc_ok, err_ok = _compile(("fits", "step.cu", fits, tmp_path))
+    _, _, rc_over, err_over = _compile(("over", "step.cu", over, tmp_path))
+    assert rc_ok == 0, err_ok
+    assert rc_over != 0 and "do not fit 48 KB" in err_over

@@ -1,5 +1,5 @@
 #!/bin/bash
-# One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
+# One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW (+ STAGE_REST) / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
 # and last) at N = 160^3 (4.1M); DEM-Engine beside pydem on sc-dense at the same N in the same call; the CUDA parity
 # tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
@@ -22,18 +22,21 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
 {
   ab "" ab0 --n 160
   ab "-DSTAGE_WINDOW=64" w64 --n 160
+  ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" w64r2 --n 160
+  ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1" w32r1 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
   ab "-DFAST_MATH" ab1 --n 160
-  ab "-DSTAGE_WINDOW=64 -DFAST_MATH -DPREFETCH_ALWAYS" w64f --n 160
+  ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DFAST_MATH -DPREFETCH_ALWAYS" w64r2f --n 160
   ab "" ab3 --n 160
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
   ab "" nf0 --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64" nfw64 --n 160 --frictionless
+  ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" nfw64r2 --n 160 --frictionless
   ab "-DFAST_MATH -DPREFETCH_ALWAYS" nf1 --n 160 --frictionless
-  echo "== parity under -DSTAGE_WINDOW=64 -DFAST_MATH -DPREFETCH_ALWAYS"
-  PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=64 -DFAST_MATH -DPREFETCH_ALWAYS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
+  echo "== parity under -DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DPREFETCH_ALWAYS"
+  PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DPREFETCH_ALWAYS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
     -p no:cacheprovider tests/test_cuda_parity.py 2>&1 | tail -n 3
   ab "-DPREFETCH_ALWAYS" ab4 --n 160
   ab "-DSTREAM_LOADS" ab5 --n 160

@@ -205,28 +205,53 @@ def stage_bytes(flags) -> int:
     return per * define_value(flags, "STEP_BLOCK", 128) * per_slot
 
 
+def window_bytes(flags) -> tuple[int, int]:
+    """Shared memory a block of the STAGE_WINDOW step variant needs, as step_tuning.cuh's WINDOW_BYTES and
+    REST_BYTES: (the window's, STAGE_REST's columns' or 0)."""
+    names = {split_define(f)[0] for f in flags}
+    real = 8 if "REAL_DOUBLE" in names else 4
+    creal = 8 if "CREAL_DOUBLE" in names else 4
+    lanes = define_value(flags, "STEP_LANES", 1)
+    block = define_value(flags, "STEP_BLOCK", 128)
+    row = 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
+    window = (block // lanes + 2 * define_value(flags, "STAGE_WINDOW", 0)) * row
+    rest = 0
+    if "STAGE_REST" in names:
+        per = -(-define_value(flags, "SLOTS", 12) // lanes)
+        rest = block * (define_value(flags, "STAGE_REST", 1) * row + (per * 3 * creal if "FRICTION" in names else 0))
+    return window, rest
+
+
 def build_tuning(flags, compute_capability: int) -> tuple:
-    """The tuning flags for one build: PYDEM_KERNEL_DEFINES, less STAGE_PARTNERS where this build
-    can't take it (a GPU before sm_80 has no cp.async; more history slots or a wider real than 48 KB
+    """The tuning flags for one build: PYDEM_KERNEL_DEFINES, less the staging variants where this build
+    can't take them (a GPU before sm_80 has no cp.async; more history slots or a wider real than 48 KB
     of static shared memory holds), with a warning saying so. The history slots grow during a run,
-    so this is asked again at every rebuild."""
+    so this is asked again at every rebuild. STAGE_REST goes before the window it extends."""
     import warnings
     extra = tuning_defines()
-    staged = [f for f in extra if split_define(f)[0] == "STAGE_PARTNERS"]     # -DSTAGE_PARTNERS[=...]
-    if not staged:
-        return extra
-    why = None
-    if compute_capability < 80:
+    names = {split_define(f)[0] for f in extra}
+    drop, why = set(), None
+    if compute_capability < 80 and names & {"STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST"}:
+        drop = {"STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST"}
         why = f"this GPU (sm_{compute_capability}) has no cp.async (sm_80 and newer)"
-    else:
+    elif "STAGE_PARTNERS" in names:
         need = stage_bytes(list(flags) + list(extra))
         if need > STATIC_SHARED_BYTES:
+            drop = {"STAGE_PARTNERS"}
             why = (f"it would need {need} B of shared memory a block (more than {STATIC_SHARED_BYTES}); a smaller "
                    "-DSTEP_BLOCK or more -DSTEP_LANES fits")
-    if why is None:
+    elif "STAGE_WINDOW" in names:
+        window, rest = window_bytes(list(flags) + list(extra))
+        if window + rest > STATIC_SHARED_BYTES:
+            drop = {"STAGE_REST"} if window <= STATIC_SHARED_BYTES else {"STAGE_WINDOW", "STAGE_REST"}
+            why = (f"the window and columns would need {window + rest} B of shared memory a block (more than "
+                   f"{STATIC_SHARED_BYTES}); a smaller halo, -DSTAGE_REST or -DSTEP_BLOCK fits")
+    drop &= names
+    if not drop:
         return extra
-    warnings.warn(f"PYDEM_KERNEL_DEFINES: STAGE_PARTNERS left out of this build: {why}", RuntimeWarning, stacklevel=2)
-    return tuple(f for f in extra if f not in staged)
+    warnings.warn(f"PYDEM_KERNEL_DEFINES: {' and '.join(sorted(drop))} left out of this build: {why}",
+                  RuntimeWarning, stacklevel=2)
+    return tuple(f for f in extra if split_define(f)[0] not in drop)
 
 
 def defines_header(flags) -> str:
