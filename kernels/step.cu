@@ -279,9 +279,16 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int k = 0; k < PER; ++k) {
         const int s = lane + k * lanes;
+#ifdef PREFETCH_ALWAYS
+        // (the entry is loaded whether or not the slot is listed, in flight with the count: every slot's
+        // row exists; an unlisted one reads as 0)
+        const unsigned int raw = ld_once(hidx + slot_at(s < SLOTS ? s : SLOTS - 1, i, n));
+        ent[k] = (s < cnt) ? raw : 0u;
+#else
         ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
+#endif
     }
-    Window win = stage_window<mode, lanes>(xc, vc, wc, hxi, ent, cnt, lane, i, n);
+    Window win = stage_window<mode, lanes>(xc, vc, wc, hxi, vh, ap, wh, alp, ent, cnt, lane, i, n);
 #ifdef STAGE_WINDOW
     if (!live) return;
 #endif
@@ -394,14 +401,17 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    integrate_particle(i, n, me.x, me.v, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
+    OwnRows own;
+    own_rows<mode, 0>(own, i, n, vh, ap, wh, alp, win);
+    integrate_particle(i, n, me.x, me.v, F, inv_m, own, xn, vn, vh, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
     const real inv_I = (real)1 / ((real)0.4 * me.m * me.r * me.r);
 #else
     const real inv_I = (real)P_INVI;
 #endif
-    integrate_rotation(i, n, me.w4, T, inv_I, wn, wh, alp, prime);
+    own_rows<mode, 1>(own, i, n, vh, ap, wh, alp, win);
+    integrate_rotation(i, n, me.w4, T, inv_I, own, wn, wh, alp, prime);
 #endif
 }
 

@@ -4,6 +4,7 @@
 #pragma once
 #include "common.cuh"
 #include "history.cuh"
+#include "integrate.cuh"
 
 #ifndef STEP_MINBLOCKS
 #ifdef FRICTION
@@ -72,16 +73,27 @@ __device__ __forceinline__ void copy_async_wait_all()
 // (sc-dense, 128 particles a block: 76% inside the block alone, 82% with H = 32, 84% with H = 64).
 // Shared memory: (STEP_BLOCK / STEP_LANES + 2H) x ROW_BYTES.
 //
-// STAGE_REST=K (with STAGE_WINDOW; a tuning variant, off by default): the rest of what a thread's slots
-// read is staged too, into the thread's own column of shared memory, in flight with the window's
-// copies (one wait): the history xi of its touching slots, and the rows of its first K partners
-// outside the window (any later ones are read from global memory). So no slot waits on global memory:
+// STAGE_REST=K (with STAGE_WINDOW; a tuning variant, off by default): the rest of what a thread reads
+// is staged too, into the thread's own column of shared memory, in flight with the window's copies
+// (one wait): the history xi of its touching slots, the rows of its first K partners outside the
+// window (any later ones are read from global memory), and the own rows integration reads (v_half,
+// a(t - dt) and their rotation twins). So neither a slot nor the integration waits on global memory:
 // the pipelined default keeps two slots' loads in flight, and each slot's wait is a round trip.
-// Shared memory: STEP_BLOCK x (K x ROW_BYTES + slots a lane x 3 x sizeof(creal) with FRICTION).
+// Shared memory: STEP_BLOCK x (K x ROW_BYTES + slots a lane x 3 x sizeof(creal) with FRICTION + OWN_BYTES).
 #ifdef ROTATION
 #define ROW_BYTES (2 * sizeof(real4) + sizeof(real2))      // a partner's staged rows: X, V, W
 #else
 #define ROW_BYTES (sizeof(real4) + sizeof(real2))
+#endif
+#ifdef EXTRAP2
+#define OWN_TRANS_BYTES (sizeof(real4) + 3 * sizeof(real))    // v_half, a(t - dt)
+#else
+#define OWN_TRANS_BYTES (sizeof(real4))
+#endif
+#ifdef ROTATION
+#define OWN_BYTES (2 * OWN_TRANS_BYTES)                        // and omega_half, alpha(t - dt)
+#else
+#define OWN_BYTES (OWN_TRANS_BYTES)
 #endif
 #ifdef STAGE_WINDOW
 #ifdef STAGE_PARTNERS
@@ -94,9 +106,9 @@ static_assert(STAGE_WINDOW >= 0, "STAGE_WINDOW is the halo in particles on each 
 static_assert(STAGE_REST >= 1, "STAGE_REST is the number of partners outside the window staged a thread, >= 1");
 #define REST_PER ((SLOTS + STEP_LANES - 1) / STEP_LANES)
 #ifdef FRICTION
-#define REST_BYTES (STEP_BLOCK * (STAGE_REST * ROW_BYTES + REST_PER * 3 * sizeof(creal)))
+#define REST_BYTES (STEP_BLOCK * (STAGE_REST * ROW_BYTES + REST_PER * 3 * sizeof(creal) + OWN_BYTES))
 #else
-#define REST_BYTES (STEP_BLOCK * STAGE_REST * ROW_BYTES)
+#define REST_BYTES (STEP_BLOCK * (STAGE_REST * ROW_BYTES + OWN_BYTES))
 #endif
 #else
 #define REST_BYTES 0
@@ -117,6 +129,7 @@ struct Window {
     const real4* x; const real2* v; const real4* w; int base;
 #ifdef STAGE_REST
     const real4* ox; const real2* ov; const real4* ow; const creal* xi; int out;   // (steps only)
+    const real4* ovh; const real* oap; const real4* owh; const real* oalp;        // own rows (steps only)
 #endif
 #endif
 };
@@ -168,6 +181,29 @@ __device__ __forceinline__ c3 slot_xi(const creal* __restrict__ hxi, int s, int 
 }
 #endif
 
+// The own rows integration reads (part 0: translation, 1: rotation): staged by the step (STAGE_REST)
+// or from global memory.
+template <int mode, int part>
+__device__ __forceinline__ void own_rows(OwnRows& o, int i, int n, const real4* __restrict__ vh,
+                                         const real* __restrict__ ap, const real4* __restrict__ wh,
+                                         const real* __restrict__ alp, const Window& win)
+{
+#ifdef STAGE_REST
+    if (mode == 0) {
+        const int t = (int)threadIdx.x;
+        real4& r = part == 0 ? o.vh : o.wh;
+        real* p = part == 0 ? o.ap : o.alp;
+        const real* prev = part == 0 ? win.oap : win.oalp;
+        r = part == 0 ? win.ovh[t] : win.owh[t];
+#ifdef EXTRAP2
+        p[0] = prev[t]; p[1] = prev[t + STEP_BLOCK]; p[2] = prev[t + 2 * STEP_BLOCK];
+#endif
+        return;
+    }
+#endif
+    load_own_rows<part>(o, i, n, mode == 1, vh, ap, wh, alp);
+}
+
 // The block's window, staged: every thread of the block must call it (it holds a barrier). Call it
 // after the thread's own rows and its list entries ent[] (cnt listed) are loaded, so that those
 // loads overlap the staging. The listing mode (2, one thread per particle, run only for contact
@@ -175,6 +211,8 @@ __device__ __forceinline__ c3 slot_xi(const creal* __restrict__ hxi, int s, int 
 template <int mode, int lanes>
 __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, const real2* __restrict__ vc,
                                                const real4* __restrict__ wc, const creal* __restrict__ hxi,
+                                               const real4* __restrict__ vh, const real* __restrict__ ap,
+                                               const real4* __restrict__ wh, const real* __restrict__ alp,
                                                const unsigned int* ent, int cnt, int lane, int i, int n)
 {
     Window win;
@@ -210,6 +248,37 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
 #endif
 #ifdef FRICTION
     __shared__ creal r_xi[mode == 0 ? PER * 3 * STEP_BLOCK : 1];
+#endif
+    constexpr int OWN = mode == 0 ? STEP_BLOCK : 1;
+    __shared__ real4 r_vh[OWN];
+    __shared__ real r_ap[3 * OWN];
+#ifdef ROTATION
+    __shared__ real4 r_wh[OWN];
+    __shared__ real r_alp[3 * OWN];
+#endif
+    if (mode == 0 && lane == 0) {                 // (lane 0 integrates)
+        const int t = (int)threadIdx.x;
+        copy_async(&r_vh[t], vh + i);
+#ifdef EXTRAP2
+#pragma unroll
+        for (int c = 0; c < 3; ++c) copy_async(&r_ap[c * STEP_BLOCK + t], ap + (size_t)c * n + i);
+#endif
+#ifdef ROTATION
+        copy_async(&r_wh[t], wh + i);
+#ifdef EXTRAP2
+#pragma unroll
+        for (int c = 0; c < 3; ++c) copy_async(&r_alp[c * STEP_BLOCK + t], alp + (size_t)c * n + i);
+#endif
+#endif
+    }
+    win.ovh = r_vh;
+    win.oap = r_ap;
+#ifdef ROTATION
+    win.owh = r_wh;
+    win.oalp = r_alp;
+#else
+    win.owh = nullptr;
+    win.oalp = nullptr;
 #endif
     if (mode != 2) {
         const int t = (int)threadIdx.x;

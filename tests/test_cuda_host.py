@@ -163,11 +163,11 @@ def test_window_columns_are_left_out_where_the_build_cannot_take_them(monkeypatc
     import pytest
     from pydem.backends import kernel_loader as kl
     monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_WINDOW=64 -DSTAGE_REST=2")
-    f32 = ["-DFRICTION", "-DROTATION", "-DSLOTS=12"]                    # 10,240 + 128 x (80 + 144) B
+    f32 = ["-DFRICTION", "-DROTATION", "-DSLOTS=12"]                    # 10,240 + 128 x (80 + 144 + 32) B
     assert set(kl.build_tuning(f32, 90)) == {"-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"}
     with pytest.warns(RuntimeWarning, match="no cp.async"):
         assert kl.build_tuning(f32, 75) == ()
     f64 = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DCREAL_DOUBLE", "-DSLOTS=12"]   # 20 KB + 32 KB
-    assert kl.window_bytes(f64 + ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]) == (256 * 80, 128 * (160 + 12 * 24))
+    assert kl.window_bytes(f64 + ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]) == (256 * 80, 128 * (160 + 12 * 24 + 64))
     with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build: the window and columns"):
         assert kl.build_tuning(f64, 90) == ("-DSTAGE_WINDOW=64",)

@@ -109,7 +109,8 @@ VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
             "window": ["-DSTAGE_WINDOW=8", "-DSTEP_BLOCK=32"], "window-lanes2": ["-DSTAGE_WINDOW=16", "-DSTEP_LANES=2"],
             # one staged partner outside the window, so that the second outside one is read from global memory
             "window-rest": ["-DSTAGE_WINDOW=8", "-DSTEP_BLOCK=32", "-DSTAGE_REST=1"],
-            "window-rest-lanes2": ["-DSTAGE_WINDOW=4", "-DSTEP_LANES=2", "-DSTAGE_REST=2", "-DSTEP_BLOCK=64"]}
+            "window-rest-lanes2": ["-DSTAGE_WINDOW=4", "-DSTEP_LANES=2", "-DSTAGE_REST=2", "-DSTEP_BLOCK=64",
+                                   "-DPREFETCH_ALWAYS"]}
 
 
 @pytest.mark.parametrize("case", ["dense-frictional-mixed", "dense-frictionless-float32"])

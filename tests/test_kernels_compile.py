@@ -153,15 +153,15 @@ def test_host_stage_bytes_is_the_kernels(tmp_path):
 @pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
 def test_host_window_bytes_are_the_kernels(tmp_path):
     """kernel_loader.window_bytes (which decides whether a build keeps STAGE_WINDOW and STAGE_REST)
-    counts what step_tuning.cuh counts: float32 with rotation (40 B a row), a window of 128 + 2 x 64
-    rows and 2 partners a thread beside 18 slots' xi builds (48,128 B); 19 slots (49,664 B) hits the
-    kernel's own 48 KB check."""
+    counts what step_tuning.cuh counts: float32 with rotation and extrapolated2 (40 B a partner row, 56 B
+    of own rows), a window of 128 + 2 x 64 rows, 2 partners and the own rows a thread beside 14 slots' xi
+    builds (49,152 B: all of the 48 KB); 15 slots (50,688 B) hit the kernel's own 48 KB check."""
     m = Model.from_scene(sc_dense(4, friction=True, precision="float32"))
     flags = ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]
-    fits = kl.defines(m, 5e-4, 1.3e-6, slots=18) + flags
-    over = kl.defines(m, 5e-4, 1.3e-6, slots=19) + flags
-    assert kl.window_bytes(fits) == (256 * 40, 128 * (2 * 40 + 18 * 12))
-    assert sum(kl.window_bytes(fits)) == 48128 <= kl.STATIC_SHARED_BYTES < sum(kl.window_bytes(over)) == 49664
+    fits = kl.defines(m, 5e-4, 1.3e-6, slots=14) + flags
+    over = kl.defines(m, 5e-4, 1.3e-6, slots=15) + flags
+    assert kl.window_bytes(fits) == (256 * 40, 128 * (2 * 40 + 14 * 12 + 2 * (16 + 12)))
+    assert sum(kl.window_bytes(fits)) == 49152 == kl.STATIC_SHARED_BYTES < sum(kl.window_bytes(over)) == 50688
     _, _, rc_ok, err_ok = _compile(("fits", "step.cu", fits, tmp_path))
     _, _, rc_over, err_over = _compile(("over", "step.cu", over, tmp_path))
     assert rc_ok == 0, err_ok

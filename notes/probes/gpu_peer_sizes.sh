@@ -23,7 +23,7 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "" ab0 --n 160
   ab "-DSTAGE_WINDOW=64" w64 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" w64r2 --n 160
-  ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1" w32r1 --n 160
+  ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=2 -DPREFETCH_ALWAYS" w32r2p --n 160
   ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
   ab "-DFAST_MATH" ab1 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DFAST_MATH -DPREFETCH_ALWAYS" w64r2f --n 160

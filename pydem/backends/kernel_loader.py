@@ -207,7 +207,7 @@ def stage_bytes(flags) -> int:
 
 def window_bytes(flags) -> tuple[int, int]:
     """Shared memory a block of the STAGE_WINDOW step variant needs, as step_tuning.cuh's WINDOW_BYTES and
-    REST_BYTES: (the window's, STAGE_REST's columns' or 0)."""
+    REST_BYTES: (the window's, STAGE_REST's columns' or 0: partners, xi, own rows)."""
     names = {split_define(f)[0] for f in flags}
     real = 8 if "REAL_DOUBLE" in names else 4
     creal = 8 if "CREAL_DOUBLE" in names else 4
@@ -218,7 +218,8 @@ def window_bytes(flags) -> tuple[int, int]:
     rest = 0
     if "STAGE_REST" in names:
         per = -(-define_value(flags, "SLOTS", 12) // lanes)
-        rest = block * (define_value(flags, "STAGE_REST", 1) * row + (per * 3 * creal if "FRICTION" in names else 0))
+        own = (4 * real + (3 * real if "EXTRAP2" in names else 0)) * (2 if "ROTATION" in names else 1)
+        rest = block * (define_value(flags, "STAGE_REST", 1) * row + (per * 3 * creal if "FRICTION" in names else 0) + own)
     return window, rest
 
 
