@@ -186,8 +186,8 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
     resort_ms = cp.cuda.get_elapsed_time(marks[0][1], marks[-1][1])
     be._raise_errors()
     mb = min_bytes_per_step(be)
-    halo = kl.define_value(kl.tuning_defines(), "STAGE_WINDOW", 64)
-    rest = kl.define_value(kl.tuning_defines(), "STAGE_REST", 2)
+    halo = kl.define_value(be.built_flags, "STAGE_WINDOW", 64)     # (the build's, else what it would be)
+    rest = kl.define_value(be.built_flags, "STAGE_REST", 2)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
                all_features=all_features, pre_steps=pre_steps,
                card=card_name(), steps=steps, warmup=warmup,
@@ -197,6 +197,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                n_rebuilds=rebuilds,
                slots=be.slots,
                mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
+               tuning=[f for f in be.built_flags if f not in be.flags],
                window_halo=halo, window_share=window_share(be, halo), window_rest=rest,
                window_rest_share=window_share(be, halo, rest),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
@@ -224,7 +225,7 @@ def describe(r: dict) -> str:
     pct = (lambda x: f" = {x / bw * 100:.0f}% of the card's copy bandwidth ({bw / 1e12:.2f} TB/s)") if bw else (lambda x: "")
     return "\n".join([
         f"  {r['card']}: {r['particle_steps_per_s']:.3e} particle-steps/s, N = {r['n']:,}, {r['steps']} steps "
-        f"after {r['warmup']} warm-up, {r['velocity_estimate']}",
+        f"after {r['warmup']} warm-up, {r['velocity_estimate']}, tuning {' '.join(r.get('tuning') or ['none'])}",
         f"  memory: {r['bytes_per_particle']:.0f} B per particle at the peak while stepping "
         f"(state {r['state_bytes_per_particle']:.0f} B; list {r['mean_listed']:.1f} partners of "
         f"{r['slots']} slots; {r.get('window_share', 0) * 100:.0f}% of partners within "

@@ -171,3 +171,29 @@ def test_window_columns_are_left_out_where_the_build_cannot_take_them(monkeypatc
     assert kl.window_bytes(f64 + ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]) == (256 * 80, 128 * (160 + 12 * 24 + 64))
     with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build: the window and columns"):
         assert kl.build_tuning(f64, 90) == ("-DSTAGE_WINDOW=64",)
+
+
+def test_default_tuning_is_overridden_flag_by_flag(monkeypatch):
+    """A build takes DEFAULT_TUNING for its kind (frictional or not) unless PYDEM_KERNEL_DEFINES sets the
+    same name, names another staging flag (the staging flags are one choice), or says -DNO_DEFAULT_TUNING;
+    the defaults pass the same shared-memory checks as the variables' flags."""
+    import pytest
+    from pydem.backends import kernel_loader as kl
+    monkeypatch.setattr(kl, "DEFAULT_TUNING", {"frictional": ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"),
+                                               "frictionless": ("-DSTEP_MINBLOCKS=12",)})
+    fr, nf = ["-DFRICTION", "-DROTATION", "-DSLOTS=7"], ["-DSLOTS=7"]
+    for env, want_fr, want_nf in (
+            ("", ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"), ("-DSTEP_MINBLOCKS=12",)),
+            ("-DFAST_MATH", ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2", "-DFAST_MATH"), ("-DSTEP_MINBLOCKS=12", "-DFAST_MATH")),
+            ("-DSTAGE_WINDOW=32", ("-DSTAGE_WINDOW=32",), ("-DSTEP_MINBLOCKS=12", "-DSTAGE_WINDOW=32")),
+            ("-DSTAGE_PARTNERS -DSTEP_MINBLOCKS=6", ("-DSTAGE_PARTNERS", "-DSTEP_MINBLOCKS=6"),
+             ("-DSTAGE_PARTNERS", "-DSTEP_MINBLOCKS=6")),
+            ("-DNO_DEFAULT_TUNING", (), ()),
+            ("-DNO_DEFAULT_TUNING -DSTEP_LANES=4", ("-DSTEP_LANES=4",), ("-DSTEP_LANES=4",))):
+        monkeypatch.setenv("PYDEM_KERNEL_DEFINES", env)
+        assert kl.build_tuning(fr, 90) == want_fr, env
+        assert kl.build_tuning(nf, 90) == want_nf, env
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "")
+    big = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DCREAL_DOUBLE", "-DSLOTS=12"]
+    with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build"):
+        assert kl.build_tuning(big, 90) == ("-DSTAGE_WINDOW=64",)

@@ -142,6 +142,7 @@ class CudaBackend:
         self.flags = kl.defines(self.model, self._r0, self._m0, self.slots, self.id64, self.f)
         cc = int(self.cp.cuda.Device().compute_capability)
         built = self.flags + list(kl.build_tuning(self.flags, cc))     # the scene's flags + tuning knobs
+        self.built_flags = built
         step_mod = kl.module("step.cu", built)
         cells_mod = kl.module("cells.cu", built)
         perm_mod = kl.module("permute.cu", built)

@@ -223,13 +223,33 @@ def window_bytes(flags) -> tuple[int, int]:
     return window, rest
 
 
+# Tuning flags a build takes by default, by kind of build: a variant is adopted here only after the GPU
+# parity tests pass under it and it is faster in the same call (notes/gpu.md). PYDEM_KERNEL_DEFINES
+# overrides them flag by flag, and -DNO_DEFAULT_TUNING leaves them all out (the A/B's baseline).
+DEFAULT_TUNING = {"frictional": (), "frictionless": ()}
+STAGING = ("STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST")
+
+
+def default_tuning(flags, extra) -> tuple:
+    """DEFAULT_TUNING for this build (`flags`: the scene's), less what `extra` (PYDEM_KERNEL_DEFINES)
+    sets itself or turns off: a name it sets, every staging flag if it names one (they are one choice)."""
+    names = {split_define(f)[0] for f in extra}
+    if "NO_DEFAULT_TUNING" in names:
+        return ()
+    own = DEFAULT_TUNING["frictional" if "-DFRICTION" in flags else "frictionless"]
+    staged = bool(names & set(STAGING))
+    return tuple(f for f in own if split_define(f)[0] not in names and not (staged and split_define(f)[0] in STAGING))
+
+
 def build_tuning(flags, compute_capability: int) -> tuple:
-    """The tuning flags for one build: PYDEM_KERNEL_DEFINES, less the staging variants where this build
-    can't take them (a GPU before sm_80 has no cp.async; more history slots or a wider real than 48 KB
-    of static shared memory holds), with a warning saying so. The history slots grow during a run,
-    so this is asked again at every rebuild. STAGE_REST goes before the window it extends."""
+    """The tuning flags for one build: the defaults (DEFAULT_TUNING) and PYDEM_KERNEL_DEFINES, less the
+    staging variants where this build can't take them (a GPU before sm_80 has no cp.async; more history
+    slots or a wider real than 48 KB of static shared memory holds), with a warning saying so. The
+    history slots grow during a run, so this is asked again at every rebuild. STAGE_REST goes before
+    the window it extends."""
     import warnings
-    extra = tuning_defines()
+    env = tuning_defines()
+    extra = default_tuning(flags, env) + tuple(f for f in env if split_define(f)[0] != "NO_DEFAULT_TUNING")
     names = {split_define(f)[0] for f in extra}
     drop, why = set(), None
     if compute_capability < 80 and names & {"STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST"}:
@@ -250,7 +270,7 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     drop &= names
     if not drop:
         return extra
-    warnings.warn(f"PYDEM_KERNEL_DEFINES: {' and '.join(sorted(drop))} left out of this build: {why}",
+    warnings.warn(f"tuning: {' and '.join(sorted(drop))} left out of this build: {why}",
                   RuntimeWarning, stacklevel=2)
     return tuple(f for f in extra if split_define(f)[0] not in drop)
 
