@@ -11,6 +11,19 @@
 
 __device__ __forceinline__ size_t slot_at(int s, int i, int n) { return (size_t)s * n + i; }
 
+// The row whose partner data a list entry e of particle i reads: the partner's sorted index, or, for a
+// listed wall (frictional builds), the particle's own row (in cache, never used).
+__device__ __forceinline__ int partner_row(unsigned int e, int i)
+{
+    const unsigned int code = e & SLOT_MASK;
+#if defined(FRICTION) && NWALLS > 0
+    return IS_WALL(code) ? i : (int)code;
+#else
+    (void)i;
+    return (int)code;
+#endif
+}
+
 #ifdef FRICTION
 // Read through the read-only (non-coherent) path: every xi element is read by its owner thread once,
 // before that thread writes it, and by no other thread, so no load can see a stale line. This lets the

@@ -47,12 +47,7 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
                                               const real4* __restrict__ wc, const creal* __restrict__ hxi,
                                               Window& win)
 {
-    const unsigned int code = e & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-    const int j = IS_WALL(code) ? i : (int)code;
-#else
-    const int j = (int)code;
-#endif
+    const int j = partner_row(e, i);
 #ifdef STAGE_WINDOW
     if (!staged_rows<mode>(p.x, p.v, p.w, j, win))      // from shared memory when the block staged them
 #endif
@@ -308,12 +303,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
         for (int k = 0; k < PER; ++k) {
             if (lane + k * lanes >= cnt) break;
-            const unsigned int code = ent[k] & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-            const int j = IS_WALL(code) ? i : (int)code;
-#else
-            const int j = (int)code;
-#endif
+            const int j = partner_row(ent[k], i);
             copy_async(&s_x[k][t], xc + j);
             copy_async(&s_v[k][t], vc + j);
 #ifdef ROTATION

@@ -85,6 +85,12 @@ __device__ __forceinline__ void copy_async_wait_all()
 #else
 #define ROW_BYTES (sizeof(real4) + sizeof(real2))
 #endif
+// a shared array only rotating builds use: one element in others (so its pointer needs no #ifdef)
+#ifdef ROTATION
+#define ROT_LEN(len) (len)
+#else
+#define ROT_LEN(len) 1
+#endif
 #ifdef EXTRAP2
 #define OWN_TRANS_BYTES (sizeof(real4) + 3 * sizeof(real))    // v_half, a(t - dt)
 #else
@@ -135,6 +141,17 @@ struct Window {
 };
 
 #ifdef STAGE_WINDOW
+// x, v (and w with ROTATION) = row `at` of three staged arrays
+__device__ __forceinline__ void staged_row(real4& x, real2& v, real4& w, const real4* xs, const real2* vs,
+                                           const real4* ws, int at)
+{
+    x = xs[at];
+    v = vs[at];
+#ifdef ROTATION
+    w = ws[at];
+#endif
+}
+
 // Partner j's rows from shared memory when the block staged them (false: read them from global memory).
 // Called for a thread's slots in slot order, as stage_window staged them. The listing (mode 2) stages none.
 template <int mode>
@@ -143,22 +160,13 @@ __device__ __forceinline__ bool staged_rows(real4& x, real2& v, real4& w, int j,
     if (mode == 2) return false;
     const unsigned int at = (unsigned int)(j - win.base);
     if (at < (unsigned int)WINDOW_LEN) {
-        x = win.x[at];
-        v = win.v[at];
-#ifdef ROTATION
-        w = win.w[at];
-#endif
+        staged_row(x, v, w, win.x, win.v, win.w, (int)at);
         return true;
     }
 #ifdef STAGE_REST
     const int o = win.out++;                      // the o-th partner outside the window
     if (o < STAGE_REST) {
-        const int c = o * STEP_BLOCK + (int)threadIdx.x;
-        x = win.ox[c];
-        v = win.ov[c];
-#ifdef ROTATION
-        w = win.ow[c];
-#endif
+        staged_row(x, v, w, win.ox, win.ov, win.ow, o * STEP_BLOCK + (int)threadIdx.x);
         return true;
     }
 #endif
@@ -219,9 +227,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
 #ifdef STAGE_WINDOW
     __shared__ real4 w_x[mode == 2 ? 1 : WINDOW_LEN];
     __shared__ real2 w_v[mode == 2 ? 1 : WINDOW_LEN];
-#ifdef ROTATION
-    __shared__ real4 w_w[mode == 2 ? 1 : WINDOW_LEN];
-#endif
+    __shared__ real4 w_w[ROT_LEN(mode == 2 ? 1 : WINDOW_LEN)];
     win.base = (int)blockIdx.x * (STEP_BLOCK / lanes) - STAGE_WINDOW;
     if (mode != 2) {
         // every copy of the thread in flight at once (cp.async: no registers held), then one wait
@@ -243,19 +249,15 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
     constexpr int COL = mode == 2 ? 1 : STEP_BLOCK;
     __shared__ real4 r_x[STAGE_REST * COL];
     __shared__ real2 r_v[STAGE_REST * COL];
-#ifdef ROTATION
-    __shared__ real4 r_w[STAGE_REST * COL];
-#endif
+    __shared__ real4 r_w[ROT_LEN(STAGE_REST * COL)];
 #ifdef FRICTION
     __shared__ creal r_xi[mode == 0 ? PER * 3 * STEP_BLOCK : 1];
 #endif
     constexpr int OWN = mode == 0 ? STEP_BLOCK : 1;
     __shared__ real4 r_vh[OWN];
     __shared__ real r_ap[3 * OWN];
-#ifdef ROTATION
-    __shared__ real4 r_wh[OWN];
-    __shared__ real r_alp[3 * OWN];
-#endif
+    __shared__ real4 r_wh[ROT_LEN(OWN)];
+    __shared__ real r_alp[ROT_LEN(3 * OWN)];
     if (mode == 0 && lane == 0) {                 // (lane 0 integrates)
         const int t = (int)threadIdx.x;
         copy_async(&r_vh[t], vh + i);
@@ -273,13 +275,8 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
     }
     win.ovh = r_vh;
     win.oap = r_ap;
-#ifdef ROTATION
     win.owh = r_wh;
     win.oalp = r_alp;
-#else
-    win.owh = nullptr;
-    win.oalp = nullptr;
-#endif
     if (mode != 2) {
         const int t = (int)threadIdx.x;
         int o = 0;
@@ -287,12 +284,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
         for (int k = 0; k < PER; ++k) {
             const int s = lane + k * lanes;
             if (s >= cnt) break;
-            const unsigned int code = ent[k] & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-            const int j = IS_WALL(code) ? i : (int)code;
-#else
-            const int j = (int)code;
-#endif
+            const int j = partner_row(ent[k], i);
 #ifdef FRICTION
             if (mode == 0 && (ent[k] & SLOT_TOUCH)) {
 #pragma unroll
@@ -312,11 +304,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
     }
     win.ox = r_x;
     win.ov = r_v;
-#ifdef ROTATION
     win.ow = r_w;
-#else
-    win.ow = nullptr;
-#endif
 #ifdef FRICTION
     win.xi = r_xi;                               // (the step's only: the prime's history is zero)
 #else
@@ -330,11 +318,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
     }
     win.x = w_x;
     win.v = w_v;
-#ifdef ROTATION
     win.w = w_w;
-#else
-    win.w = nullptr;
-#endif
 #endif
     return win;
 }
