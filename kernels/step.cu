@@ -315,8 +315,15 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     constexpr bool stage = false;
 #endif
+    // the default keeps the next slot's loads in flight while it computes this one; STAGE_REST's slots
+    // read shared memory (all staged at once), where that only holds registers (8 more)
+#ifdef STAGE_REST
+    constexpr bool pipelined = false;
+#else
+    constexpr bool pipelined = !stage;
+#endif
     Partner next;
-    if constexpr (!stage) {
+    if constexpr (pipelined) {
         if (lane < cnt) fetch_partner<mode>(next, ent[0], lane, i, n, xc, vc, wc, hxi, win);
     }
 #pragma unroll
@@ -336,7 +343,8 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #endif
         }
 #endif
-        if constexpr (!stage) {
+        if constexpr (!stage && !pipelined) fetch_partner<mode>(cur, ent[k], s, i, n, xc, vc, wc, hxi, win);
+        if constexpr (pipelined) {
             cur = next;
 #ifdef PREFETCH_ALWAYS
             // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a

@@ -78,7 +78,8 @@ __device__ __forceinline__ void copy_async_wait_all()
 // (one wait): the history xi of its touching slots, the rows of its first K partners outside the
 // window (any later ones are read from global memory), and the own rows integration reads (v_half,
 // a(t - dt) and their rotation twins). So neither a slot nor the integration waits on global memory:
-// the pipelined default keeps two slots' loads in flight, and each slot's wait is a round trip.
+// the pipelined default keeps two slots' loads in flight, and each slot's wait is a round trip. (Its
+// slots are not pipelined: they read shared memory.)
 // Shared memory: STEP_BLOCK x (K x ROW_BYTES + slots a lane x 3 x sizeof(creal) with FRICTION + OWN_BYTES).
 #ifdef ROTATION
 #define ROW_BYTES (2 * sizeof(real4) + sizeof(real2))      // a partner's staged rows: X, V, W

@@ -23,10 +23,11 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "" ab0 --n 160
   ab "-DSTAGE_WINDOW=64" w64 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" w64r2 --n 160
+  ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1" w32r1 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=2 -DPREFETCH_ALWAYS" w32r2p --n 160
   ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
   ab "-DFAST_MATH" ab1 --n 160
-  ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DFAST_MATH -DPREFETCH_ALWAYS" w64r2f --n 160
+  ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DFAST_MATH" w32r1f --n 160
   ab "" ab3 --n 160
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
@@ -35,8 +36,8 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "-DSTAGE_WINDOW=64" nfw64 --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" nfw64r2 --n 160 --frictionless
   ab "-DFAST_MATH -DPREFETCH_ALWAYS" nf1 --n 160 --frictionless
-  echo "== parity under -DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DPREFETCH_ALWAYS"
-  PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=64 -DSTAGE_REST=2 -DPREFETCH_ALWAYS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
+  echo "== parity under -DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS"
+  PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
     -p no:cacheprovider tests/test_cuda_parity.py 2>&1 | tail -n 3
   ab "-DPREFETCH_ALWAYS" ab4 --n 160
   ab "-DSTREAM_LOADS" ab5 --n 160
