@@ -20,7 +20,7 @@ from pydem.backends import kernel_loader as kl
 from pydem.backends.cuda_backend import CudaBackend, contact_table, state_buffers
 from pydem.model import Model, initial_arrays
 
-from fake_cupy import EMU, GXX, cpu_build, cpu_text
+from fake_cupy import EMU, cpu_build, cpu_text
 
 SLOT_MASK = 0x7FFFFFFF
 SLOT_TOUCH = 0x80000000

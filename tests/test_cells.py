@@ -1,5 +1,4 @@
 """Linked cells and the pair list against all pairs (brute force), with periodic axes."""
-import itertools
 
 import numpy as np
 import pytest

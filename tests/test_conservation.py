@@ -1,6 +1,5 @@
 """Momentum in a periodic box without gravity, energy with e = 1 and no friction."""
 import numpy as np
-import pytest
 
 from pydem import Domain, Material, Particles, Scene, Simulation
 from pydem.generators import random_fill

@@ -15,7 +15,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from kernel_emu import EMU, GXX, contact_sets, emulate, touching_sets
+from fake_cupy import GXX
+from kernel_emu import EMU, contact_sets, emulate, touching_sets
 from parity_scenes import contact_pairs, dense_frictional, poly_periodic
 from parity_scenes import rel as _rel
 from pydem import Simulation
