@@ -30,6 +30,14 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DFAST_MATH" w32r1f --n 160
   ab "" ab3 --n 160
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
+  # the staging variants' shared-memory reads and barriers under the sanitizer (a small window, so both
+  # the staged and the global paths run on 512 particles)
+  for tool in memcheck racecheck; do
+    echo "== compute-sanitizer --tool $tool, -DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS, sc-dense n=8"
+    PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS" timeout 90 \
+      compute-sanitizer --tool "$tool" --print-limit 5 python -m pydem bench --backend cuda --n 8 --steps 20 --warmup 5 \
+      --out "$WORK/san_$tool" 2>&1 | grep -E "ERROR SUMMARY|RACECHECK SUMMARY|Invalid|hazard|particle-steps" | head -n 8
+  done
   ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
   ab "" nf0 --n 160 --frictionless

@@ -1,0 +1,26 @@
+#!/bin/bash
+# One GPU call (<= 10 min): Nsight Compute on one dem_step launch (after 30 others) of the default build and
+# of the staging variants, sc-dense frictional float32 N = 1M, to see whether staging moved the wait off
+# L1TEX (v3: 53% L1 hits, 30.6 of 36 cycles between a warp's instructions on L1TEX, 37.5% occupancy).
+# Writes one text report per build (the device tool returns 8 files).
+#   bash notes/probes/gpu_profile.sh RESULTS_DIR
+set -uo pipefail
+RES=${1:?results folder}; WORK=$(mktemp -d)
+mkdir -p "$RES"
+export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/card.txt" 2>&1
+prof() {   # $1 = name, $2 = variant flags
+  echo "== $1: ${2:-default}"
+  PYDEM_KERNEL_DEFINES="$2" timeout 130 ncu --clock-control none -k regex:dem_step -s 30 -c 1 \
+    --section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats \
+    --section MemoryWorkloadAnalysis python -m pydem bench --backend cuda --n 100 --steps 40 --warmup 10 \
+    --out "$WORK/$1" > "$RES/ncu_$1.txt" 2>&1
+  grep -E "Duration|Achieved Occupancy|L1/TEX Hit Rate|L2 Hit Rate|DRAM Throughput|Registers Per|Stall Long|Warp Cycles Per Issued" \
+    "$RES/ncu_$1.txt" | head -n 12
+}
+{
+  prof default ""
+  prof w32r1 "-DSTAGE_WINDOW=32 -DSTAGE_REST=1"
+  prof w64r2 "-DSTAGE_WINDOW=64 -DSTAGE_REST=2"
+  prof w64 "-DSTAGE_WINDOW=64"
+} | tee "$RES/profile.txt"
