@@ -1,0 +1,384 @@
+"""The CUDA backend's state going out and coming back (CudaBackend inherits it): state() and snapshots
+that do not stall stepping (device-to-host copies on a stream of their own), contacts and history
+rows, and the checkpoint's raw state and GPU rows for a restart that continues bit for bit."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import CapacityError
+
+
+def _dense(ids: np.ndarray) -> bool:
+    """Ids 0 .. N-1 in some order: the id order is then a scatter (no sort, no host sync)."""
+    ids = np.asarray(ids)
+    return bool(ids.size == 0 or (ids.min() == 0 and ids.max() == ids.size - 1
+                                  and np.bincount(ids.astype(np.int64), minlength=ids.size).max() == 1))
+
+
+class CudaStateIO:
+    """State read-back and checkpoint/restore of CudaBackend (the device arrays are CudaBackend's)."""
+
+    # ---- reading the state back -----------------------------------------------------------------
+    def _host_order(self):
+        ids = self.ids.get().astype(np.int64)
+        return ids, np.argsort(ids, kind="stable")
+
+    def state(self) -> dict:
+        return self._all_rows_state()
+
+    def _all_rows_state(self) -> dict:
+        """state() of every particle this backend holds (a subdomain's state() keeps its owned ones)."""
+        return self._state_from(self._state_copy())
+
+    def state_deferred(self):
+        """A snapshot that does not stall stepping. On the compute stream, in order with the steps:
+        the id order (a scatter kernel for ids 0 .. N-1; else cupy.argsort, which waits for the device)
+        and gathers of the state into staging arrays (the host then has no sorting to do). On a copy
+        stream of its own: device-to-host copies of those into pinned memory, overlapping the steps
+        that follow. Returns a function that waits for the copies and finishes the state (the snapshot
+        writer's thread calls it; its `wait` only waits). The staging arrays go back to the pool as
+        soon as their copies are done (checked at each advance and snapshot), not when the writer gets
+        to them. Without room for the staging arrays it falls back to plain copies made now."""
+        cp = self.cp
+        import cupyx
+        self._release_finished_copies()
+        staged = self._stage_in_id_order()
+        if staged is None:                       # no room even with earlier snapshots' staging freed
+            copy = self._state_copy()
+            done = lambda: self._state_from(copy)
+            done.wait = lambda: None
+            return done
+        ready = cp.cuda.Event(disable_timing=True)
+        ready.record()
+        if getattr(self, "_copy_stream", None) is None:
+            self._copy_stream = cp.cuda.Stream(non_blocking=True)
+        stream = self._copy_stream
+        stream.wait_event(ready)
+        host = {k: cupyx.empty_pinned(a.shape, a.dtype) for k, a in staged.items()}
+        for k, a in staged.items():
+            cp.asnumpy(a, stream=stream, out=host[k], blocking=False)
+        copied = stream.record()
+        self._copies_in_flight.append((copied, staged))
+        device = cp.cuda.Device().id
+
+        def wait():
+            with cp.cuda.Device(device):
+                copied.synchronize()
+
+        def finish():
+            wait()
+            return self._state_from(host)
+        finish.wait = wait
+        return finish
+
+    def _stage_in_id_order(self):
+        """Copies of the state arrays in id order, on the compute stream (None without room for them,
+        after waiting for earlier snapshots' copies and freeing their staging arrays). Only the
+        project's own kernels run here: CuPy's indexing kernels would be compiled at the first
+        snapshot of every run on a machine whose kernel cache is empty."""
+        cp = self.cp
+        for _ in range(2):                      # a second try after freeing earlier staging
+            try:
+                if self.dense_ids:
+                    order = cp.empty(self.n, np.int32)
+                    self.k_id_order(*self._grid(), (self.ids, order, np.int32(self.n)))
+                else:
+                    order = cp.argsort(self.ids).astype(np.int32)
+                staged = {}
+                for k, a in self._state_arrays().items():
+                    out = cp.empty_like(a)
+                    for src, dst in (zip(a, out) if k in ("AP", "ALP") else [(a, out)]):   # AP, ALP: (3, N) rows
+                        self._gather_into(src, order, dst)
+                    staged[k] = out
+                return staged
+            except cp.cuda.memory.OutOfMemoryError:
+                order = staged = out = src = dst = None      # nothing of this try stays allocated
+                for ev, _ in self._copies_in_flight:
+                    ev.synchronize()
+                self._release_finished_copies()
+        return None
+
+    def _release_finished_copies(self):
+        """Drop the staging arrays of snapshots whose device-to-host copies are done."""
+        pending = getattr(self, "_copies_in_flight", None)
+        if pending:
+            self._copies_in_flight = [(ev, st) for ev, st in pending if not ev.done]
+
+    def _state_arrays(self) -> dict:
+        """The device arrays state() reads, in the device's (sorted) order."""
+        c = dict(ids=self.ids, X=self.X[self.cur])
+        if self.AP is not None:
+            c["VH"], c["AP"] = self.VH, self.AP
+        else:
+            c["V"] = self.V[self.cur]
+        if self.f.polydisperse:
+            c["rad"], c["mass"] = self.rad, self.mass
+        if self.mat is not None:
+            c["mat"] = self.mat
+        if self.f.rotation:
+            if self.ALP is not None:
+                c["WH"], c["ALP"] = self.WH, self.ALP
+            else:
+                c["W"] = self.W[self.cur]
+        return c
+
+    def _state_copy(self) -> dict:
+        """Device -> host copies of what state() reports (synchronous)."""
+        return {k: a.get() for k, a in self._state_arrays().items()}
+
+    def _state_from(self, c: dict) -> dict:
+        """state() from host copies (NumPy only: safe on another thread, even after a CUDA subdomain's
+        rows changed: the sizes and constants come from the copies, not from the backend now)."""
+        ids = c["ids"].astype(np.int64)
+        n = len(ids)
+        # already in id order (state_deferred sorts on the device): no host sort, no gathers
+        o = slice(None) if bool(np.all(ids[1:] > ids[:-1])) else np.argsort(ids, kind="stable")
+        X = c["X"]
+        if "AP" in c:                    # as the reference: v(t - dt/2) + dt/2 a(t - dt)
+            half = self.rdt(0.5 * self.model.dt)
+            vel = c["VH"][:, :3] + half * c["AP"].T
+        else:
+            V = c["V"]
+            vel = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)
+        out = dict(id=ids[o], position=X[o, :3].astype(np.float64), velocity=vel[o].astype(np.float64))
+        if "rad" in c:
+            out["radius"] = c["rad"][o].astype(np.float64)
+            out["mass"] = c["mass"][o].astype(np.float64)
+        else:
+            out["radius"] = np.full(n, float(self.rdt(self._mono("r"))))
+            out["mass"] = np.full(n, float(self.rdt(self._mono("m"))))
+        out["material"] = np.array(c["mat"][o]) if "mat" in c else np.zeros(n, np.int32)
+        if "WH" in c:
+            half = self.rdt(0.5 * self.model.dt)
+            out["angular_velocity"] = (c["WH"][:, :3] + half * c["ALP"].T)[o].astype(np.float64)
+        elif "W" in c:
+            out["angular_velocity"] = c["W"][:, :3][o].astype(np.float64)
+        else:
+            out["angular_velocity"] = np.zeros_like(out["position"])
+        return out
+
+    def _mono(self, what):
+        flag = {"r": "-DP_R=", "m": "-DP_M="}[what]
+        return float(next(f for f in self.flags if f.startswith(flag))[len(flag):])
+
+    def _rows(self):
+        """(id, partner, xi) of every live contact, each particle's own copy."""
+        ids = self.ids.get().astype(np.int64)
+        n, S = self.n, self.slots
+        if not self._stepped:
+            return ids, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+        if self.f.friction:
+            cnt = self.hcount.get().astype(np.int64)
+            ent = self.hidx.get()
+            live = (np.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(0x80000000)) != 0)
+            s_idx, p_idx = np.nonzero(live)
+            code = (ent[s_idx, p_idx] & np.uint32(0x7FFFFFFF)).astype(np.int64)
+            wall = code > 0x7FFFFFFF - 64
+            rpart = np.where(wall, -1 - (0x7FFFFFFF - code), ids[np.where(wall, 0, code)])
+            rxi = self.hxi.get()[:, s_idx, p_idx].T.astype(np.float64)
+            return ids, ids[p_idx], rpart, rxi
+        cp = self.cp
+        L = S + self.f.walls
+        lpart = cp.zeros((L, n), self.idt)
+        lcount = cp.zeros(n, np.uint8)
+        xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
+        self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount)
+        self._raise_errors()
+        cnt, part = lcount.get().astype(np.int64), lpart.get().astype(np.int64)
+        del lpart, lcount
+        live = np.arange(L)[:, None] < cnt[None, :]
+        s_idx, p_idx = np.nonzero(live)
+        rid, rpart = ids[p_idx], part[s_idx, p_idx]
+        return ids, rid, rpart, np.zeros((len(rid), 3))
+
+    def history_rows(self) -> dict:
+        _, rid, rpart, rxi = self._rows()
+        o = np.lexsort((rpart, rid))
+        return dict(id=rid[o], partner=rpart[o], xi=rxi[o])
+
+    def contacts(self) -> dict:
+        st = self._all_rows_state()
+        _, rid, rpart, rxi = self._rows()
+        sid = st["id"]
+        pos, r = st["position"], st["radius"]
+        m = self.model
+        pair = (rpart >= 0) & (rid < rpart)
+        i, j, xi = rid[pair], rpart[pair], rxi[pair]
+        ii, jj = np.searchsorted(sid, i), np.searchsorted(sid, j)
+        d = pos[jj] - pos[ii]
+        L = m.hi - m.lo
+        for ax in np.flatnonzero(m.periodic):
+            d[:, ax] -= L[ax] * np.round(d[:, ax] / L[ax])
+        ov = r[ii] + r[jj] - np.linalg.norm(d, axis=1)
+        o = np.lexsort((j, i))
+        wsel = rpart < 0
+        wp, ww, wxi = rid[wsel], (-1 - rpart[wsel]).astype(np.int64), rxi[wsel]
+        wi = np.searchsorted(sid, wp)
+        wov = np.array([r[a] - (pos[a] - m.walls_point[w]) @ m.walls_normal[w] for a, w in zip(wi, ww)],
+                       dtype=np.float64).reshape(-1)
+        ow = np.lexsort((ww, wp))
+        return dict(i=i[o], j=j[o], overlap=ov[o], xi=xi[o], wall_particle=wp[ow], wall=ww[ow],
+                    wall_overlap=wov[ow], wall_xi=wxi[ow])
+
+    # ---- checkpoint / restore -------------------------------------------------------------------
+    def raw_state(self) -> dict:
+        ids, o = self._host_order()
+        X, V, VH = self.X[self.cur].get(), self.V[self.cur].get(), self.VH.get()
+        ve = np.stack([X[:, 3], V[:, 0], V[:, 1]], 1)[o]
+        vh = VH[o, :3]
+        rdt = self.rdt
+        dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
+        st = self._all_rows_state()
+        out = dict(id=ids[o], x=X[o, :3], v_half=vh, x_ref=X[o, :3],
+                   radius=st["radius"].astype(rdt), mass=st["mass"].astype(rdt),
+                   material=st["material"], cuda_v_est=ve)
+        if self.AP is not None:
+            # the kernel keeps a(t - dt) and v_est; a(t - 2dt) follows from v_est = v + dt a1 - dt/2 a2
+            ap = self.AP.get().T[o]
+            out.update(a_prev=ap, a_prev2=((vh + dt * ap - ve) / half).astype(rdt))
+        else:
+            out.update(a_prev=((ve - vh) / half).astype(rdt))
+        if self.f.rotation:
+            W, WH = self.W[self.cur].get()[o, :3], self.WH.get()[o, :3]
+            out.update(w_half=WH, cuda_w_est=W)
+            if self.ALP is not None:
+                alp = self.ALP.get().T[o]
+                out.update(alpha_prev=alp, alpha_prev2=((WH + dt * alp - W) / half).astype(rdt))
+            else:
+                out.update(alpha_prev=((W - WH) / half).astype(rdt))
+        out.update({f"history_{k}": v for k, v in self.history_rows().items()})
+        return out
+
+    def device_rows(self) -> dict:
+        """This backend's own buffers in their (sorted) order, for a restart that continues bit for bit:
+        raw_state() is in id order, and loading it re-sorts and rebuilds the list, which changes the
+        force summation order. With these the restart holds the same rows, list, history and path as
+        the uninterrupted run. (Checkpoints store them; other backends ignore them.)"""
+        bufs = dict(id=self.ids, X=self.X[self.cur], V=self.V[self.cur], VH=self.VH, AP=self.AP, W=self.W[self.cur],
+                    WH=self.WH, ALP=self.ALP, rad=self.rad, mass=self.mass, mat=self.mat, hcount=self.hcount,
+                    hidx=self.hidx, hxi=self.hxi, maxpath=self.maxpath)
+        if self._stepped == "prev":             # contacts() of the last step list at the previous positions
+            bufs["Xprev"] = self.X[1 - self.cur]
+        out = {f"cuda_rows_{k}": v.get() for k, v in bufs.items() if v is not None}
+        out["cuda_rows_id"] = out["cuda_rows_id"].astype(np.int64)
+        out["cuda_rows_check"] = np.array([self._path_prev, self._since_check, 1.0 if self._stepped else 0.0])
+        return out
+
+    def _load_device_rows(self, raw: dict) -> bool:
+        """Load device_rows() when they are this build's (same particles, precision and buffers); False
+        when they are not, and the raw arrays are loaded the general way."""
+        g = {k[len("cuda_rows_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("cuda_rows_")}
+        want = {"X": self.X[0], "V": self.V[0], "VH": self.VH, "AP": self.AP, "W": self.W[0], "WH": self.WH,
+                "ALP": self.ALP, "rad": self.rad, "mass": self.mass, "mat": self.mat}
+        if "hidx" not in g or len(g["id"]) != self.n:
+            return False
+        if not np.array_equal(np.sort(g["id"]), np.sort(np.asarray(raw["id"], np.int64))):
+            return False
+        for k, a in want.items():
+            if (a is None) != (k not in g) or (a is not None and (g[k].dtype != a.dtype or g[k].shape != a.shape)):
+                return False
+        if self.f.friction and ("hxi" not in g or g["hxi"].dtype != np.dtype(self.cdt)):
+            return False
+        cp = self.cp
+        self.cur = 0
+        for k in want:
+            if k in g:
+                if k in ("X", "V", "W"):
+                    getattr(self, k)[0] = cp.asarray(g[k])
+                else:
+                    setattr(self, k, cp.asarray(g[k]))
+        if "Xprev" in g:
+            self.X[1] = cp.asarray(g["Xprev"])
+        self.ids = cp.asarray(g["id"].astype(self.idt))
+        self.dense_ids = _dense(g["id"])
+        if g["hidx"].shape[0] != self.slots:
+            self.slots = int(g["hidx"].shape[0])
+            self._compile()
+        self.hcount, self.hidx = cp.asarray(g["hcount"]), cp.asarray(g["hidx"])
+        self.hxi = cp.asarray(g["hxi"]) if self.f.friction else None
+        self.maxpath[...] = cp.asarray(g["maxpath"])
+        self._path_prev, self._since_check = float(g["check"][0]), int(g["check"][1])
+        self._stepped = ("prev" if "Xprev" in g else "cur") if g["check"][2] else False
+        self.err.fill(0)
+        return True
+
+    def load_raw_state(self, raw: dict):
+        """Continue from raw arrays: bit for bit from this backend's device_rows(); else from raw_state()
+        of this backend or of NumPy (through v_est), re-sorted and with the list rebuilt."""
+        if self._load_device_rows(raw):
+            return
+        cp, rdt = self.cp, self.rdt
+        o = np.argsort(np.asarray(raw["id"]), kind="stable")
+        ids = np.asarray(raw["id"], np.int64)[o]
+        if len(ids) != self.n:
+            raise ValueError("raw state has a different particle count")
+        dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
+        lin = self.f.extrapolate_linear
+
+        def estimate(vkey, akey):
+            """v_est of the next step from the reference's arrays (older checkpoints: a_prev2 = a_prev)."""
+            v = np.asarray(raw[vkey], rdt)[o]
+            a1 = np.asarray(raw[akey], rdt)[o]
+            if lin:
+                a2 = np.asarray(raw.get(akey + "2", raw[akey]), rdt)[o]
+                return v + dt * a1 - half * a2
+            return v + half * a1 if self.f.extrapolate_velocity else v
+        vh = np.asarray(raw["v_half"], rdt)[o]
+        ve = np.asarray(raw["cuda_v_est"], rdt)[o] if "cuda_v_est" in raw else estimate("v_half", "a_prev")
+        if lin:
+            self.AP = cp.asarray(np.ascontiguousarray(np.asarray(raw["a_prev"], rdt)[o].T))
+        x = np.empty((self.n, 4), rdt)
+        x[:, :3] = np.asarray(raw["x"], rdt)[o]
+        x[:, 3] = ve[:, 0]
+        self.cur = 0
+        self.X[0] = cp.asarray(x)
+        self.V[0] = cp.asarray(np.ascontiguousarray(ve[:, 1:]))
+        v4 = np.zeros((self.n, 4), rdt)
+        v4[:, :3] = vh
+        self.VH = cp.asarray(v4)
+        if self.f.rotation:
+            wh = np.asarray(raw["w_half"], rdt)[o]
+            we = np.asarray(raw["cuda_w_est"], rdt)[o] if "cuda_w_est" in raw else estimate("w_half", "alpha_prev")
+            if lin:
+                self.ALP = cp.asarray(np.ascontiguousarray(np.asarray(raw["alpha_prev"], rdt)[o].T))
+            w4 = np.zeros((self.n, 4), rdt)
+            w4[:, :3] = we
+            self.W[0] = cp.asarray(w4)
+            w4[:, :3] = wh
+            self.WH = cp.asarray(w4)
+        if self.f.polydisperse:
+            self.rad = cp.asarray(np.asarray(raw["radius"], rdt)[o])
+            self.mass = cp.asarray(np.asarray(raw["mass"], rdt)[o])
+        if self.mat is not None:
+            self.mat = cp.asarray(np.asarray(raw["material"], np.int32)[o])
+        self.ids = cp.asarray(ids.astype(self.idt))
+        self.dense_ids = _dense(ids)
+        hid, hpart = np.asarray(raw.get("history_id", [])), np.asarray(raw.get("history_partner", []))
+        hxi = np.asarray(raw.get("history_xi", np.zeros((0, 3))))
+        self._stepped = "cur" if len(hid) > 0 else False
+        if self.f.friction:
+            # rows as list entries (touching) in the current (id) order; the re-sort's build carries them
+            idx = np.searchsorted(ids, hid)
+            counts = np.bincount(idx, minlength=self.n) if len(idx) else np.zeros(self.n, np.int64)
+            need = int(counts.max()) if len(idx) else 0
+            if need > self.slots:
+                if self.fixed_slots:
+                    raise CapacityError(f"a particle has {need} contacts in the restart, more than {self.slots} slots")
+                self._resize(need + 2)
+            elif self.hidx is None:
+                self._resize(max(1, self.slots))
+            S = self.slots
+            cnt = np.zeros(self.n, np.int64)
+            ent = np.zeros((S, self.n), np.uint32)
+            xi = np.zeros((3, S, self.n), self.cdt)
+            for a, p, v in zip(idx, hpart, hxi):
+                p = int(p)
+                code = (0x7FFFFFFF - (-1 - p)) if p < 0 else int(np.searchsorted(ids, p))
+                ent[cnt[a], a] = np.uint32(code) | np.uint32(0x80000000)
+                xi[:, cnt[a], a] = v
+                cnt[a] += 1
+            self.hcount = cp.asarray(cnt.astype(np.uint8))
+            self.hidx = cp.asarray(ent)
+            self.hxi = cp.asarray(xi)
+        self.err.fill(0)
+        self._resort()
