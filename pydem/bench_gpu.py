@@ -86,25 +86,30 @@ def live_contacts(be) -> float:
     return float(live.sum(0).mean().get())
 
 
-def window_share(be, halo: int = 64, rest: int = 0) -> float:
+def window_share(be, halo: int = 64, rest: int = 0, chunk: int = 1 << 20) -> float:
     """Share of listed partners whose sorted index lies within `halo` rows of their particle's step
     block (its first row - halo .. its last row + halo): what the STAGE_WINDOW variant reads from
     shared memory instead of global memory. With `rest` (STAGE_REST) also the first `rest` partners
     outside it of each thread (a lane's slots, in slot order), which that variant stages too. Walls and a
-    slot past the count do not count."""
+    slot past the count do not count. Counted `chunk` particles at a time (a bench at the largest N has
+    little memory to spare)."""
     cp, n = be.cp, be.n
     per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
-    first = (cp.arange(n, dtype=np.int64) // per_block) * per_block
-    j = (be.hidx & 0x7FFFFFFF).astype(np.int64)
-    pair = listed_slots(be) & (j < n)                           # wall codes lie above every index
-    near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
-    staged = int(near.sum().get())
-    if rest:
-        outside = pair & ~near
-        for lane in range(be.step_lanes):                       # lane l computes slots l, l + lanes, ...
-            rank = outside[lane::be.step_lanes].astype(np.int32).cumsum(axis=0)
-            staged += int((outside[lane::be.step_lanes] & (rank <= rest)).sum().get())
-    listed = int(pair.sum().get())
+    slot = cp.arange(be.slots, dtype=np.int32)[:, None]
+    staged = listed = 0
+    for c0 in range(0, n, chunk):
+        c1 = min(n, c0 + chunk)
+        first = (cp.arange(c0, c1, dtype=np.int64) // per_block) * per_block
+        j = (be.hidx[:, c0:c1] & 0x7FFFFFFF).astype(np.int64)
+        pair = (slot < be.hcount[c0:c1].astype(np.int32)[None, :]) & (j < n)   # wall codes lie above every index
+        near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
+        staged += int(near.sum().get())
+        listed += int(pair.sum().get())
+        if rest:
+            outside = pair & ~near
+            for lane in range(be.step_lanes):                   # lane l computes slots l, l + lanes, ...
+                rank = outside[lane::be.step_lanes].astype(np.int32).cumsum(axis=0)
+                staged += int((outside[lane::be.step_lanes] & (rank <= rest)).sum().get())
     return float(staged) / listed if listed else 0.0
 
 

@@ -277,6 +277,7 @@ def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
                 outside = [q for q in partners if not lo <= q < hi]
                 staged += len(partners) - len(outside) + min(rest, len(outside))
         assert window_share(be, halo, rest) == pytest.approx(staged / len(i), abs=1e-12)
+        assert window_share(be, halo, rest, chunk=77) == pytest.approx(staged / len(i), abs=1e-12)   # in pieces
         assert window_share(be, halo, rest) > window_share(be, halo)
 
 
