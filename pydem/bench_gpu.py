@@ -72,36 +72,39 @@ def copy_bandwidth():
     return 2 * (1 << 28) / t
 
 
-def listed_slots(be):
-    """(slots, N) mask of the list entries in use (slot s of particle i: s < its count)."""
+CHUNK = 1 << 20      # particles a counting pass takes at a time (a bench at the largest N has little memory to spare)
+
+
+def listed_slots(be, c0: int = 0, c1: int | None = None):
+    """(slots, c1 - c0) mask of the list entries in use of particles c0 .. c1 (slot s of particle i: s < its
+    count)."""
     s = be.cp.arange(be.slots, dtype=np.int32)[:, None]
-    return s < be.hcount.astype(np.int32)[None, :]
+    return s < be.hcount[c0:c1].astype(np.int32)[None, :]
 
 
-def live_contacts(be) -> float:
+def live_contacts(be, chunk: int = CHUNK) -> float:
     """Mean touching list entries per particle (frictional lists keep the touching bit)."""
     if not be.f.friction or be.hidx is None:
         return 0.0
-    live = listed_slots(be) & ((be.hidx >> 31) != 0)
-    return float(live.sum(0).mean().get())
+    live = sum(int((listed_slots(be, c0, c0 + chunk) & ((be.hidx[:, c0:c0 + chunk] >> 31) != 0)).sum().get())
+               for c0 in range(0, be.n, chunk))
+    return live / be.n
 
 
-def window_share(be, halo: int = 64, rest: int = 0, chunk: int = 1 << 20) -> float:
+def window_share(be, halo: int = 64, rest: int = 0, chunk: int = CHUNK) -> float:
     """Share of listed partners whose sorted index lies within `halo` rows of their particle's step
     block (its first row - halo .. its last row + halo): what the STAGE_WINDOW variant reads from
     shared memory instead of global memory. With `rest` (STAGE_REST) also the first `rest` partners
     outside it of each thread (a lane's slots, in slot order), which that variant stages too. Walls and a
-    slot past the count do not count. Counted `chunk` particles at a time (a bench at the largest N has
-    little memory to spare)."""
+    slot past the count do not count."""
     cp, n = be.cp, be.n
     per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
-    slot = cp.arange(be.slots, dtype=np.int32)[:, None]
     staged = listed = 0
     for c0 in range(0, n, chunk):
         c1 = min(n, c0 + chunk)
         first = (cp.arange(c0, c1, dtype=np.int64) // per_block) * per_block
         j = (be.hidx[:, c0:c1] & 0x7FFFFFFF).astype(np.int64)
-        pair = (slot < be.hcount[c0:c1].astype(np.int32)[None, :]) & (j < n)   # wall codes lie above every index
+        pair = listed_slots(be, c0, c1) & (j < n)               # wall codes lie above every index
         near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
         staged += int(near.sum().get())
         listed += int(pair.sum().get())

@@ -279,6 +279,12 @@ def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
         assert window_share(be, halo, rest) == pytest.approx(staged / len(i), abs=1e-12)
         assert window_share(be, halo, rest, chunk=77) == pytest.approx(staged / len(i), abs=1e-12)   # in pieces
         assert window_share(be, halo, rest) > window_share(be, halo)
+    # the bench's touching-entry count, whole and in pieces, against the list's own bits
+    from pydem.bench_gpu import live_contacts
+    be.advance(3, 0)                                   # (the step sets the touching bits; the prime does not)
+    raw, cnt = be.hidx.get(), be.hcount.get().astype(int)
+    touching = sum(int((raw[:cnt[p], p] >> 31).sum()) for p in range(be.n)) / be.n
+    assert touching > 0 and live_contacts(be) == pytest.approx(touching) == live_contacts(be, chunk=77)
 
 
 def _wall_entries(be):
