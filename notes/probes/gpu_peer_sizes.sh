@@ -1,7 +1,7 @@
 #!/bin/bash
 # One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW (+ STAGE_REST) / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
-# and last) at N = 160^3 (4.1M); DEM-Engine beside pydem on sc-dense at the same N in the same call; the CUDA parity
-# tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
+# and last) at N = 160^3 (4.1M); the CUDA parity tests under the fastest of them; DEM-Engine beside pydem on
+# sc-dense at the same N in the same call; the staging under compute-sanitizer; the parity tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
 # deme_sc_dense.py beside it).
 # The pieces run in the order they matter (the call's 10-minute limit may cut the last ones; what was
@@ -17,7 +17,26 @@ b() { local t=$1; shift; timeout "$t" python -m pydem bench --backend cuda "$@" 
 ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   local v=$1 o=$2; shift 2
   echo "== variant: ${v:-default} $*"
+  echo "$o|$v" >> "$WORK/variants.txt"
   PYDEM_KERNEL_DEFINES="$v" b 60 "$@" --out "$WORK/$o" | grep -A4 "^cuda"
+}
+best() {   # the flags of the fastest variant run so far (the default's "" if none beat it)
+  python - "$WORK" <<'PY'
+import json, pathlib, sys
+work = pathlib.Path(sys.argv[1]); best, flags = 0.0, ""
+for line in (work / "variants.txt").read_text().splitlines():
+    name, v = line.split("|", 1)
+    for f in (work / name).glob("bench-*.json"):
+        r = json.loads(f.read_text())
+        if r.get("friction") and r["particle_steps_per_s"] > best:
+            best, flags = r["particle_steps_per_s"], v
+print(flags)
+PY
+}
+parity() {   # $1 = variant flags
+  echo "== parity under ${1:-default}"
+  PYDEM_KERNEL_DEFINES="$1" PYDEM_REQUIRE_GPU=1 timeout 150 python -m pytest -q -p no:cacheprovider \
+    tests/test_cuda_parity.py 2>&1 | tail -n 3
 }
 {
   ab "" ab0 --n 160
@@ -29,6 +48,7 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "-DFAST_MATH" ab1 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DFAST_MATH" w32r1f --n 160
   ab "" ab3 --n 160
+  parity "$(best)"          # the fastest frictional build's parity, before anything else (adoption needs both)
   b 270 --n 160 --peer-bundle .peer/deme-site.tar.xz --out "$WORK/peer"
   # the staging variants' shared-memory reads and barriers under the sanitizer (a small window, so both
   # the staged and the global paths run on 512 particles)
@@ -44,9 +64,7 @@ ab() {   # $1 = variant flags, $2 = out name, rest = bench args
   ab "-DSTAGE_WINDOW=64" nfw64 --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" nfw64r2 --n 160 --frictionless
   ab "-DFAST_MATH -DPREFETCH_ALWAYS" nf1 --n 160 --frictionless
-  echo "== parity under -DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS"
-  PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS" PYDEM_REQUIRE_GPU=1 timeout 120 python -m pytest -q \
-    -p no:cacheprovider tests/test_cuda_parity.py 2>&1 | tail -n 3
+  parity "-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS"
   ab "-DPREFETCH_ALWAYS" ab4 --n 160
   ab "-DSTREAM_LOADS" ab5 --n 160
   ab "" ab6 --n 160
