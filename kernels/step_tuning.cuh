@@ -94,8 +94,10 @@ __device__ __forceinline__ void copy_async_wait_all()
 #endif
 #ifdef EXTRAP2
 #define OWN_TRANS_BYTES (sizeof(real4) + 3 * sizeof(real))    // v_half, a(t - dt)
+#define EX2_LEN(len) (len)                                     // (likewise for arrays of a(t - dt))
 #else
 #define OWN_TRANS_BYTES (sizeof(real4))
+#define EX2_LEN(len) 1
 #endif
 #ifdef ROTATION
 #define OWN_BYTES (2 * OWN_TRANS_BYTES)                        // and omega_half, alpha(t - dt)
@@ -256,9 +258,9 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
 #endif
     constexpr int OWN = mode == 0 ? STEP_BLOCK : 1;
     __shared__ real4 r_vh[OWN];
-    __shared__ real r_ap[3 * OWN];
+    __shared__ real r_ap[EX2_LEN(3 * OWN)];
     __shared__ real4 r_wh[ROT_LEN(OWN)];
-    __shared__ real r_alp[ROT_LEN(3 * OWN)];
+    __shared__ real r_alp[ROT_LEN(EX2_LEN(3 * OWN))];
     if (mode == 0 && lane == 0) {                 // (lane 0 integrates)
         const int t = (int)threadIdx.x;
         copy_async(&r_vh[t], vh + i);
