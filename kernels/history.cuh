@@ -25,6 +25,9 @@ __device__ __forceinline__ int partner_row(unsigned int e, int i)
 }
 
 #ifdef FRICTION
+// component c of slot s of particle i in hxi (the layout above)
+__device__ __forceinline__ size_t xi_at(int c, int s, int i, int n) { return ((size_t)c * SLOTS + s) * n + i; }
+
 // Read through the read-only (non-coherent) path: every xi element is read by its owner thread once,
 // before that thread writes it, and by no other thread, so no load can see a stale line. This lets the
 // compiler issue the loads of later slots ahead of the stores of earlier ones (a plain load may not
@@ -32,17 +35,15 @@ __device__ __forceinline__ int partner_row(unsigned int e, int i)
 __device__ __forceinline__ c3 xi_load(const creal* __restrict__ hxi, int s, int i, int n)
 {
 #ifdef STREAM_LOADS
-    return mk3(ld_once(hxi + ((size_t)0 * SLOTS + s) * n + i), ld_once(hxi + ((size_t)1 * SLOTS + s) * n + i),
-               ld_once(hxi + ((size_t)2 * SLOTS + s) * n + i));
+    return mk3(ld_once(hxi + xi_at(0, s, i, n)), ld_once(hxi + xi_at(1, s, i, n)), ld_once(hxi + xi_at(2, s, i, n)));
 #else
-    return mk3(__ldg(hxi + ((size_t)0 * SLOTS + s) * n + i), __ldg(hxi + ((size_t)1 * SLOTS + s) * n + i),
-               __ldg(hxi + ((size_t)2 * SLOTS + s) * n + i));
+    return mk3(__ldg(hxi + xi_at(0, s, i, n)), __ldg(hxi + xi_at(1, s, i, n)), __ldg(hxi + xi_at(2, s, i, n)));
 #endif
 }
 __device__ __forceinline__ void xi_store(creal* __restrict__ hxi, int s, int i, int n, c3 xi)
 {
-    hxi[((size_t)0 * SLOTS + s) * n + i] = xi.x;
-    hxi[((size_t)1 * SLOTS + s) * n + i] = xi.y;
-    hxi[((size_t)2 * SLOTS + s) * n + i] = xi.z;
+    hxi[xi_at(0, s, i, n)] = xi.x;
+    hxi[xi_at(1, s, i, n)] = xi.y;
+    hxi[xi_at(2, s, i, n)] = xi.z;
 }
 #endif

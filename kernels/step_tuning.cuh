@@ -215,6 +215,21 @@ __device__ __forceinline__ void own_rows(OwnRows& o, int i, int n, const real4* 
     load_own_rows<part>(o, i, n, mode == 1, vh, ap, wh, alp);
 }
 
+#ifdef STAGE_REST
+// Copy particle i's row (v_half or omega_half) and, with EXTRAP2, its three a(t - dt) components (SoA) into
+// the thread's column of the staged arrays.
+__device__ __forceinline__ void stage_own_rows(real4* row_col, real* prev_col, const real4* __restrict__ row,
+                                               const real* __restrict__ prev, int i, int n)
+{
+    const int t = (int)threadIdx.x;
+    copy_async(&row_col[t], row + i);
+#ifdef EXTRAP2
+#pragma unroll
+    for (int c = 0; c < 3; ++c) copy_async(&prev_col[c * STEP_BLOCK + t], prev + (size_t)c * n + i);
+#endif
+}
+#endif
+
 // The block's window, staged: every thread of the block must call it (it holds a barrier). Call it
 // after the thread's own rows and its list entries ent[] (cnt listed) are loaded, so that those
 // loads overlap the staging. The listing mode (2, one thread per particle, run only for contact
@@ -262,18 +277,9 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
     __shared__ real4 r_wh[ROT_LEN(OWN)];
     __shared__ real r_alp[ROT_LEN(EX2_LEN(3 * OWN))];
     if (mode == 0 && lane == 0) {                 // (lane 0 integrates)
-        const int t = (int)threadIdx.x;
-        copy_async(&r_vh[t], vh + i);
-#ifdef EXTRAP2
-#pragma unroll
-        for (int c = 0; c < 3; ++c) copy_async(&r_ap[c * STEP_BLOCK + t], ap + (size_t)c * n + i);
-#endif
+        stage_own_rows(r_vh, r_ap, vh, ap, i, n);
 #ifdef ROTATION
-        copy_async(&r_wh[t], wh + i);
-#ifdef EXTRAP2
-#pragma unroll
-        for (int c = 0; c < 3; ++c) copy_async(&r_alp[c * STEP_BLOCK + t], alp + (size_t)c * n + i);
-#endif
+        stage_own_rows(r_wh, r_alp, wh, alp, i, n);
 #endif
     }
     win.ovh = r_vh;
@@ -292,7 +298,7 @@ __device__ __forceinline__ Window stage_window(const real4* __restrict__ xc, con
             if (mode == 0 && (ent[k] & SLOT_TOUCH)) {
 #pragma unroll
                 for (int c = 0; c < 3; ++c)
-                    copy_async(&r_xi[(k * 3 + c) * STEP_BLOCK + t], hxi + ((size_t)c * SLOTS + s) * n + i);
+                    copy_async(&r_xi[(k * 3 + c) * STEP_BLOCK + t], hxi + xi_at(c, s, i, n));
             }
 #endif
             if ((unsigned int)(j - win.base) >= (unsigned int)WINDOW_LEN && o < STAGE_REST) {

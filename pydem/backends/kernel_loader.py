@@ -195,14 +195,18 @@ def tuning_defines() -> tuple:
 STATIC_SHARED_BYTES = 48 * 1024
 
 
+def _row_bytes(names) -> int:
+    """A partner's staged rows (X, V and W with ROTATION), as step_tuning.cuh's ROW_BYTES."""
+    real = 8 if "REAL_DOUBLE" in names else 4
+    return 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
+
+
 def stage_bytes(flags) -> int:
     """Shared memory a block of the STAGE_PARTNERS step variant needs (as step_tuning.cuh's STAGE_BYTES)."""
     names = {split_define(f)[0] for f in flags}
-    real = 8 if "REAL_DOUBLE" in names else 4
     lanes = define_value(flags, "STEP_LANES", 1)
     per = -(-define_value(flags, "SLOTS", 12) // lanes)
-    per_slot = 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
-    return per * define_value(flags, "STEP_BLOCK", 128) * per_slot
+    return per * define_value(flags, "STEP_BLOCK", 128) * _row_bytes(names)
 
 
 def window_bytes(flags) -> tuple[int, int]:
@@ -213,7 +217,7 @@ def window_bytes(flags) -> tuple[int, int]:
     creal = 8 if "CREAL_DOUBLE" in names else 4
     lanes = define_value(flags, "STEP_LANES", 1)
     block = define_value(flags, "STEP_BLOCK", 128)
-    row = 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
+    row = _row_bytes(names)
     window = (block // lanes + 2 * define_value(flags, "STAGE_WINDOW", 0)) * row
     rest = 0
     if "STAGE_REST" in names:
@@ -252,8 +256,8 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     extra = default_tuning(flags, env) + tuple(f for f in env if split_define(f)[0] != "NO_DEFAULT_TUNING")
     names = {split_define(f)[0] for f in extra}
     drop, why = set(), None
-    if compute_capability < 80 and names & {"STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST"}:
-        drop = {"STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST"}
+    if compute_capability < 80 and names & set(STAGING):
+        drop = set(STAGING)
         why = f"this GPU (sm_{compute_capability}) has no cp.async (sm_80 and newer)"
     elif "STAGE_PARTNERS" in names:
         need = stage_bytes(list(flags) + list(extra))
