@@ -193,7 +193,15 @@ def test_default_tuning_is_overridden_flag_by_flag(monkeypatch):
         monkeypatch.setenv("PYDEM_KERNEL_DEFINES", env)
         assert kl.build_tuning(fr, 90) == want_fr, env
         assert kl.build_tuning(nf, 90) == want_nf, env
+    # a default this build can't take goes quietly (the build's own choice); the same flag set by the
+    # user warns with the reason
+    import warnings
     monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "")
     big = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DCREAL_DOUBLE", "-DSLOTS=12"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert kl.build_tuning(big, 90) == ("-DSTAGE_WINDOW=64",)
+        assert kl.build_tuning(fr, 75) == ()
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_WINDOW=64 -DSTAGE_REST=2")
     with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build"):
         assert kl.build_tuning(big, 90) == ("-DSTAGE_WINDOW=64",)

@@ -274,8 +274,12 @@ def build_tuning(flags, compute_capability: int) -> tuple:
     drop &= names
     if not drop:
         return extra
-    warnings.warn(f"tuning: {' and '.join(sorted(drop))} left out of this build: {why}",
-                  RuntimeWarning, stacklevel=2)
+    # a default that this build can't take goes quietly (it is the build's choice, not the user's); a flag
+    # the user set in PYDEM_KERNEL_DEFINES warns with the reason
+    asked = drop & {split_define(f)[0] for f in env}
+    if asked:
+        warnings.warn(f"tuning: {' and '.join(sorted(asked))} left out of this build: {why}",
+                      RuntimeWarning, stacklevel=2)
     return tuple(f for f in extra if split_define(f)[0] not in drop)
 
 
