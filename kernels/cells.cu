@@ -1,6 +1,8 @@
 // cells.cu: linked cells in Hilbert order (DESIGN.md section 2).
 // cell_keys   reads x[N] real4 (wraps periodic axes in place: writes x), writes packed[N] uint64 =
-//             (Hilbert key of the particle's cell << 32) | current index, for one cupy sort.
+//             (Hilbert key of the particle's cell << shift) | current index, for one cupy sort; the
+//             host picks shift (kernel_loader.key_shift) so that the key's 3 HBITS bits and the index
+//             both fit 64 bits, or passes 0 for the key alone (then it sorts with cupy.argsort).
 // cell_ranges reads x[N] (already permuted into the sorted order), writes cells[NCX*NCY*NCZ] int2
 //             = (first, one past last) sorted position of each linear cell (zeroed by the host first).
 #include "common.cuh"
@@ -19,7 +21,7 @@ __device__ __forceinline__ int3 cell3(const real4& p)
                      cell_of(p.z, P_LOZ, P_CWZ, NCZ, false));
 }
 
-extern "C" __global__ void cell_keys(real4* __restrict__ x, unsigned long long* __restrict__ packed, int n)
+extern "C" __global__ void cell_keys(real4* __restrict__ x, unsigned long long* __restrict__ packed, int n, int shift)
 {
     const int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
@@ -38,7 +40,7 @@ extern "C" __global__ void cell_keys(real4* __restrict__ x, unsigned long long* 
 #endif
     const int3 c = cell3(p);
     const unsigned long long key = hilbert_key((unsigned)c.x, (unsigned)c.y, (unsigned)c.z, HBITS);
-    packed[i] = (key << 32) | (unsigned long long)(unsigned)i;
+    packed[i] = shift ? (key << shift) | (unsigned long long)(unsigned)i : key;
 }
 
 extern "C" __global__ void cell_ranges(const real4* __restrict__ x, int2* __restrict__ cells, int n)

@@ -171,27 +171,28 @@ __device__ __forceinline__ void report(unsigned long long* err, unsigned long lo
 // v_half, a(t-dt)). With STREAM_LOADS it bypasses L1 (ld.global.nc.L1::no_allocate), so that L1 keeps
 // the partner rows the neighbouring threads gather; the read-only path is right because each such
 // element is read by its owner before the owner writes it, and by no other thread. Without
-// STREAM_LOADS it is a plain load. (Inline asm without `volatile`: the compiler may still schedule it
-// early; the value's use orders it before the owner's store.)
+// STREAM_LOADS it is a plain load. The asm clobbers "memory": without it the compiler sees a load that
+// reads no memory and may move it after the owner's store to the same row (a(t-dt) is overwritten by
+// a(t), whose value does not depend on the load, so nothing else orders the two).
 template <typename T>
 __device__ __forceinline__ T ld_once(const T* p) { return *p; }
 #if defined(STREAM_LOADS) && !defined(PYDEM_CPU_EMULATION)
 __device__ __forceinline__ float ld_once(const float* p)
 {
     float r;
-    asm("ld.global.nc.L1::no_allocate.f32 %0, [%1];" : "=f"(r) : "l"(p));
+    asm("ld.global.nc.L1::no_allocate.f32 %0, [%1];" : "=f"(r) : "l"(p) : "memory");
     return r;
 }
 __device__ __forceinline__ double ld_once(const double* p)
 {
     double r;
-    asm("ld.global.nc.L1::no_allocate.f64 %0, [%1];" : "=d"(r) : "l"(p));
+    asm("ld.global.nc.L1::no_allocate.f64 %0, [%1];" : "=d"(r) : "l"(p) : "memory");
     return r;
 }
 __device__ __forceinline__ unsigned int ld_once(const unsigned int* p)
 {
     unsigned int r;
-    asm("ld.global.nc.L1::no_allocate.u32 %0, [%1];" : "=r"(r) : "l"(p));
+    asm("ld.global.nc.L1::no_allocate.u32 %0, [%1];" : "=r"(r) : "l"(p) : "memory");
     return r;
 }
 #ifndef REAL_DOUBLE
@@ -199,7 +200,7 @@ __device__ __forceinline__ float4 ld_once(const float4* p)
 {
     float4 r;
     asm("ld.global.nc.L1::no_allocate.v4.f32 {%0,%1,%2,%3}, [%4];"
-        : "=f"(r.x), "=f"(r.y), "=f"(r.z), "=f"(r.w) : "l"(p));
+        : "=f"(r.x), "=f"(r.y), "=f"(r.z), "=f"(r.w) : "l"(p) : "memory");
     return r;
 }
 #endif

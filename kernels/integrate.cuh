@@ -57,7 +57,7 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
     if (!prime) { px = own.ap[0]; py = own.ap[1]; pz = own.ap[2]; }
     x.w = (v.x + dt * ax) - half * px;
     const real2 ve = {(v.y + dt * ay) - half * py, (v.z + dt * az) - half * pz};
-    ap[i] = ax; ap[n + i] = ay; ap[2 * (size_t)n + i] = az;
+    ap[i] = ax; ap[(size_t)n + i] = ay; ap[2 * (size_t)n + i] = az;
 #elif defined(EXTRAP)
     x.w = v.x + half * ax;
     const real2 ve = {v.y + half * ay, v.z + half * az};
@@ -109,7 +109,7 @@ __device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 
     real px = ax, py = ay, pz = az;
     if (!prime) { px = own.alp[0]; py = own.alp[1]; pz = own.alp[2]; }
     e.x = (w.x + dt * ax) - half * px; e.y = (w.y + dt * ay) - half * py; e.z = (w.z + dt * az) - half * pz;
-    alp[i] = ax; alp[n + i] = ay; alp[2 * (size_t)n + i] = az;
+    alp[i] = ax; alp[(size_t)n + i] = ay; alp[2 * (size_t)n + i] = az;
 #elif defined(EXTRAP)
     e.x = w.x + half * ax; e.y = w.y + half * ay; e.z = w.z + half * az;
 #else

@@ -65,7 +65,7 @@ build_list(const real4* __restrict__ x, const real* __restrict__ rad, const int2
 #else
                 if (xx < 0 || xx >= NCX) continue;
 #endif
-                const int2 cr = cells[(z * NCY + y) * NCX + xx];
+                const int2 cr = cells[((size_t)z * NCY + y) * NCX + xx];
                 for (int j = cr.x; j < cr.y; ++j) {
                     if (j == i) continue;
                     const real4 xj4 = x[j];

@@ -239,6 +239,43 @@ def test_hilbert_kernel_matches_python(gpu):
         assert np.array_equal(out.get().astype(np.int64), hilbert_keys(c[:, 0], c[:, 1], c[:, 2], bits))
 
 
+def _long_row(ncx_cells: int) -> Scene:
+    """Clusters of a dense frictional packing strung along x over about `ncx_cells` cells, so that the grid's
+    Hilbert keys need 3 x bits_for(ncx) bits (33 and more past 1,024 cells an axis)."""
+    block = dense_frictional(n=4)
+    cut = 1.001e-3                                   # the cell width: 2 r + skin (0.001 of 2 r below)
+    length = ncx_cells * cut
+    hi = (length, block.domain.hi[1], block.domain.hi[2])
+    shifts = np.linspace(0.0, length - block.domain.hi[0], 6)
+    p = block.particles
+    rep = lambda a: np.concatenate([a] * len(shifts))
+    pos = np.concatenate([p.position + (dx, 0.0, 0.0) for dx in shifts])
+    return Scene(Particles(pos, rep(p.radius), velocity=rep(p.velocity), angular_velocity=rep(p.angular_velocity)),
+                 materials=block.materials, walls=_box(hi), domain=Domain((0, 0, 0), hi), gravity=block.gravity,
+                 dt=block.dt, options=Options(precision="float64", skin=0.001))     # a re-sort every few steps
+
+
+@pytest.mark.parametrize("ncx,bits,shift", [(1100, 11, 31), (2100, 12, 28), (300000, 19, 0)])
+def test_resort_orders_by_the_whole_hilbert_key_on_wide_grids(gpu, ncx, bits, shift):
+    """Past 1,024 cells an axis the Hilbert key has more than 32 bits: the re-sort still orders particles
+    by (whole key, index), packed lower beside the index or, where both don't fit 64 bits, argsorted.
+    Checked against pydem.hilbert's keys of the sorted cells and against the NumPy reference."""
+    from pydem.backends.cuda_backend import sort_key_shift
+    from pydem.hilbert import hilbert_keys
+    scene = _long_row(ncx)
+    sn, sc = _run_both(scene, 60, 20)
+    be = sc.backend
+    assert be.grid.bits == bits and sort_key_shift(be.grid.bits, be.n) == shift
+    assert be.n_rebuilds > 3
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9
+    be._resort()                                     # the order just after a sort (particles move on)
+    x = be.X[be.cur].get()[:, :3].astype(np.float64)
+    c = be.grid.cell_coords(x)
+    keys = hilbert_keys(c[:, 0], c[:, 1], c[:, 2], bits)
+    assert keys.max() >= 2 ** 32 or bits < 11          # keys past the low word are there to order
+    assert np.all(np.diff(keys.astype(np.int64)) >= 0), "particles not in Hilbert order after the re-sort"
+
+
 def test_sc_dense_smoke_float32(gpu):
     sim = Simulation(sc_dense(12, friction=True), backend="cuda")
     sim.run(steps=100)

@@ -79,6 +79,17 @@ def history_capacity(radius: np.ndarray, walls: int) -> int:
     return int(min(255, math.ceil(12 * ((1 + q) / 2) ** 2) + min(walls, 3)))
 
 
+def sort_key_shift(bits: int, n: int) -> int:
+    """Where cell_keys puts the Hilbert key (3 `bits` bits) above the index in one uint64, so that one
+    sort of the packed words orders by (key, index): 32 while the key fits the high word, else as high
+    as the index leaves room for; 0 when both do not fit 64 bits (then the key alone, argsorted)."""
+    key_bits = 3 * int(bits)
+    if key_bits <= 32:
+        return 32
+    shift = 64 - key_bits
+    return shift if n <= (1 << shift) else 0
+
+
 def fixed_capacity(slots):
     """A capacity the caller fixed (argument or PYDEM_HISTORY_SLOTS): overflow is then an error."""
     env = os.environ.get("PYDEM_HISTORY_SLOTS")
@@ -167,11 +178,17 @@ class CudaBackend(CudaStateIO):
         b += 1 + (slots or self.slots) * (4 + (3 * c if f.friction else 0))
         return b
 
+    def _sort_scratch_bytes(self) -> int:
+        """A re-sort's own allocations a particle: the permutation and the sort's temporary (12 B); the
+        argsort of a key too wide to share 64 bits with the index also holds a copy of the keys and an
+        int64 order (36 B)."""
+        return 12 if sort_key_shift(self.grid.bits, self.n) else 36
+
     def _oom_message(self):
         cp = self.cp
         free, _ = cp.cuda.runtime.memGetInfo()
         free += cp.get_default_memory_pool().free_bytes()
-        per = self.bytes_per_particle() + 8 * self.ncells / max(1, self.n) + 12
+        per = self.bytes_per_particle() + 8 * self.ncells / max(1, self.n) + self._sort_scratch_bytes()
         return (f"N = {self.n} particles need about {per * self.n / 1e9:.2f} GB of GPU memory "
                 f"({per:.0f} B per particle with this scene's features); {free / 1e9:.2f} GB is free, "
                 f"which fits about {int(free / per / 1.05):,} particles")
@@ -180,7 +197,7 @@ class CudaBackend(CudaStateIO):
         cp = self.cp
         free, _ = cp.cuda.runtime.memGetInfo()
         free += cp.get_default_memory_pool().free_bytes()
-        per = self.bytes_per_particle() + 12
+        per = self.bytes_per_particle() + self._sort_scratch_bytes()
         need = per * self.n + 8 * self.ncells
         if need * 1.05 > free:
             raise CapacityError(self._oom_message())
@@ -266,12 +283,18 @@ class CudaBackend(CudaStateIO):
         c, nx = self.cur, 1 - self.cur
         self._mark("start")
         packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
-        self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n)))
+        shift = sort_key_shift(self.grid.bits, n)
+        self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n), np.int32(shift)))
         self._mark("cell keys")
-        packed.sort()
-        self._mark("sort")
         perm = cp.empty(n, np.int32)
-        perm[...] = packed.view(np.uint32)[0::2]                 # low word: the old index
+        if shift:
+            packed.sort()
+            if shift < 32:                                       # the key's low bits share the low word
+                packed &= np.uint64((1 << shift) - 1)
+            perm[...] = packed.view(np.uint32)[0::2]             # low word: the old index
+        else:                                                    # the key alone: a stable argsort
+            perm[...] = cp.argsort(packed)
+        self._mark("sort")
         del packed
         spare = [self.X[nx]] + ([self.W[nx]] if f.rotation else [])
 

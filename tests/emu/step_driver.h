@@ -84,7 +84,9 @@ int main(int argc, char** argv)
     auto resort = [&]() {            // CudaBackend._resort
         const int grid = (n + 127) / 128;
         std::vector<unsigned long long> packed(n);
-        emu_launch(grid, 128, [&]() { cell_keys(X[cur].data(), packed.data(), n); });
+        // (the emulated scenes' keys fit the high word: CudaBackend's sort_key_shift is 32 for them)
+        static_assert(3 * HBITS <= 32, "the emulated re-sort packs the key above a 32-bit index");
+        emu_launch(grid, 128, [&]() { cell_keys(X[cur].data(), packed.data(), n, 32); });
         std::sort(packed.begin(), packed.end());
         std::vector<int> perm(n);
         for (int k = 0; k < n; ++k) perm[k] = (int)(packed[k] & 0xFFFFFFFFull);
