@@ -185,6 +185,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
         b.synchronize()
         ks.append(cp.cuda.get_elapsed_time(a, b))
         step += 1
+    be._raise_errors()                 # (before the re-sort below reorders the rows its ids are read from)
     be.phase_events = []
     be._resort()
     marks = be.phase_events

@@ -188,6 +188,34 @@ def test_slot_overflow_is_an_error(gpu):
         be.advance(2, 0)
 
 
+def test_out_of_memory_growing_the_list_is_a_capacity_error(gpu, monkeypatch):
+    """A list that cannot grow (the old and the new list are held together while its rows are copied)
+    stops with a CapacityError saying how many particles fit, and keeps the list it had."""
+    cp = gpu
+    sim = Simulation(dense_frictional(n=4), backend="cuda")
+    sim.run(steps=10)
+    be = sim.backend
+    s0, idx0 = be.slots, be.hidx
+    zeros = cp.zeros
+
+    def no_memory(shape, *a, **k):
+        if isinstance(shape, tuple) and be.n in shape and s0 + 3 in shape:
+            raise cp.cuda.memory.OutOfMemoryError(0, 0)
+        return zeros(shape, *a, **k)
+    monkeypatch.setattr(cp, "zeros", no_memory)
+    with pytest.raises(pydem.CapacityError, match=f"from {s0} to {s0 + 3} slots.*which fits about"):
+        be._resize(s0 + 3, s0 + 1)
+    assert be.slots == s0 and be.hidx is idx0
+    monkeypatch.setattr(cp, "zeros", zeros)
+    with pytest.raises(pydem.CapacityError, match="at most 255"):
+        be._resize(300, 256)
+    sn = Simulation(dense_frictional(n=4), backend="numpy")
+    sn.run(steps=10)
+    sim.run(steps=10)
+    sn.run(steps=10)
+    assert _pairs(sim.contacts()) == _pairs(sn.contacts())
+
+
 def test_loose_collisional_parity(gpu):
     """A loose, fast packing: contacts are made and broken and lists rebuilt many times; the contact
     sets stay equal to the reference's at every check."""

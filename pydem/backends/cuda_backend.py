@@ -188,10 +188,12 @@ class CudaBackend(CudaStateIO):
         cp = self.cp
         free, _ = cp.cuda.runtime.memGetInfo()
         free += cp.get_default_memory_pool().free_bytes()
-        per = self.bytes_per_particle() + 8 * self.ncells / max(1, self.n) + self._sort_scratch_bytes()
-        return (f"N = {self.n} particles need about {per * self.n / 1e9:.2f} GB of GPU memory "
-                f"({per:.0f} B per particle with this scene's features); {free / 1e9:.2f} GB is free, "
-                f"which fits about {int(free / per / 1.05):,} particles")
+        per = self.bytes_per_particle() + self._sort_scratch_bytes()
+        table = 8 * self.ncells                  # the cell ranges: fixed by the domain, not by N
+        fits = max(0, int((free / 1.05 - table) / per))
+        return (f"N = {self.n} particles with {self.slots} list slots need about {(per * self.n + table) / 1e9:.2f} GB "
+                f"of GPU memory ({per:.0f} B per particle with this scene's features, plus {table / 1e9:.2f} GB of "
+                f"cell ranges); {free / 1e9:.2f} GB is free, which fits about {fits:,} particles")
 
     def _check_memory(self):
         cp = self.cp
@@ -275,6 +277,13 @@ class CudaBackend(CudaStateIO):
             self.phase_events.append((phase, ev))
 
     def _resort(self):
+        """_sort_and_list, with out of memory (the sort's temporary, a grown list) as a clear error."""
+        try:
+            self._sort_and_list()
+        except self.cp.cuda.memory.OutOfMemoryError as e:
+            raise CapacityError(f"re-sort at step {self.step}: {self._oom_message()}") from e
+
+    def _sort_and_list(self):
         """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges and
         the neighbour list. Scratch: the sort keys live in the dead X[nxt] buffer, the (N, 4) arrays
         rotate through the dead ping-pong buffers, 1-D rows gather through a dead buffer; only the
@@ -353,30 +362,40 @@ class CudaBackend(CudaStateIO):
             if self.slots_floor and not self.fixed_slots:     # a subdomain's list rebuilt: keep its capacity
                 cap = self.slots_floor if need <= self.slots_floor else \
                     max(need + 2, int(math.ceil(self.slots_floor * 1.25)))
-            self._resize(cap)
+            self._resize(cap, need)
         elif need > self.slots:
             if self.fixed_slots:
                 raise CapacityError(self._overflow_message(need))
-            self._resize(max(need + 2, int(math.ceil(self.slots * 1.25))))
+            self._resize(max(need + 2, int(math.ceil(self.slots * 1.25))), need)
         self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 1)))
 
     def _overflow_message(self, need):
         return (f"neighbour list overflow: a particle has {need} partners within the contact distance plus "
                 f"skin, more than the {self.fixed_slots} slots given; set PYDEM_HISTORY_SLOTS to a larger capacity")
 
-    def _resize(self, cap):
-        """(Re)allocate the list with `cap` slots, keeping the rows already there; recompile for it."""
+    def _resize(self, cap, need: int | None = None):
+        """(Re)allocate the list with `cap` slots (at most 255; `need`: the slots a particle needs now),
+        keeping the rows already there; recompile for it. Out of memory (the old and the new list are
+        held together while the rows are copied) stops with how many particles fit."""
         cp, n = self.cp, self.n
-        if cap > 255:
-            raise CapacityError(f"neighbour list needs {cap} slots per particle: at most 255")
+        if (need or cap) > 255:
+            raise CapacityError(f"neighbour list needs {need or cap} slots per particle: at most 255")
+        cap = min(cap, 255)
         old_idx, old_xi, old = self.hidx, self.hxi, self.slots if self.hidx is not None else 0
-        self.hidx = cp.zeros((cap, n), np.uint32)
-        if old_idx is not None:
-            self.hidx[:old] = old_idx
-        if self.f.friction:
-            self.hxi = cp.zeros((3, cap, n), self.cdt)
-            if old_xi is not None:
-                self.hxi[:, :old] = old_xi
+        try:
+            self.hidx = cp.zeros((cap, n), np.uint32)
+            if old_idx is not None:
+                self.hidx[:old] = old_idx
+            if self.f.friction:
+                self.hxi = cp.zeros((3, cap, n), self.cdt)
+                if old_xi is not None:
+                    self.hxi[:, :old] = old_xi
+        except cp.cuda.memory.OutOfMemoryError as e:
+            self.hidx, self.hxi = old_idx, old_xi
+            slots, self.slots = self.slots, cap
+            msg = self._oom_message()
+            self.slots = slots
+            raise CapacityError(f"growing the neighbour list from {old} to {cap} slots a particle: {msg}") from e
         del old_idx, old_xi
         if cap != self.slots:
             self.slots = cap

@@ -368,16 +368,18 @@ class CudaStateIO:
             elif self.hidx is None:
                 self._resize(max(1, self.slots))
             S = self.slots
-            cnt = np.zeros(self.n, np.int64)
             ent = np.zeros((S, self.n), np.uint32)
             xi = np.zeros((3, S, self.n), self.cdt)
-            for a, p, v in zip(idx, hpart, hxi):
-                p = int(p)
-                code = (0x7FFFFFFF - (-1 - p)) if p < 0 else int(np.searchsorted(ids, p))
-                ent[cnt[a], a] = np.uint32(code) | np.uint32(0x80000000)
-                xi[:, cnt[a], a] = v
-                cnt[a] += 1
-            self.hcount = cp.asarray(cnt.astype(np.uint8))
+            # a particle's rows fill its slots 0, 1, ... in the order given (vectorised: a restart of 1e8
+            # particles has ~1e9 rows)
+            o = np.argsort(idx, kind="stable")
+            a = idx[o]
+            slot = np.arange(len(a)) - np.searchsorted(a, a, side="left")
+            p = hpart.astype(np.int64)[o]
+            code = np.where(p < 0, 0x7FFFFFFF - (-1 - p), np.searchsorted(ids, p))
+            ent[slot, a] = code.astype(np.uint32) | np.uint32(0x80000000)
+            xi[:, slot, a] = hxi[o].T
+            self.hcount = cp.asarray(counts.astype(np.uint8))
             self.hidx = cp.asarray(ent)
             self.hxi = cp.asarray(xi)
         self.err.fill(0)

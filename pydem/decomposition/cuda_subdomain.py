@@ -268,6 +268,7 @@ class CudaSubdomainBackend(CudaBackend):
         # (the buffers made next would reuse the memory on the compute stream, which does not wait for them)
         for ev, _ in self._copies_in_flight:
             ev.synchronize()
+        self._release_finished_copies()            # (all done now: their staging arrays go too)
         self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
             CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots, sort=False)
