@@ -242,6 +242,10 @@ def validate_scene(scene: Scene) -> None:
     if p.mass is not None and np.any(~(p.mass > 0) | ~np.isfinite(p.mass)):
         bad = int(np.flatnonzero(~(p.mass > 0))[0])
         raise ConfigError(f"particles.mass[{bad}]", float(p.mass[bad]), "must be > 0")
+    if n and p.id.min() < 0:
+        # (history rows and contact records mark a wall as partner -1 - w: a negative id would read as one)
+        bad = int(np.flatnonzero(p.id < 0)[0])
+        raise ConfigError(f"particles.id[{bad}]", int(p.id[bad]), "must be >= 0 (negative partner ids mark walls)")
     if len(np.unique(p.id)) != n:
         raise ConfigError("particles.id", "duplicates", "particle ids must be unique")
 

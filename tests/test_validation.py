@@ -176,3 +176,15 @@ def test_cuda_backend_without_cupy_or_device_is_a_clear_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "cupy", fake)
     with pytest.raises(ConfigError, match="no usable CUDA device.*cudaErrorNoDevice"):
         backend_class("cuda")
+
+
+def test_negative_particle_id_is_refused():
+    """History rows and contact records write a wall as partner -1 - w, so an id below 0 would be read back
+    as a wall (its contacts lost at a checkpoint): refused, naming the particle."""
+    pos = [[0.002, 0.005, 0.005], [0.005, 0.005, 0.005], [0.008, 0.005, 0.005]]
+    with pytest.raises(ConfigError) as err:
+        Scene(Particles(position=pos, radius=5e-4, id=[4, -1, 7]), materials=(Material(restitution=0.5),),
+              domain=Domain((0, 0, 0), (0.01, 0.01, 0.01)))
+    assert err.value.field == "particles.id[1]" and "must be >= 0" in str(err.value)
+    Scene(Particles(position=pos, radius=5e-4, id=[4, 0, 7]), materials=(Material(restitution=0.5),),
+          domain=Domain((0, 0, 0), (0.01, 0.01, 0.01)))
