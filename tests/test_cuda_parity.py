@@ -216,6 +216,25 @@ def test_out_of_memory_growing_the_list_is_a_capacity_error(gpu, monkeypatch):
     assert _pairs(sim.contacts()) == _pairs(sn.contacts())
 
 
+def test_out_of_memory_listing_frictionless_contacts_is_a_capacity_error(gpu, monkeypatch):
+    """A frictionless build lists contacts (checkpoint rows, contacts snapshots) through a (slots + walls)
+    x N buffer: with no memory for it, a CapacityError that names what needed it."""
+    cp = gpu
+    sim = Simulation(dense_frictional(n=4, friction=False), backend="cuda")
+    sim.run(steps=5)
+    be = sim.backend
+    assert not be.f.friction
+    zeros = cp.zeros
+
+    def no_memory(shape, *a, **k):
+        if shape == (be.slots + be.f.walls, be.n):
+            raise cp.cuda.memory.OutOfMemoryError(0, 0)
+        return zeros(shape, *a, **k)
+    monkeypatch.setattr(cp, "zeros", no_memory)
+    with pytest.raises(pydem.CapacityError, match="listing the contacts of 64 particles"):
+        be.raw_state()
+
+
 def test_loose_collisional_parity(gpu):
     """A loose, fast packing: contacts are made and broken and lists rebuilt many times; the contact
     sets stay equal to the reference's at every check."""

@@ -179,8 +179,14 @@ class CudaStateIO:
             return ids, ids[p_idx], rpart, rxi
         cp = self.cp
         L = S + self.f.walls
-        lpart = cp.zeros((L, n), self.idt)
-        lcount = cp.zeros(n, np.uint8)
+        try:
+            lpart = cp.zeros((L, n), self.idt)
+            lcount = cp.zeros(n, np.uint8)
+        except cp.cuda.memory.OutOfMemoryError as e:
+            need = (L * np.dtype(self.idt).itemsize + 1) * n
+            raise CapacityError(f"listing the contacts of {n} particles (a checkpoint, or a snapshot with "
+                                f"contacts) needs {need / 1e9:.2f} GB more GPU memory than is free; run fewer "
+                                "particles a GPU, or more GPUs") from e
         xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
         self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount)
         self._raise_errors()
