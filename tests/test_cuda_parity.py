@@ -216,7 +216,7 @@ def test_out_of_memory_growing_the_list_is_a_capacity_error(gpu, monkeypatch):
     assert _pairs(sim.contacts()) == _pairs(sn.contacts())
 
 
-def test_out_of_memory_listing_frictionless_contacts_is_a_capacity_error(gpu, monkeypatch):
+def test_out_of_memory_listing_contacts_without_friction_is_a_capacity_error(gpu, monkeypatch):
     """A frictionless build lists contacts (checkpoint rows, contacts snapshots) through a (slots + walls)
     x N buffer: with no memory for it, a CapacityError that names what needed it."""
     cp = gpu
