@@ -1,7 +1,7 @@
 // cells.cu: linked cells in Hilbert order (DESIGN.md section 2).
 // cell_keys   reads x[N] real4 (wraps periodic axes in place: writes x), writes packed[N] uint64 =
 //             (Hilbert key of the particle's cell << shift) | current index, for one cupy sort; the
-//             host picks shift (kernel_loader.key_shift) so that the key's 3 HBITS bits and the index
+//             host picks shift (cuda_backend.sort_key_shift) so that the key's 3 HBITS bits and the index
 //             both fit 64 bits, or passes 0 for the key alone (then it sorts with cupy.argsort).
 // cell_ranges reads x[N] (already permuted into the sorted order), writes cells[NCX*NCY*NCZ] int2
 //             = (first, one past last) sorted position of each linear cell (zeroed by the host first).

@@ -184,24 +184,26 @@ class CudaBackend(CudaStateIO):
         int64 order (36 B)."""
         return 12 if sort_key_shift(self.grid.bits, self.n) else 36
 
-    def _oom_message(self):
+    def _free_bytes(self) -> int:
+        """Free GPU memory, counting what CuPy's pool holds unused."""
         cp = self.cp
         free, _ = cp.cuda.runtime.memGetInfo()
-        free += cp.get_default_memory_pool().free_bytes()
-        per = self.bytes_per_particle() + self._sort_scratch_bytes()
+        return free + cp.get_default_memory_pool().free_bytes()
+
+    def _oom_message(self, slots: int | None = None):
+        """How many particles fit, with this list capacity or `slots`."""
+        free = self._free_bytes()
+        per = self.bytes_per_particle(slots) + self._sort_scratch_bytes()
         table = 8 * self.ncells                  # the cell ranges: fixed by the domain, not by N
         fits = max(0, int((free / 1.05 - table) / per))
-        return (f"N = {self.n} particles with {self.slots} list slots need about {(per * self.n + table) / 1e9:.2f} GB "
+        return (f"N = {self.n} particles with {slots or self.slots} list slots need about {(per * self.n + table) / 1e9:.2f} GB "
                 f"of GPU memory ({per:.0f} B per particle with this scene's features, plus {table / 1e9:.2f} GB of "
                 f"cell ranges); {free / 1e9:.2f} GB is free, which fits about {fits:,} particles")
 
     def _check_memory(self):
-        cp = self.cp
-        free, _ = cp.cuda.runtime.memGetInfo()
-        free += cp.get_default_memory_pool().free_bytes()
         per = self.bytes_per_particle() + self._sort_scratch_bytes()
         need = per * self.n + 8 * self.ncells
-        if need * 1.05 > free:
+        if need * 1.05 > self._free_bytes():
             raise CapacityError(self._oom_message())
 
     def _allocate(self, pos, vel, w, rad, mass, mat, ids):
@@ -392,10 +394,8 @@ class CudaBackend(CudaStateIO):
                     self.hxi[:, :old] = old_xi
         except cp.cuda.memory.OutOfMemoryError as e:
             self.hidx, self.hxi = old_idx, old_xi
-            slots, self.slots = self.slots, cap
-            msg = self._oom_message()
-            self.slots = slots
-            raise CapacityError(f"growing the neighbour list from {old} to {cap} slots a particle: {msg}") from e
+            raise CapacityError(f"growing the neighbour list from {old} to {cap} slots a particle: "
+                                f"{self._oom_message(cap)}") from e
         del old_idx, old_xi
         if cap != self.slots:
             self.slots = cap
