@@ -1,5 +1,5 @@
 #!/bin/bash
-# One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW (+ STAGE_REST) / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
+# One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW (+ STAGE_REST) / STEP_LANES / STAGE_PARTNERS / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
 # and last) at N = 160^3 (4.1M); the CUDA parity tests under the fastest of them; DEM-Engine beside pydem on
 # sc-dense at the same N in the same call; the staging under compute-sanitizer; the parity tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
 # that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
@@ -44,8 +44,8 @@ parity() {   # $1 = variant flags
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" w64r2 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1" w32r1 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=2 -DPREFETCH_ALWAYS" w32r2p --n 160
-  ab "-DSTAGE_WINDOW=64 -DSTEP_MINBLOCKS=8" w64mb8 --n 160
-  ab "-DFAST_MATH" ab1 --n 160
+  ab "-DSTAGE_PARTNERS -DSTEP_LANES=4" sp4 --n 160
+  ab "-DSTEP_LANES=4" l4 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1 -DFAST_MATH" w32r1f --n 160
   ab "" ab3 --n 160
   parity "$(best)"          # the fastest frictional build's parity, before anything else (adoption needs both)
