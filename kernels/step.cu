@@ -11,8 +11,9 @@
 // Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place), EXTRAP2: ap, alp,
 //         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);
 //         maxpath[1] (atomicMax of the path length, as float bits), err[32] (common.cuh flags);
-//         mode 2 only: lpart[(S+NWALLS)*N], lcount[N] (partner ids in contact, for contacts()).
-// Kernels (same arguments; the trailing int mode is unused, kept for one host call signature):
+//         mode 2 only: lpart[(S+NWALLS)*lrows], lcount[lrows] (partner ids in contact, for contacts(), of
+//         particles lfirst .. lfirst + lrows - 1: the host lists in chunks when one buffer of N does not fit).
+// Kernels (same arguments; lfirst and lrows are read by the listing only):
 // dem_step = mode 0: step; dem_prime = mode 1: prime (forces at v(0), zero history, nothing of the list written, x unchanged,
 // v_half = v0 - dt/2 a); dem_contacts = mode 2: list contacts at xc (no state change).
 #include "common.cuh"
@@ -75,9 +76,10 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
     const int* __restrict__ mat, const creal* __restrict__ tab, const pid_t_* __restrict__ ids,    \
     const unsigned char* __restrict__ hcount, unsigned int* __restrict__ hidx, creal* __restrict__ hxi, \
     unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err,                      \
-    pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount, int n, long long step
+    pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount, int n, long long step, int lfirst, int lrows
 #define STEP_ARGS \
-    xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, step
+    xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, \
+    step, lfirst, lrows
 
 // One listed slot s (entry e, partner data `cur`) of particle i: adds the pair's force and torque (in
 // frictional builds also a listed wall's) to F, T. Mode 0 keeps the history and the touching bit of
@@ -95,7 +97,7 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
                                + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
                                + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
             if (touch) {
-                if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
+                if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
                 else overflow = true;
                 ++listed;
             }
@@ -148,7 +150,7 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
         return;
     }
     if (mode == 2) {
-        if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = ids[j];
+        if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = ids[j];
         else overflow = true;
         ++listed;
         return;
@@ -227,16 +229,18 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
                   "STEP_LANES must be a power of two up to 32");
     static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
     // n * lanes threads may pass 2^31: the lanes build counts threads in 64 bits
-    const int i_at = lanes == 1 ? (int)(blockIdx.x * blockDim.x + threadIdx.x)
+    // the listing runs over particles lfirst .. lfirst + lrows - 1 (a chunk: its buffers are lrows wide)
+    const int i_at = lanes == 1 ? (mode == 2 ? lfirst : 0) + (int)(blockIdx.x * blockDim.x + threadIdx.x)
                                 : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
+    const int i_end = mode == 2 ? lfirst + lrows : n;    // (the host keeps lfirst + lrows <= n)
     const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
 #ifdef STAGE_WINDOW
     // every thread of the block takes part in staging the window: one past the end loads the last
     // row's data (never used) and leaves after the barrier (a block exists only where n >= 1)
-    const bool live = i_at < n;
-    const int i = live ? i_at : n - 1;
+    const bool live = i_at < i_end;
+    const int i = live ? i_at : i_end - 1;
 #else
-    if (i_at >= n) return;                       // a group's lanes leave together (STEP_BLOCK % lanes == 0)
+    if (i_at >= i_end) return;                       // a group's lanes leave together (STEP_BLOCK % lanes == 0)
     const int i = i_at;
 #endif
     constexpr bool prime = mode == 1;
@@ -380,7 +384,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
                                        : wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m,
                                                       me.vel, me.w, F, T, delta, 0);
         if (touch && mode == 2) {
-            if (listed < LSLOTS) lpart[slot_at(listed, i, n)] = (pid_t_)(-1 - w);
+            if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
             else overflow = true;
             ++listed;
         }
@@ -390,7 +394,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 
     if (mode == 2) {
         if (overflow) report(err, ERR_SLOTS, step, i);
-        lcount[i] = (unsigned char)(listed < LSLOTS ? listed : LSLOTS);
+        lcount[i - lfirst] = (unsigned char)(listed < LSLOTS ? listed : LSLOTS);
         return;
     }
 
@@ -415,15 +419,15 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 
 // dem_step and dem_prime run STEP_LANES threads per particle (the host launches n * STEP_LANES
 // threads for them), dem_contacts one.
-extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS)
 {
     step_body<0, STEP_LANES>(STEP_ARGS);
 }
-extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS)
 {
     step_body<1, STEP_LANES>(STEP_ARGS);
 }
-extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS, int mode)
+extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS)
 {
     step_body<2, 1>(STEP_ARGS);
 }

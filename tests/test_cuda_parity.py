@@ -235,6 +235,36 @@ def test_out_of_memory_listing_contacts_without_friction_is_a_capacity_error(gpu
         be.raw_state()
 
 
+def test_contacts_listed_in_chunks_when_one_buffer_does_not_fit(gpu, monkeypatch):
+    """With too little free memory for one (slots + walls) x N listing buffer, a frictionless build lists
+    its contacts a chunk of particles at a time (the last chunk shorter): the same pairs and wall
+    contacts as the NumPy reference."""
+    scene = dense_frictional(n=4, friction=False)
+    sim = Simulation(scene, backend="cuda")
+    sn = Simulation(scene, backend="numpy")
+    sim.run(steps=20)
+    sn.run(steps=20)
+    be = sim.backend
+    whole = be.contacts()
+    per = (be.slots + be.f.walls) * np.dtype(be.idt).itemsize + 1
+    launches = []
+    launch = be._launch
+
+    def counted(mode, step, **k):
+        if mode == 2:
+            launches.append((k["first"], k["rows"]))
+        return launch(mode, step, **k)
+    monkeypatch.setattr(be, "_launch", counted)
+    monkeypatch.setattr(be, "_free_bytes", lambda: 20 * per)       # room for 10 particles' rows a chunk
+    monkeypatch.setattr(be, "_LIST_CHUNK_MIN", 7)
+    chunked = be.contacts()
+    assert launches == [(f, min(10, be.n - f)) for f in range(0, be.n, 10)]
+    assert _pairs(chunked) == _pairs(sn.contacts()) == _pairs(whole)
+    assert len(chunked["i"]) > be.n                 # a dense packing: each particle has several contacts
+    for k in ("i", "j", "wall_particle", "wall"):
+        np.testing.assert_array_equal(chunked[k], whole[k])
+
+
 def test_loose_collisional_parity(gpu):
     """A loose, fast packing: contacts are made and broken and lists rebuilt many times; the contact
     sets stay equal to the reference's at every check."""

@@ -402,15 +402,19 @@ class CudaBackend(CudaStateIO):
             self._compile()
 
     # ---- the step kernel ------------------------------------------------------------------------
-    def _launch(self, mode: int, step: int, xbuf=None, lpart=None, lcount=None):
+    def _launch(self, mode: int, step: int, xbuf=None, lpart=None, lcount=None, first: int = 0,
+                rows: int | None = None):
+        """One step-kernel launch; the listing (mode 2) covers particles first .. first + rows - 1, its
+        lpart/lcount buffers `rows` wide."""
         c, nx = self.cur, 1 - self.cur
         X = self.X[c] if xbuf is None else xbuf
+        rows = self.n if rows is None else rows
         args = (X, self.V[c], self.X[nx], self.V[nx], self.VH,
                 self.W[c], self.W[nx], self.WH, self.AP, self.ALP, self.rad, self.mass, self.mat, self.tab,
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
-                lpart, lcount, np.int32(self.n), np.int64(step), np.int32(mode))
+                lpart, lcount, np.int32(self.n), np.int64(step), np.int32(first), np.int32(rows))
         b = self.step_block
-        threads = self.n * (self.step_lanes if mode != 2 else 1)        # the listing runs one per particle
+        threads = rows if mode == 2 else self.n * self.step_lanes        # the listing runs one per particle
         self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):

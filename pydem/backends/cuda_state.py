@@ -177,25 +177,47 @@ class CudaStateIO:
             rpart = np.where(wall, -1 - (0x7FFFFFFF - code), ids[np.where(wall, 0, code)])
             rxi = self.hxi.get()[:, s_idx, p_idx].T.astype(np.float64)
             return ids, ids[p_idx], rpart, rxi
-        cp = self.cp
         L = S + self.f.walls
-        try:
-            lpart = cp.zeros((L, n), self.idt)
-            lcount = cp.zeros(n, np.uint8)
-        except cp.cuda.memory.OutOfMemoryError as e:
-            need = (L * np.dtype(self.idt).itemsize + 1) * n
-            raise CapacityError(f"listing the contacts of {n} particles (a checkpoint, or a snapshot with "
-                                f"contacts) needs {need / 1e9:.2f} GB more GPU memory than is free; run fewer "
-                                "particles a GPU, or more GPUs") from e
         xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
-        self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount)
-        self._raise_errors()
-        cnt, part = lcount.get().astype(np.int64), lpart.get().astype(np.int64)
-        del lpart, lcount
-        live = np.arange(L)[:, None] < cnt[None, :]
-        s_idx, p_idx = np.nonzero(live)
-        rid, rpart = ids[p_idx], part[s_idx, p_idx]
+        rid, rpart = [], []
+        for first, cnt, part in self._listed_chunks(xbuf, L):
+            s_idx, p_idx = np.nonzero(np.arange(L)[:, None] < cnt[None, :])
+            rid.append(ids[first + p_idx])
+            rpart.append(part[s_idx, p_idx])
+        rid, rpart = np.concatenate(rid), np.concatenate(rpart)
         return ids, rid, rpart, np.zeros((len(rid), 3))
+
+    # the listing's chunks hold at least this many particles (fewer: the launches and copies dominate)
+    _LIST_CHUNK_MIN = 1 << 16
+
+    def _listed_chunks(self, xbuf, L: int):
+        """(first particle, live counts, partner ids (L x chunk)) chunk by chunk of a frictionless build's
+        listing: one (L x N) buffer when it fits, else chunks sized to the free memory, so a checkpoint
+        of a full card still lists its contacts."""
+        cp, n = self.cp, self.n
+        per = L * np.dtype(self.idt).itemsize + 1
+        least = min(n, self._LIST_CHUNK_MIN)
+        free = self._free_bytes()
+        rows = n if per * n <= 0.8 * free else max(int(0.5 * free / per), least)
+        while True:
+            try:
+                lpart = cp.zeros((L, rows), self.idt)
+                lcount = cp.zeros(rows, np.uint8)
+                break
+            except cp.cuda.memory.OutOfMemoryError as e:
+                if rows > least:                 # (free memory in pieces: the smallest chunk may still fit)
+                    rows = least
+                    continue
+                raise CapacityError(f"listing the contacts of {n} particles (a checkpoint, or a snapshot with "
+                                    f"contacts) needs {per * rows / 1e9:.2f} GB more GPU memory than is free, "
+                                    f"even {rows} particles at a time; run fewer particles a GPU, or more "
+                                    "GPUs") from e
+        for first in range(0, n, rows):
+            k = min(rows, n - first)
+            self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount, first=first, rows=k)
+            self._raise_errors()
+            yield first, lcount[:k].get().astype(np.int64), lpart.ravel()[:L * k].reshape(L, k).get().astype(np.int64)
+        del lpart, lcount
 
     def history_rows(self) -> dict:
         _, rid, rpart, rxi = self._rows()

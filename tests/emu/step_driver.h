@@ -71,7 +71,7 @@ int main(int argc, char** argv)
             kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), W[cur].data(), W[nx].data(),
                    WH.data(), ap.data(), alp.data(), rad.data(), mass.data(), mat.data(), tab.data(), ids.data(),
                    hcount.data(), hidx.data(), hxi.data(), maxpath.data(), err.data(), lpart.data(), lcount.data(),
-                   n, step, mode);
+                   n, step, 0, n);
         });
     };
     auto gather = [&](auto& v, const std::vector<int>& perm, size_t row) {    // v[r*n + k] = v[r*n + perm[k]]
