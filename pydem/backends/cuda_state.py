@@ -164,7 +164,7 @@ class CudaStateIO:
     def _rows(self):
         """(id, partner, xi) of every live contact, each particle's own copy."""
         ids = self.ids.get().astype(np.int64)
-        n, S = self.n, self.slots
+        S = self.slots
         if not self._stepped:
             return ids, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
         if self.f.friction:
