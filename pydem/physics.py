@@ -112,6 +112,15 @@ def contact_tables(scene) -> ContactTables:
     return ContactTables(*t)
 
 
+def kinetic_energy_of(state: dict) -> tuple[float, float]:
+    """(translational, rotational) kinetic energy of a state or snapshot: 1/2 m v^2, 1/2 I w^2 with
+    I = 2/5 m r^2 (solid spheres)."""
+    m, v, w, r = state["mass"], state["velocity"], state["angular_velocity"], state["radius"]
+    tr = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
+    rot = 0.5 * float(np.sum(0.4 * m * r * r * np.einsum("ij,ij->i", w, w)))
+    return tr, rot
+
+
 def particle_masses(scene) -> np.ndarray:
     p = scene.particles
     if p.mass is not None:

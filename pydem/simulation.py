@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 import time as _time
 
-import numpy as np
-
 from .backends import backend_class
 from .config import Scene
 from .model import Model, initial_arrays
@@ -87,10 +85,13 @@ class Driver:
         return lambda: st
 
     def kinetic_energy(self) -> float:
-        s = self.state()
-        ke = 0.5 * np.sum(s["mass"] * np.einsum("ij,ij->i", s["velocity"], s["velocity"]))
-        inertia = 0.4 * s["mass"] * s["radius"] ** 2
-        return float(ke + 0.5 * np.sum(inertia * np.einsum("ij,ij->i", s["angular_velocity"], s["angular_velocity"])))
+        """Translational + rotational kinetic energy of the state() velocities."""
+        return sum(self.kinetic_energy_parts())
+
+    def kinetic_energy_parts(self) -> tuple[float, float]:
+        """(translational, rotational) kinetic energy, summed where the particles are (a GPU sums on the
+        device, without copying the state out)."""
+        return self.backend.kinetic_energy()
 
 
 class Simulation(Driver):

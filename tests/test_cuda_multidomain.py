@@ -53,6 +53,8 @@ def test_dense_frictional_on_cuda_subdomains_matches_single_domain(gpu, n, part)
     ref = Simulation(scene, backend="numpy")
     ref.run(100)
     assert _compare(ref, md, 1e-9, 1e-5) > 300
+    # summed on each subdomain's device over its owned rows only (the ghosts would add their share)
+    assert np.allclose(md.kinetic_energy_parts(), ref.kinetic_energy_parts(), rtol=1e-9, atol=0)
     one = Simulation(scene, backend="cuda")
     one.run(100)
     _compare(one, md, 1e-9, 1e-5)

@@ -265,6 +265,32 @@ def test_contacts_listed_in_chunks_when_one_buffer_does_not_fit(gpu, monkeypatch
         np.testing.assert_array_equal(chunked[k], whole[k])
 
 
+@pytest.mark.parametrize("make, precision, estimate, tol", [
+    (lambda p, e: dense_frictional(n=4, precision=p, estimate=e), "float32", None, 1e-6),
+    (lambda p, e: dense_frictional(n=4, precision=p, estimate=e), "float64", "extrapolated", 1e-12),
+    (lambda p, e: dense_frictional(n=4, precision=p, estimate=e, friction=False), "float32", None, 1e-6),
+    (lambda p, e: poly_periodic(precision=p), "mixed", None, 1e-12)], ids=["rot32", "ext64", "nofric32", "poly"])
+def test_kinetic_energy_summed_on_the_device(gpu, make, precision, estimate, tol):
+    """reduce.cu's kinetic energy (translational, rotational) is that of the state() velocities (summed
+    in another order: to rounding), the NumPy reference's to the parity tolerance, and the same bits at
+    every call."""
+    from pydem.physics import kinetic_energy_of
+    scene = make(precision, estimate)
+    sim, ref = Simulation(scene, backend="cuda"), Simulation(scene, backend="numpy")
+    sim.run(steps=30)
+    ref.run(steps=30)
+    tr, rot = sim.kinetic_energy_parts()
+    st_tr, st_rot = kinetic_energy_of(sim.state())
+    assert tr > 0 and abs(tr - st_tr) <= tol * st_tr
+    assert abs(rot - st_rot) <= tol * max(st_rot, 1e-30)
+    assert (rot > 0) == bool(np.any(sim.state()["angular_velocity"]))   # (the dense scenes start spinning)
+    ref_tr, ref_rot = ref.kinetic_energy_parts()
+    loose = 1e-9 if precision == "float64" else 1e-4
+    assert abs(tr - ref_tr) <= loose * ref_tr and abs(rot - ref_rot) <= loose * max(ref_rot, 1e-30)
+    assert sim.kinetic_energy_parts() == (tr, rot)
+    assert sim.kinetic_energy() == tr + rot
+
+
 def test_loose_collisional_parity(gpu):
     """A loose, fast packing: contacts are made and broken and lists rebuilt many times; the contact
     sets stay equal to the reference's at every check."""

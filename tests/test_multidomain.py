@@ -55,6 +55,7 @@ def test_dense_frictional_matches_single_domain(dense, n, part):
     md = MultiDomainSimulation(scene, n, partitioner=part, check_ownership=True)   # ids checked every step
     md.run(300)
     assert assert_same(ref, md) > 1000
+    assert np.allclose(md.kinetic_energy_parts(), ref.kinetic_energy_parts(), rtol=1e-9, atol=0)   # owned rows only
     st = md.stats()
     assert sum(st["owned"]) == 512 and min(st["ghosts"]) > 0
 

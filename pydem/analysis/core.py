@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import SnapshotError, list_snapshots, read_snapshot
+from ..physics import kinetic_energy_of
 from .geometry import sphere_box_volume
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -117,9 +118,7 @@ def _image_shifts(per, L):
 
 def kinetic_energy(s) -> dict:
     s = _snap(s, False)
-    m, v, w, r = s["mass"], s["velocity"], s["angular_velocity"], s["radius"]
-    tr = 0.5 * float(np.sum(m * np.einsum("ij,ij->i", v, v)))
-    rot = 0.5 * float(np.sum(0.4 * m * r * r * np.einsum("ij,ij->i", w, w)))
+    tr, rot = kinetic_energy_of(s)
     return dict(step=s["step"], time=s["time"], translational=tr, rotational=rot, total=tr + rot)
 
 

@@ -160,6 +160,7 @@ class CudaBackend(CudaStateIO):
         self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
         self.k_gather_rows = {s: perm_mod.get_function(f"gather_rows_{s}") for s in (4, 8)}
         self.k_id_order = perm_mod.get_function("id_order")
+        self.k_energy = kl.module("reduce.cu", built).get_function("kinetic_energy")
 
     # ---- memory ---------------------------------------------------------------------------------
     def bytes_per_particle(self, slots: int | None = None) -> int:

@@ -157,6 +157,26 @@ class CudaStateIO:
             out["angular_velocity"] = np.zeros_like(out["position"])
         return out
 
+    # the rows kinetic_energy leaves out (a subdomain's ghosts: a uint8 device array), None for none
+    _energy_skip = None
+
+    def kinetic_energy(self) -> tuple[float, float]:
+        """(translational, rotational) kinetic energy of v(t) and w(t) as state() reports them, summed on
+        the device (reduce.cu: a fixed order, the same run to run) without copying the state out."""
+        cp, n = self.cp, self.n
+        if n == 0:
+            return 0.0, 0.0
+        block = 256                              # reduce.cu's REDUCE_BLOCK
+        grid = (n + block - 1) // block
+        out = cp.empty(2 * grid, np.float64)
+        skip = self._energy_skip
+        c = self.cur
+        args = (self.X[c], self.V[c], self.VH, self.AP, self.W[c], self.WH, self.ALP, self.mass, self.rad,
+                skip, np.int32(skip is not None), np.int32(n), out)
+        self.k_energy((grid,), (block,), tuple(self._null if a is None else a for a in args))
+        tr, rot = out.get().reshape(grid, 2).sum(axis=0)
+        return float(tr), float(rot)
+
     def _mono(self, what):
         flag = {"r": "-DP_R=", "m": "-DP_M="}[what]
         return float(next(f for f in self.flags if f.startswith(flag))[len(flag):])

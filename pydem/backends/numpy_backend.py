@@ -20,6 +20,7 @@ from .. import contact_law as law
 from ..errors import InstabilityError
 from ..model import Model
 from ..neighbors import CellGrid, build_pairs, wrap_periodic
+from ..physics import kinetic_energy_of
 
 EMPTY = np.iinfo(np.int64).min
 
@@ -372,6 +373,10 @@ class NumpyBackend:
         else:
             out["angular_velocity"] = np.zeros_like(out["position"])
         return out
+
+    def kinetic_energy(self) -> tuple[float, float]:
+        """(translational, rotational) kinetic energy of the state() velocities."""
+        return kinetic_energy_of(self.state())
 
     def contacts(self) -> dict:
         """Particle pairs in contact (i < j by id) and wall contacts, with overlap and xi (i's side)."""

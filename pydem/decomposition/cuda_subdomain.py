@@ -101,6 +101,7 @@ class CudaSubdomainBackend(CudaBackend):
         super()._resort()
         self.id = self.ids.get().astype(np.int64)          # row order is fixed until the next load_local
         self.owned = np.ones(self.n, bool) if self._owned_ids is None else np.isin(self.id, self._owned_ids)
+        self._energy_skip = None if self.owned.all() else self.cp.asarray((~self.owned).astype(np.uint8))
         self._path_seen = 0.0
         if self.hcount is not None and not self.owned.all():
             # ghost rows keep no list: their forces would be discarded (a ghost's rows come from its

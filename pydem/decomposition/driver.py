@@ -424,6 +424,11 @@ class MultiDomainSimulation(Driver):
         out["step"], out["time"] = self.step, self.time
         return out
 
+    def kinetic_energy_parts(self) -> tuple[float, float]:
+        """Each subdomain's owned particles summed where they are, then the sums added in rank order."""
+        parts = self.transport.allgather([d.backend.kinetic_energy() for d in self.doms])
+        return float(sum(p[0] for p in parts)), float(sum(p[1] for p in parts))
+
     def contacts(self) -> dict:
         parts = self.transport.allgather([d.backend.contacts() for d in self.doms])
         out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
