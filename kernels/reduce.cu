@@ -9,6 +9,20 @@
 
 #define REDUCE_BLOCK 256
 
+// |u|^2 in double of u = h + dt/2 (a[i], a[n + i], a[2n + i]) (EXTRAP2: v(t) from v_half and a(t - dt))
+__device__ __forceinline__ double sq_half_on(real4 h, const real* __restrict__ a, int i, int n)
+{
+    const real half = (real)P_HALF;
+    const double x = (double)(h.x + half * a[i]), y = (double)(h.y + half * a[(size_t)n + i]),
+                 z = (double)(h.z + half * a[2 * (size_t)n + i]);
+    return x * x + y * y + z * z;
+}
+
+__device__ __forceinline__ double sq(real x, real y, real z)
+{
+    return (double)x * (double)x + (double)y * (double)y + (double)z * (double)z;
+}
+
 extern "C" __global__ void __launch_bounds__(REDUCE_BLOCK)
 kinetic_energy(const real4* __restrict__ x, const real2* __restrict__ v, const real4* __restrict__ vh,
                const real* __restrict__ ap, const real4* __restrict__ w, const real4* __restrict__ wh,
@@ -21,36 +35,25 @@ kinetic_energy(const real4* __restrict__ x, const real2* __restrict__ v, const r
     double et = 0, er = 0;
     if (i < n && !(has_skip && skip[i])) {
 #ifdef POLY
-        const double m = (double)mass[i];
+        const double m = (double)mass[i], r = (double)rad[i];
 #else
-        const double m = (double)(real)P_M;
+        const double m = (double)(real)P_M, r = (double)(real)P_R;
 #endif
+        (void)r;                                 // (read with ROTATION only)
 #if defined(EXTRAP2)
-        const real half = (real)P_HALF;
-        const real4 h = vh[i];
-        const double vx = (double)(h.x + half * ap[i]), vy = (double)(h.y + half * ap[(size_t)n + i]),
-                     vz = (double)(h.z + half * ap[2 * (size_t)n + i]);
+        et = 0.5 * m * sq_half_on(vh[i], ap, i, n);
 #else
         const real4 xi = x[i];
         const real2 vi = v[i];
-        const double vx = (double)xi.w, vy = (double)vi.x, vz = (double)vi.y;
+        et = 0.5 * m * sq(xi.w, vi.x, vi.y);
 #endif
-        et = 0.5 * m * (vx * vx + vy * vy + vz * vz);
 #ifdef ROTATION
-#ifdef POLY
-        const double r = (double)rad[i];
-#else
-        const double r = (double)(real)P_R;
-#endif
 #if defined(EXTRAP2)
-        const real4 g = wh[i];
-        const double wx = (double)(g.x + half * alp[i]), wy = (double)(g.y + half * alp[(size_t)n + i]),
-                     wz = (double)(g.z + half * alp[2 * (size_t)n + i]);
+        er = 0.5 * (0.4 * m * r * r) * sq_half_on(wh[i], alp, i, n);
 #else
         const real4 g = w[i];
-        const double wx = (double)g.x, wy = (double)g.y, wz = (double)g.z;
+        er = 0.5 * (0.4 * m * r * r) * sq(g.x, g.y, g.z);
 #endif
-        er = 0.5 * (0.4 * m * r * r) * (wx * wx + wy * wy + wz * wz);
 #endif
     }
     s_t[t] = et;
