@@ -118,6 +118,41 @@ def test_remove_is_explicit_and_logged():
     assert md.log[-1][0] == "remove"
 
 
+def test_remove_keeps_the_other_contacts_history():
+    """Removing a particle drops its own contacts only: every other contact, cross-rank ones included,
+    keeps its xi bit for bit (the positions do not move between the two reads)."""
+    scene = sc_dense(6, backend="numpy", precision="float64")
+    md = MultiDomainSimulation(scene, 2, check_ownership=True)
+    md.run(60)
+    c0 = md.contacts()
+    b0 = md.doms[0].backend
+    victim = int(b0.id[b0.owned][0])
+    md.remove([victim])
+    c1 = md.contacts()
+    before = {(int(i), int(j)): tuple(x) for i, j, x in zip(c0["i"], c0["j"], c0["xi"]) if victim not in (i, j)}
+    after = {(int(i), int(j)): tuple(x) for i, j, x in zip(c1["i"], c1["j"], c1["xi"])}
+    assert len(before) > 400 and after == before
+    assert md.verify_ownership() and md.n == 215
+
+
+def test_a_subdomain_with_no_rows_is_no_error():
+    """Eight slices over 27 particles in a wide box: some subdomains hold no particle and no ghost; the
+    run still matches the single domain's."""
+    from pydem import Domain, Material, Particles, Scene
+    g = (np.arange(3) + 0.5) * 1.1e-3
+    pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    scene = Scene(Particles(pos, np.full(27, 0.5e-3), velocity=np.full((27, 3), 0.3)),
+                  materials=(Material(k=1000.0, restitution=0.5),),
+                  domain=Domain((0, 0, 0), (0.02, 0.02, 0.02)), dt=1e-6)
+    md = MultiDomainSimulation(scene, 8, partitioner="slice", check_ownership=True)
+    md.run(10)
+    st = md.stats()
+    assert min(o + g for o, g in zip(st["owned"], st["ghosts"])) == 0
+    ref = Simulation(scene, backend="numpy")
+    ref.run(10)
+    assert np.array_equal(md.state()["position"], ref.state()["position"])
+
+
 def test_one_domain_and_bad_counts():
     scene = gas_scene(n=(5, 5, 4), speed=1.0)
     ref = Simulation(scene)

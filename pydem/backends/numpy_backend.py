@@ -167,6 +167,8 @@ class NumpyBackend:
         dt = self.model.dt
         fd = self.fdtype
         n = len(self.x)
+        if n == 0:                                 # a subdomain holding no particle (nor ghost)
+            return np.zeros((0, 3), self.dtype), (np.zeros((0, 3), self.dtype) if f.rotation else None)
         pi, pj = self.pi, self.pj
         mono = not f.polydisperse                  # one radius and mass: scalars instead of gathers
         d = self.x[pj] - self.x[pi]

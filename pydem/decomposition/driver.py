@@ -269,14 +269,20 @@ class MultiDomainSimulation(Driver):
         """Stage 2a on demand (the run calls it when the skin test fires)."""
         self._redistribute()
 
-    def _redistribute(self, restore: dict | None = None):
+    def _redistribute(self, restore: dict | None = None, gone=None):
         """restore = {rank: contact rows} (a restart): ownership and halo from x_ref, the positions of the
         redistribution the checkpointed run last made, no wrap and no rebalance, and each rank's contact
-        rows from the checkpoint, so the run continues bit for bit."""
+        rows from the checkpoint, so the run continues bit for bit. gone = ids removed now: dropped from
+        the owned packs with their history rows and the rows naming them (the other history stays)."""
         T, part, m = self.transport, self.partitioner, self.model
         packs, cells = [], []
         for d in self.doms:
             pack = d.backend.owned_pack()
+            if gone is not None:
+                pack = take(pack, ~np.isin(pack["id"], gone))
+                if "rows_partner" in pack:
+                    keep = ~np.isin(pack["rows_partner"], gone)
+                    pack.update({k: v[keep] for k, v in pack.items() if k.startswith("rows_")})
             if restore is not None:
                 pack["x_ref"] = d.backend.x_ref[d.backend.owned].copy()
                 pack.update({f"rows_{f}": v for f, v in restore[d.rank].items()})
@@ -376,18 +382,11 @@ class MultiDomainSimulation(Driver):
     def remove(self, ids):
         """Remove particles by id (an outlet): the owner drops them and their history rows; logged."""
         ids = np.asarray(ids, np.int64)
-        for d in self.doms:
-            b = d.backend
-            pack = b.owned_pack()
-            gone = np.isin(pack["id"], ids)
-            if gone.any():
-                keep = take(pack, ~gone)
-                rows = {f: keep.pop(f"rows_{f}") for f in ROW_FIELDS}
-                rows = {k: v[~np.isin(rows["partner"], ids)] for k, v in rows.items()}
-                b.load_local(keep, None, rows)
         self.expected_ids = np.setdiff1d(self.expected_ids, ids)
         self.log.append(("remove", self.step, ids.tolist()))
-        self._redistribute()                   # new halo pattern (ghost copies of removed ids are gone)
+        # dropped inside the redistribution, from packs read with the ghosts still in place: reloading
+        # the owners first would rebuild their lists without ghosts and lose every cross-rank contact
+        self._redistribute(gone=ids)
 
     # ---- output -----------------------------------------------------------------------------------
     def local_state_deferred(self):
