@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from importlib import resources
+import math
 from pathlib import Path
 import tomllib
 
@@ -130,10 +131,11 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     pairs = []
     for i, t in enumerate(data.get("pairs", [])):
         kw = {k: float(v) for k, v in t.items() if k not in ("a", "b")}
-        if "k" not in kw:
-            raise ConfigError(f"pairs[{i}].k", None, "a pair entry needs k")
-        pairs.append(PairParams(a=_material_index(f"pairs[{i}].a", t.get("a", 0), materials),
-                                b=_material_index(f"pairs[{i}].b", t.get("b", 0), materials), **kw))
+        for key in ("a", "b", "k"):
+            if key not in t:
+                raise ConfigError(f"pairs[{i}].{key}", None, "a pair entry needs a, b (the two materials) and k")
+        pairs.append(PairParams(a=_material_index(f"pairs[{i}].a", t["a"], materials),
+                                b=_material_index(f"pairs[{i}].b", t["b"], materials), **kw))
 
     dom = data.get("domain", {})
     if "lo" not in dom or "hi" not in dom:
@@ -181,13 +183,15 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     if "steps" in tm and "duration" in tm:
         raise ConfigError("time.steps", tm["steps"], "give time.steps or time.duration, not both")
     for key in ("steps", "duration"):
-        if key in tm and not tm[key] > 0:
-            raise ConfigError(f"time.{key}", tm[key], "must be > 0")
+        if key in tm and not (tm[key] > 0 and math.isfinite(tm[key])):
+            raise ConfigError(f"time.{key}", tm[key], "must be finite and > 0")
+    if "every" in out and "interval" in out:
+        raise ConfigError("output.every", out["every"], "give output.every or output.interval, not both")
     for key in ("every", "checkpoint_every"):
         if key in out and out[key] < 1:
             raise ConfigError(f"output.{key}", out[key], "must be >= 1 step")
-    if "interval" in out and not out["interval"] > 0:
-        raise ConfigError("output.interval", out["interval"], "must be > 0 s")
+    if "interval" in out and not (out["interval"] > 0 and math.isfinite(out["interval"])):
+        raise ConfigError("output.interval", out["interval"], "must be finite and > 0 s")
     dec = data.get("decomposition", {})
     if dec.get("method", "hilbert") not in ("hilbert", "slice"):
         raise ConfigError("decomposition.method", dec["method"], "must be 'hilbert' or 'slice'")
@@ -205,6 +209,8 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
 
 def _particle_group(where, t, materials, base: Path) -> dict:
     gen = t.get("generator")
+    if t.get("seed", 1) < 0:
+        raise ConfigError(f"{where}.seed", t["seed"], "must be an integer >= 0")
     rng = np.random.default_rng(t.get("seed", 1))
     mat = _material_index(f"{where}.material", t.get("material", 0), materials)
     needs = {"lattice": ("counts", "spacing"), "random": ("count", "lo", "hi"), "file": ("file",)}

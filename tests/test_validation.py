@@ -188,3 +188,28 @@ def test_negative_particle_id_is_refused():
     assert err.value.field == "particles.id[1]" and "must be >= 0" in str(err.value)
     Scene(Particles(position=pos, radius=5e-4, id=[4, 0, 7]), materials=(Material(restitution=0.5),),
           domain=Domain((0, 0, 0), (0.01, 0.01, 0.01)))
+
+
+def _refused(text, field, value):
+    """`text` is refused with a ConfigError naming `field` and (in its message) `value`."""
+    with pytest.raises(ConfigError) as err:
+        load(text)
+    assert err.value.field == field, str(err.value)
+    assert f"{field} = {value}" in str(err.value)
+    return err.value
+
+
+@pytest.mark.parametrize("patch,field,value", [
+    ("[time]\nduration = inf", "time.duration", "inf"),
+    ("[time]\nduration = nan", "time.duration", "nan"),
+    ("[output]\ninterval = inf", "output.interval", "inf"),
+    ("[output]\nevery = 10\ninterval = 0.001", "output.every", "10"),
+    ("[[pairs]]\nb = 0\nk = 1000.0\nrestitution = 0.5", "pairs[0].a", "None"),
+    ("[[pairs]]\na = 0\nk = 1000.0\nrestitution = 0.5", "pairs[0].b", "None"),
+])
+def test_time_output_and_pairs_are_checked(patch, field, value):
+    _refused(patch + "\n" + BASE, field, value)
+
+
+def test_negative_seed_is_refused():
+    _refused(BASE.replace('radius = 0.0005', 'radius = 0.0005\nseed = -1'), "particles[0].seed", "-1")
