@@ -157,6 +157,17 @@ def _finite_positive(fieldname, value, allow_zero=False):
         raise ConfigError(fieldname, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
 
 
+def _boolean(fieldname, value, allow_none=False):
+    if not (isinstance(value, (bool, np.bool_)) or (allow_none and value is None)):
+        raise ConfigError(fieldname, value, "must be true or false" + (" (or None: on when any friction is set)"
+                                                                       if allow_none else ""))
+
+
+def _int_at_least(fieldname, value, least):
+    if not (isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)) and value >= least):
+        raise ConfigError(fieldname, value, f"must be an integer >= {least}")
+
+
 def _check_contact_law(prefix, p):
     _finite_positive(f"{prefix}.k", p.k)
     if (p.gamma is None) == (p.restitution is None):
@@ -187,6 +198,10 @@ def validate_scene(scene: Scene) -> None:
         raise ConfigError("run.skin", opt.skin, "must be in (0, 2] (fraction of the largest diameter)")
     _finite_positive("run.overlap_tolerance", opt.overlap_tolerance, allow_zero=True)
     _finite_positive("run.max_overlap", opt.max_overlap)
+    _int_at_least("run.check_every", opt.check_every, 1)
+    _boolean("run.rotation", opt.rotation, allow_none=True)
+    _boolean("run.clamp_normal", opt.clamp_normal)
+    _boolean("time.allow_large_dt", scene.allow_large_dt)
     if scene.mixing not in MIXING_RULES:
         raise ConfigError("mixing", scene.mixing, f"must be one of {MIXING_RULES}")
     if not scene.materials:
@@ -218,8 +233,9 @@ def validate_scene(scene: Scene) -> None:
         n = np.asarray(w.normal, float)
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
             raise ConfigError(f"walls[{i}].normal", w.normal, "must be a non-zero 3-vector")
-        if np.asarray(w.point, float).shape != (3,):
-            raise ConfigError(f"walls[{i}].point", w.point, "must be a 3-vector")
+        pt = np.asarray(w.point, float)
+        if pt.shape != (3,) or not np.all(np.isfinite(pt)):
+            raise ConfigError(f"walls[{i}].point", w.point, "must be a finite 3-vector")
         if not (0 <= w.material < nmat):
             raise ConfigError(f"walls[{i}].material", w.material, f"must be a material index in [0, {nmat})")
 

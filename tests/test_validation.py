@@ -213,3 +213,31 @@ def test_time_output_and_pairs_are_checked(patch, field, value):
 
 def test_negative_seed_is_refused():
     _refused(BASE.replace('radius = 0.0005', 'radius = 0.0005\nseed = -1'), "particles[0].seed", "-1")
+
+
+@pytest.mark.parametrize("opts,field,value", [
+    (dict(check_every=0), "run.check_every", "0"),
+    (dict(check_every=-3), "run.check_every", "-3"),
+    (dict(check_every=2.5), "run.check_every", "2.5"),
+    (dict(check_every=True), "run.check_every", "True"),
+    (dict(rotation="no"), "run.rotation", "'no'"),
+    (dict(clamp_normal="yes"), "run.clamp_normal", "'yes'"),
+    (dict(clamp_normal=None), "run.clamp_normal", "None"),
+])
+def test_options_are_checked(opts, field, value):
+    from pydem import Options
+    with pytest.raises(ConfigError) as err:
+        Scene(particles=_one(), domain=Domain((0,) * 3, (0.01,) * 3), walls=[Wall((0, 0, 0), (0, 0, 1))],
+              options=Options(**opts))
+    assert err.value.field == field and f"{field} = {value}" in str(err.value)
+
+
+def test_allow_large_dt_and_wall_point_are_checked():
+    dom = Domain((0,) * 3, (0.01,) * 3)
+    with pytest.raises(ConfigError) as err:
+        Scene(particles=_one(), domain=dom, walls=[Wall((0, 0, 0), (0, 0, 1))], allow_large_dt="no")
+    assert err.value.field == "time.allow_large_dt" and "'no'" in str(err.value)
+    for bad in ((0.0, 0.0, float("nan")), (0.0, float("inf"), 0.0)):
+        with pytest.raises(ConfigError) as err:
+            Scene(particles=_one(), domain=dom, walls=[Wall(bad, (0, 0, 1))])
+        assert err.value.field == "walls[0].point" and "finite" in str(err.value) and repr(bad) in str(err.value)
