@@ -9,34 +9,56 @@ import numpy as np
 from .errors import ConfigError
 
 
+# per distribution: (required keys, optional keys); every value a finite number, sigma >= 0, the rest > 0
+_RADIUS_KEYS = {"uniform": (("min", "max"), ()), "lognormal": (("median", "sigma"), ("min", "max"))}
+
+
+def _finite_number(name, value, allow_zero=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
+    if not ok or value < 0 or (value == 0 and not allow_zero):
+        raise ConfigError(name, value, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
+    return float(value)
+
+
 def radii(spec, n: int, rng: np.random.Generator, field: str = "radius") -> np.ndarray:
-    """A number, or a table {distribution = "uniform" | "lognormal", ...}."""
+    """A number, or a table {distribution = "uniform" (min, max) | "lognormal" (median, sigma[, min, max])}."""
     if isinstance(spec, (int, float)) and not isinstance(spec, bool):
         return np.full(n, float(spec))
     if not isinstance(spec, dict):
         raise ConfigError(field, spec, "must be a number [m] or a table with a distribution")
     kind = spec.get("distribution")
+    if kind not in _RADIUS_KEYS:
+        raise ConfigError(f"{field}.distribution", kind, "must be 'uniform' or 'lognormal'")
+    required, optional = _RADIUS_KEYS[kind]
+    for key in spec:
+        if key != "distribution" and key not in required + optional:
+            raise ConfigError(f"{field}.{key}", spec[key], f"unknown key for distribution '{kind}'; allowed: "
+                                                           f"{', '.join(('distribution',) + required + optional)}")
+    for key in required:
+        if key not in spec:
+            raise ConfigError(f"{field}.{key}", None, f"distribution '{kind}' needs {', '.join(required)}")
+    v = {k: _finite_number(f"{field}.{k}", spec[k], allow_zero=(k == "sigma")) for k in spec if k != "distribution"}
     if kind == "uniform":
-        lo, hi = float(spec["min"]), float(spec["max"])
-        if not 0 < lo <= hi:
-            raise ConfigError(f"{field}.min", lo, "uniform radii need 0 < min <= max")
+        lo, hi = v["min"], v["max"]
+    else:
+        lo, hi = v.get("min", v["median"] / 10), v.get("max", v["median"] * 10)
+    if lo > hi:
+        raise ConfigError(f"{field}.max", hi, f"must be >= {field}.min = {lo}")
+    if kind == "uniform":
         return rng.uniform(lo, hi, n)
-    if kind == "lognormal":
-        med, sig = float(spec["median"]), float(spec["sigma"])
-        lo, hi = float(spec.get("min", med / 10)), float(spec.get("max", med * 10))
-        if med <= 0 or sig < 0:
-            raise ConfigError(f"{field}.median", med, "lognormal radii need median > 0 and sigma >= 0")
-        return np.clip(med * np.exp(sig * rng.standard_normal(n)), lo, hi)
-    raise ConfigError(f"{field}.distribution", kind, "must be 'uniform' or 'lognormal'")
+    return np.clip(v["median"] * np.exp(v["sigma"] * rng.standard_normal(n)), lo, hi)
 
 
-def lattice(counts, spacing: float, origin=(0.0, 0.0, 0.0), jitter: float = 0.0, rng=None) -> np.ndarray:
+def lattice(counts, spacing: float, origin=(0.0, 0.0, 0.0), jitter: float = 0.0, rng=None,
+            field: str = "particles") -> np.ndarray:
     """Simple cubic lattice, centres at origin + (i + 1/2) spacing, optional uniform jitter +-jitter."""
+    if not (len(counts) == 3 and all(isinstance(c, (int, np.integer)) and not isinstance(c, bool) and c >= 1
+                                     for c in counts)):
+        raise ConfigError(f"{field}.counts", counts, "must be three integers >= 1")
     counts = [int(c) for c in counts]
-    if len(counts) != 3 or min(counts) < 1:
-        raise ConfigError("particles.counts", counts, "must be three integers >= 1")
-    if not spacing > 0:
-        raise ConfigError("particles.spacing", spacing, "must be > 0")
+    if not (spacing > 0 and np.isfinite(spacing)):
+        raise ConfigError(f"{field}.spacing", spacing, "must be a finite number > 0")
+    _finite_number(f"{field}.jitter", jitter, allow_zero=True)
     g = [(np.arange(c) + 0.5) * spacing + o for c, o in zip(counts, origin)]
     pos = np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
     if jitter:

@@ -228,7 +228,7 @@ def _particle_group(where, t, materials, base: Path) -> dict:
             raise ConfigError(f"{where}.radius", None, "a number [m] or a distribution table is needed")
         if gen == "lattice":
             pos = generators.lattice(t["counts"], float(t["spacing"]), _vec3(f"{where}.origin", t.get("origin", [0, 0, 0])),
-                                     float(t.get("jitter", 0.0)), rng)
+                                     t.get("jitter", 0.0), rng, field=where)
             rad = generators.radii(t["radius"], len(pos), rng, f"{where}.radius")
         else:
             if t["count"] < 1:

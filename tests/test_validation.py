@@ -241,3 +241,32 @@ def test_allow_large_dt_and_wall_point_are_checked():
         with pytest.raises(ConfigError) as err:
             Scene(particles=_one(), domain=dom, walls=[Wall(bad, (0, 0, 1))])
         assert err.value.field == "walls[0].point" and "finite" in str(err.value) and repr(bad) in str(err.value)
+
+
+@pytest.mark.parametrize("radius,field,value", [
+    ('{ distribution = "uniform", min = 0.0004 }', "particles[0].radius.max", "None"),
+    ('{ distribution = "uniform", min = "a", max = 0.0005 }', "particles[0].radius.min", "'a'"),
+    ('{ distribution = "uniform", min = 0.0004, mx = 0.0005 }', "particles[0].radius.mx", "0.0005"),
+    ('{ distribution = "uniform", min = 0.0004, max = inf }', "particles[0].radius.max", "inf"),
+    ('{ distribution = "uniform", min = 0.0005, max = 0.0004 }', "particles[0].radius.max", "0.0004"),
+    ('{ distribution = "lognormal", median = 0.0005 }', "particles[0].radius.sigma", "None"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = 0.1, min = 0.0006, max = 0.0004 }',
+     "particles[0].radius.max", "0.0004"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = -0.1 }', "particles[0].radius.sigma", "-0.1"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = 0.1, mean = 1.0 }', "particles[0].radius.mean", "1.0"),
+    ('{ distribution = "lognormal", median = nan, sigma = 0.1 }', "particles[0].radius.median", "nan"),
+])
+def test_radius_table_is_checked(radius, field, value):
+    _refused(BASE.replace("radius = 0.0005", f"radius = {radius}"), field, value)
+
+
+@pytest.mark.parametrize("old,new,field,value", [
+    ("counts = [2, 2, 2]", "counts = [2, 2, 4.9]", "particles[0].counts", "[2, 2, 4.9]"),
+    ("counts = [2, 2, 2]", "counts = [2, 'a', 2]", "particles[0].counts", "[2, 'a', 2]"),
+    ("counts = [2, 2, 2]", "counts = [2, 0, 2]", "particles[0].counts", "[2, 0, 2]"),
+    ("counts = [2, 2, 2]", "counts = [2, 2]", "particles[0].counts", "[2, 2]"),
+    ("spacing = 0.002", "spacing = 0.002\njitter = -0.0001", "particles[0].jitter", "-0.0001"),
+    ("spacing = 0.002", "spacing = 0.002\njitter = nan", "particles[0].jitter", "nan"),
+])
+def test_lattice_counts_and_jitter_are_checked(old, new, field, value):
+    _refused(BASE.replace(old, new), field, value)
