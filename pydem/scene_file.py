@@ -34,6 +34,11 @@ class RunSpec:
     rebalance_threshold: float = 1.2        # max/mean load that triggers a rebalance
 
 
+# the [[particles]] keys each generator reads (besides generator, material, velocity, angular_velocity)
+_GENERATOR_KEYS = {"lattice": ("counts", "spacing", "origin", "jitter", "radius", "seed"),
+                   "random": ("count", "lo", "hi", "radius", "seed"), "file": ("file",)}
+_GROUP_KEYS = ("generator", "material", "velocity", "angular_velocity")
+
 _SCHEMA = {
     "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
          "walls": list, "particles": list, "time": dict, "output": dict, "run": dict, "decomposition": dict},
@@ -46,7 +51,7 @@ _SCHEMA = {
     "walls": {"point": list, "normal": list, "material": (int, str)},
     "particles": {"generator": str, "material": (int, str), "radius": (int, float, dict), "velocity": list,
                   "angular_velocity": list, "seed": int, "counts": list, "spacing": _NUM, "origin": list,
-                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str, "density": _NUM},
+                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str},
     "time": {"dt": _NUM, "dt_factor": _NUM, "duration": _NUM, "steps": int, "allow_large_dt": bool},
     "output": {"dir": str, "every": int, "interval": _NUM, "contacts": bool, "checkpoint_every": int},
     "run": {"backend": str, "precision": str, "skin": _NUM, "velocity_estimate": str, "clamp_normal": bool,
@@ -216,6 +221,10 @@ def _particle_group(where, t, materials, base: Path) -> dict:
     needs = {"lattice": ("counts", "spacing"), "random": ("count", "lo", "hi"), "file": ("file",)}
     if gen not in needs:
         raise ConfigError(f"{where}.generator", gen, "must be 'lattice', 'random' or 'file'")
+    for key in t:
+        if key not in _GROUP_KEYS + _GENERATOR_KEYS[gen]:
+            raise ConfigError(f"{where}.{key}", t[key], f"generator '{gen}' does not use this key; it reads "
+                                                       f"{', '.join(_GROUP_KEYS[1:] + _GENERATOR_KEYS[gen])}")
     for key in needs[gen]:
         if key not in t:
             raise ConfigError(f"{where}.{key}", None, f"generator '{gen}' needs {', '.join(needs[gen])}")

@@ -270,3 +270,16 @@ def test_radius_table_is_checked(radius, field, value):
 ])
 def test_lattice_counts_and_jitter_are_checked(old, new, field, value):
     _refused(BASE.replace(old, new), field, value)
+
+
+@pytest.mark.parametrize("old,new,field,value,rule", [
+    ("radius = 0.0005", "radius = 0.0005\ndensity = 8000.0", "particles[0].density", "8000.0", "unknown key"),
+    ("radius = 0.0005", "radius = 0.0005\ncount = 8", "particles[0].count", "8", "generator 'lattice'"),
+    ('generator = "lattice"\ncounts = [2, 2, 2]', 'generator = "random"\ncount = 8\nlo = [0.0, 0.0, 0.0]\n'
+     'hi = [0.01, 0.01, 0.01]', "particles[0].spacing", "0.002", "generator 'random'"),
+    ('generator = "lattice"\ncounts = [2, 2, 2]\nspacing = 0.002\norigin = [0.001, 0.001, 0.001]',
+     'generator = "file"\nfile = "parts.csv"', "particles[0].radius", "0.0005", "generator 'file'"),
+])
+def test_keys_a_generator_does_not_use_are_refused(old, new, field, value, rule):
+    err = _refused(BASE.replace(old, new), field, value)
+    assert rule in err.rule
