@@ -106,31 +106,80 @@ def random_fill(lo, hi, radius: np.ndarray, rng: np.random.Generator, max_tries:
     return pos
 
 
-def from_file(path: str | Path) -> dict:
-    """Columns x, y, z, r and optionally vx, vy, vz, wx, wy, wz, material, id (CSV header or HDF5 datasets)."""
+def from_file(path: str | Path, field: str = "particles.file") -> dict:
+    """Columns x, y, z, r and optionally vx, vy, vz, wx, wy, wz, material, id (CSV header or HDF5 datasets).
+    A bad file raises ConfigError(field, path, ...): for a CSV, "row N column c: ..." (N is the line
+    number in the file, the header being row 1; blank lines are skipped)."""
     path = Path(path)
+    bad = lambda why: ConfigError(field, str(path), why)
     if not path.exists():
-        raise ConfigError("particles.file", str(path), "file not found")
+        raise bad("file not found")
     if path.suffix.lower() in (".h5", ".hdf5"):
-        import h5py
-        with h5py.File(path, "r") as f:
-            cols = {k: np.asarray(f[k]) for k in f.keys() if isinstance(f[k], h5py.Dataset)}
+        cols, rows = _h5_columns(path, bad), None
     else:
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows:
-            raise ConfigError("particles.file", str(path), "has no rows (a header line x,y,z,r is needed)")
-        cols = {k.strip(): np.array([float(r[k]) for r in rows]) for k in rows[0]}
+        cols, rows = _csv_columns(path, bad)
     for need in ("x", "y", "z", "r"):
         if need not in cols:
-            raise ConfigError("particles.file", str(path), f"has no column '{need}' (need x, y, z, r)")
+            raise bad(f"has no column '{need}' (need x, y, z, r)")
     out = dict(position=np.stack([cols["x"], cols["y"], cols["z"]], 1), radius=cols["r"])
     if all(k in cols for k in ("vx", "vy", "vz")):
         out["velocity"] = np.stack([cols["vx"], cols["vy"], cols["vz"]], 1)
     if all(k in cols for k in ("wx", "wy", "wz")):
         out["angular_velocity"] = np.stack([cols["wx"], cols["wy"], cols["wz"]], 1)
-    if "material" in cols:
-        out["material"] = cols["material"].astype(np.int32)
-    if "id" in cols:
-        out["id"] = cols["id"].astype(np.int64)
+    for name, dtype in (("material", np.int32), ("id", np.int64)):
+        if name in cols:
+            col = cols[name]
+            wrong = np.flatnonzero(~np.isfinite(col) | (col != np.round(col)))
+            if len(wrong):
+                k = wrong[0]
+                at = f"row {rows[k]} column {name}" if rows is not None else f"dataset {name}[{k}]"
+                raise bad(f"{at}: {float(col[k])!r} is not an integer")
+            out[name] = col.astype(dtype)
     return out
+
+
+def _csv_columns(path: Path, bad) -> tuple[dict, list]:
+    """-> ({column: float64 values}, the line number of each row)."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, [])]
+            rows, lines = [], []
+            for row in reader:
+                if row:
+                    rows.append(row)
+                    lines.append(reader.line_num)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise bad(f"cannot be read ({exc})") from None
+    if not header or not rows:
+        raise bad("has no rows (a header line x,y,z,r is needed)")
+    data = np.empty((len(rows), len(header)))
+    for i, (n, row) in enumerate(zip(lines, rows)):
+        if len(row) != len(header):
+            raise bad(f"row {n}: {len(row)} values, the header has {len(header)} columns ({','.join(header)})")
+        for c, (name, cell) in enumerate(zip(header, row)):
+            try:
+                data[i, c] = float(cell)
+            except ValueError:
+                raise bad(f"row {n} column {name}: {cell!r} is not a number") from None
+    return {name: data[:, c] for c, name in enumerate(header)}, lines
+
+
+COLUMNS = ("x", "y", "z", "r", "vx", "vy", "vz", "wx", "wy", "wz", "material", "id")
+
+
+def _h5_columns(path: Path, bad) -> dict:
+    import h5py
+    try:
+        with h5py.File(path, "r") as f:
+            cols = {k: np.asarray(f[k]) for k in f.keys() if k in COLUMNS and isinstance(f[k], h5py.Dataset)}
+    except OSError as exc:
+        raise bad(f"cannot be read as HDF5 (truncated or not an HDF5 file: {exc})") from None
+    lengths = set()
+    for k, v in cols.items():
+        if v.ndim != 1 or not np.issubdtype(v.dtype, np.number):
+            raise bad(f"dataset {k}: must be a one-dimensional array of numbers (shape {v.shape}, {v.dtype})")
+        lengths.add(len(v))
+    if len(lengths) > 1:
+        raise bad(f"datasets of different lengths {sorted(lengths)}: one value per particle in each")
+    return {k: v.astype(np.float64) for k, v in cols.items()}

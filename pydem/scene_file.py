@@ -230,7 +230,7 @@ def _particle_group(where, t, materials, base: Path) -> dict:
             raise ConfigError(f"{where}.{key}", None, f"generator '{gen}' needs {', '.join(needs[gen])}")
     out: dict = {}
     if gen == "file":
-        out = generators.from_file(base / t["file"])
+        out = generators.from_file(base / t["file"], field=f"{where}.file")
         n = len(out["position"])
     else:
         if "radius" not in t:

@@ -283,3 +283,33 @@ def test_lattice_counts_and_jitter_are_checked(old, new, field, value):
 def test_keys_a_generator_does_not_use_are_refused(old, new, field, value, rule):
     err = _refused(BASE.replace(old, new), field, value)
     assert rule in err.rule
+
+
+@pytest.mark.parametrize("name,content,why", [
+    ("p.csv", "x,y,z,r\n0.005,0.005,0.005,0.0005\n0.002,abc,0.002,0.0005\n", "row 3 column y: 'abc' is not a number"),
+    ("p.csv", "x,y,z,r\n0.005,0.005,0.005,0.0005\n0.002,0.002,0.002\n", "row 3: 3 values"),
+    ("p.csv", "x,y,z,r,id\n0.005,0.005,0.005,0.0005,1.5\n", "row 2 column id: 1.5 is not an integer"),
+    ("p.csv", b"x,y,z,r\n0.005,0.005,0.005,0.0005\xff\n", "cannot be read"),
+    ("p.h5", b"\x89HDF\r\n\x1a\n" + b"\0" * 40, "cannot be read as HDF5"),
+])
+def test_particle_file_errors_name_the_file_row_and_column(tmp_path, name, content, why):
+    path = tmp_path / name
+    (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+    text = BASE.replace('generator = "lattice"\ncounts = [2, 2, 2]\nspacing = 0.002\norigin = [0.001, 0.001, 0.001]\n'
+                        'radius = 0.0005', f'generator = "file"\nfile = "{name}"')
+    import tomllib
+    with pytest.raises(ConfigError) as err:
+        scene_from_dict(tomllib.loads(text), base=tmp_path)
+    assert err.value.field == "particles[0].file" and str(path) in str(err.value) and why in str(err.value)
+
+
+def test_h5_particle_file_with_a_fractional_material(tmp_path):
+    import h5py
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        for k, v in dict(x=[0.005], y=[0.005], z=[0.005], r=[0.0005], material=[0.5]).items():
+            f[k] = np.array(v)
+    from pydem.generators import from_file
+    with pytest.raises(ConfigError) as err:
+        from_file(tmp_path / "p.h5", field="particles[1].file")
+    assert err.value.field == "particles[1].file" and "dataset material[0]: 0.5 is not an integer" in str(err.value)
+
