@@ -99,9 +99,12 @@ def _material_index(name, val, materials) -> int:
 def load_scene_file(path: str | Path) -> tuple[Scene, RunSpec]:
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ConfigError("scene", str(path), f"cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("scene", str(path), f"is not UTF-8 text (byte {exc.start}: {exc.reason}); "
+                                              "TOML files must be UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

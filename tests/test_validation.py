@@ -313,3 +313,11 @@ def test_h5_particle_file_with_a_fractional_material(tmp_path):
         from_file(tmp_path / "p.h5", field="particles[1].file")
     assert err.value.field == "particles[1].file" and "dataset material[0]: 0.5 is not an integer" in str(err.value)
 
+
+def test_scene_file_that_is_not_utf8(tmp_path):
+    from pydem.scene_file import load_scene_file
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(("name = 'caf\u00e9'\n" + BASE).encode("latin-1"))
+    with pytest.raises(ConfigError) as err:
+        load_scene_file(bad)
+    assert err.value.field == "scene" and str(bad) in str(err.value) and "UTF-8" in str(err.value)
