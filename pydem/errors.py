@@ -34,4 +34,6 @@ class CapacityError(RuntimeError):
 
 def _short(value) -> str:
     text = repr(value)
+    if isinstance(value, str) and len(text) <= 400:     # a name or a file path: whole
+        return text
     return text if len(text) <= 80 else text[:77] + "..."
