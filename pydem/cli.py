@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import warnings
 
@@ -34,28 +35,46 @@ def _with_overrides(scene, spec, args):
         fields = {f.name: getattr(scene, f.name) for f in dataclasses.fields(scene)}
         fields["options"] = dataclasses.replace(scene.options, **opt)
         scene = Scene(**fields)
-    upd = {}
-    if args.steps is not None:
-        upd.update(steps=args.steps, duration=None)
-    if args.duration is not None:
-        upd.update(duration=args.duration, steps=None)
+    upd = _spec_updates(args)
     if args.out:
         upd["output_dir"] = args.out
-    if args.every:
-        upd.update(snapshot_every=args.every, snapshot_interval=None)
     if upd:
         spec = dataclasses.replace(spec, **upd)
     return scene, spec
 
 
+def _spec_updates(args) -> dict:
+    """The RunSpec fields --steps, --duration and --every set (checked: exit 2 on a bad value)."""
+    if args.steps is not None and args.duration is not None:
+        raise ConfigError("--steps", args.steps, "give --steps or --duration, not both")
+    upd = {}
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ConfigError("--steps", args.steps, "must be an integer >= 1")
+        upd.update(steps=args.steps, duration=None)
+    if args.duration is not None:
+        if not (math.isfinite(args.duration) and args.duration > 0):
+            raise ConfigError("--duration", args.duration, "must be a finite number > 0 [s]")
+        upd.update(duration=args.duration, steps=None)
+    if args.every is not None:
+        if args.every < 1:
+            raise ConfigError("--every", args.every, "must be an integer >= 1 (steps between snapshots)")
+        upd.update(snapshot_every=args.every, snapshot_interval=None)
+    return upd
+
+
 def cmd_run(args) -> int:
-    if args.restart:
-        from .run_loop import execute
-        return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend,
-                       output_dir=args.out)
-    scene, spec = _with_overrides(*_load(args.scene), args)
     from .run_loop import execute
-    return execute(scene, spec, progress=not args.quiet)
+    if args.restart:
+        # a restart continues the checkpoint's run: its scene and precision are the checkpoint's
+        for given, option in ((args.scene, "scene"), (args.precision, "--precision"), (args.overwrite, "--overwrite")):
+            if given:
+                raise ConfigError(option, given, "cannot be combined with --restart (a restart continues the "
+                                                 "checkpoint's run, in the folder --out names)")
+        return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend,
+                       output_dir=args.out, updates=_spec_updates(args))
+    scene, spec = _with_overrides(*_load(args.scene), args)
+    return execute(scene, spec, progress=not args.quiet, overwrite=args.overwrite)
 
 
 def cmd_scenes(args) -> int:
@@ -89,7 +108,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, help="simulated seconds")
     r.add_argument("--out", help="output folder (snapshots, checkpoints)")
     r.add_argument("--every", type=int, help="steps between snapshots")
-    r.add_argument("--restart", metavar="CHECKPOINT", help="continue exactly from a checkpoint file")
+    r.add_argument("--restart", metavar="CHECKPOINT", help="continue exactly from a checkpoint file (--steps, "
+                   "--duration and --every may change the run's end and snapshots, counted from step 0)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="a fresh run replaces another run's snapshots and checkpoints in the output folder")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(fn=cmd_run)
 

@@ -39,11 +39,16 @@ class _Stop(Exception):
 
 
 def _end_step(sim, spec) -> int:
+    return _end_of(spec, sim.dt, sim.step)
+
+
+def _end_of(spec, dt: float, step: int) -> int:
+    """The run's end step, counted from step 0 (so a restart ends where the original run would)."""
     if spec.steps is not None:
         return int(spec.steps)
     if spec.duration is not None:
-        return int(math.ceil(spec.duration / sim.dt - 1e-9))
-    return sim.step + 1000
+        return int(math.ceil(spec.duration / dt - 1e-9))
+    return step + 1000
 
 
 def _snapshot_every(sim, spec) -> int | None:
@@ -55,57 +60,94 @@ def _snapshot_every(sim, spec) -> int | None:
 
 
 def execute(scene, spec, restart: str | None = None, progress: bool = True, backend: str | None = None,
-            signal_check_every: int = 100, background: bool = True, out=None, output_dir: str | None = None) -> int:
-    """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status."""
-    from .decomposition.launch import make_driver
-    from .io import clean_stale_temps, read_checkpoint
+            signal_check_every: int = 100, background: bool = True, out=None, output_dir: str | None = None,
+            overwrite: bool = False, updates: dict | None = None) -> int:
+    """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status.
+
+    A fresh run refuses an output folder that holds another run's snapshots or checkpoints (ConfigError)
+    unless `overwrite`, which removes those files first. On a restart, `updates` are RunSpec fields to
+    change in the checkpoint's spec (steps, duration, snapshot_every: the schedule counts from step 0)."""
+    from .decomposition.launch import launched_ranks, make_driver
+    from .io import clean_stale_temps
     from .scene_file import RunSpec
     out = out or sys.stdout
-    if restart:
-        ck = read_checkpoint(restart, rank=_this_rank())
-        spec = spec or ck["spec"] or RunSpec()
-        if output_dir:
-            spec = dataclasses.replace(spec, output_dir=output_dir)
-        sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
-        if ranks.root:
-            how = ["each rank read its own part"] if "decomposition_part" in ck["raw"] else []
-            how += [sim.restored] if sim.restored else []
-            print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
-                  f"{sim.scene.options.precision}, {ranks.size} rank(s){''.join('; ' + h for h in how)})", file=out)
-    else:
-        spec = spec or RunSpec()
-        sim, ranks = make_driver(scene, spec, backend)
-    end = _end_step(sim, spec)
-    every = _snapshot_every(sim, spec)
-    if ranks.root:
-        clean_stale_temps(spec.output_dir)
-    writer = _writer(spec, sim, ranks, restart, background)
-
     caught: list[str] = []
+    previous = _catch_signals(caught)      # first: a signal during a long startup must not kill the run unsaved
+    writer = None
+    try:
+        if restart:
+            ck = _read_restart(restart)
+            spec = _restart_spec(spec or ck["spec"] or RunSpec(), ck, output_dir, updates or {})
+        else:
+            spec = spec or RunSpec()
+            _claim_output_folder(spec.output_dir, overwrite)
+        if caught and launched_ranks() <= 1:    # (under MPI the ranks stop together, after the setup)
+            return _stopped_before_start(caught[0], restart, out)
+        if restart:
+            sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
+            if ranks.root:
+                how = ["each rank read its own part"] if "decomposition_part" in ck["raw"] else []
+                how += [sim.restored] if sim.restored else []
+                print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
+                      f"{sim.scene.options.precision}, {ranks.size} rank(s){''.join('; ' + h for h in how)})",
+                      file=out)
+        else:
+            sim, ranks = make_driver(scene, spec, backend)
+        end = _end_step(sim, spec)
+        every = _snapshot_every(sim, spec)
+        if ranks.root:
+            clean_stale_temps(spec.output_dir)
+        try:
+            writer = _writer(spec, sim, ranks, restart, background)
+        except OutputError as exc:
+            print(f"pydem: error: cannot create the output folder {exc.path}: {type(exc.cause).__name__}: "
+                  f"{exc.cause} (exit status {EXIT_OUTPUT})", file=sys.stderr, flush=True)
+            ranks.abort(EXIT_OUTPUT)
+            return EXIT_OUTPUT
 
+        def check_signal(s):
+            # all ranks stop at the same step: on a signal to any rank, or when any rank's writer failed
+            signalled, failed = ranks.any_of([bool(caught), writer.error is not None])
+            if failed:
+                if writer.error is not None:
+                    writer.flush()                # this rank's failure raises here (execute reports it, exit 74)
+                time.sleep(5)                     # another rank's: let it report its own error first, then stop
+                raise OutputError(spec.output_dir, OSError("another rank could not write its files"))
+            if signalled:
+                if not caught:
+                    caught.append("a signal to another rank")
+                raise _Stop()
+
+        observers = []
+        if every:
+            observers.append((every, writer.snapshot))
+        if spec.checkpoint_every:
+            observers.append((int(spec.checkpoint_every), lambda s: writer.checkpoint(s, spec)))
+        observers.append((max(1, int(signal_check_every)), check_signal))   # last: this step's files first
+
+        start_step, t0 = sim.step, time.perf_counter()
+        try:
+            return _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0,
+                          progress, out, check_signal)
+        except OutputError as exc:
+            print(f"pydem: error: {exc}; stopped at step {sim.step}; the files written before are intact "
+                  f"(every write is atomic); free space or fix the folder, then `pydem run --restart` the "
+                  f"newest checkpoint (exit status {EXIT_OUTPUT})", file=sys.stderr, flush=True)
+            ranks.abort(EXIT_OUTPUT)
+            return EXIT_OUTPUT
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+        if writer is not None and writer.background and writer.thread.is_alive():
+            writer.q.put(None)
+
+
+def _catch_signals(caught: list) -> dict:
+    """SIGTERM/SIGUSR1 append their name to `caught` (the run stops at its next check); returns the
+    handlers they replace. Only the main thread can install handlers: elsewhere nothing is caught."""
     def on_signal(signum, frame):
         if not caught:
             caught.append(signal.Signals(signum).name)
-
-    def check_signal(s):
-        # all ranks stop at the same step: on a signal to any rank, or when any rank's writer failed
-        signalled, failed = ranks.any_of([bool(caught), writer.error is not None])
-        if failed:
-            if writer.error is not None:
-                writer.flush()                # this rank's failure raises here (execute reports it, exit 74)
-            time.sleep(5)                     # another rank's: let it report its own error first, then stop
-            raise OutputError(spec.output_dir, OSError("another rank could not write its files"))
-        if signalled:
-            if not caught:
-                caught.append("a signal to another rank")
-            raise _Stop()
-
-    observers = []
-    if every:
-        observers.append((every, writer.snapshot))
-    if spec.checkpoint_every:
-        observers.append((int(spec.checkpoint_every), lambda s: writer.checkpoint(s, spec)))
-    observers.append((max(1, int(signal_check_every)), check_signal))   # last: this step's files first
 
     previous = {}
     if threading.current_thread() is threading.main_thread():
@@ -113,21 +155,61 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             sig = getattr(signal, name, None)
             if sig is not None:
                 previous[sig] = signal.signal(sig, on_signal)
-    start_step, t0 = sim.step, time.perf_counter()
+    return previous
+
+
+def _stopped_before_start(signame: str, restart, out) -> int:
+    """A signal before the run had a state of its own: nothing new to checkpoint, exit 75 (requeue)."""
+    again = f"`pydem run --restart {restart}`" if restart else "the same command"
+    print(f"pydem: {signame} before the run started: nothing to checkpoint yet; run {again} again "
+          f"(exit status {EXIT_SIGNAL})", file=out, flush=True)
+    return EXIT_SIGNAL
+
+
+def _read_restart(path) -> dict:
+    """read_checkpoint for --restart: a missing, truncated or foreign file is a ConfigError (exit 2)."""
+    from .errors import ConfigError
+    from .io import SnapshotError, read_checkpoint
     try:
-        return _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0,
-                      progress, out)
-    except OutputError as exc:
-        print(f"pydem: error: {exc}; stopped at step {sim.step}; the files written before are intact "
-              f"(every write is atomic); free space or fix the folder, then `pydem run --restart` the "
-              f"newest checkpoint (exit status {EXIT_OUTPUT})", file=sys.stderr, flush=True)
-        ranks.abort(EXIT_OUTPUT)
-        return EXIT_OUTPUT
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-        if writer.background and writer.thread.is_alive():
-            writer.q.put(None)
+        return read_checkpoint(path, rank=_this_rank())
+    except SnapshotError as exc:
+        raise ConfigError("--restart", str(path), exc.what) from None
+    except OSError as exc:
+        raise ConfigError("--restart", str(path), f"cannot be read ({exc})") from None
+
+
+def _restart_spec(spec, ck: dict, output_dir, updates: dict):
+    """The checkpoint's spec with --out and the updates applied; the end must lie after the checkpoint."""
+    from .errors import ConfigError
+    if output_dir:
+        spec = dataclasses.replace(spec, output_dir=output_dir)
+    if not updates:
+        return spec
+    spec = dataclasses.replace(spec, **updates)
+    end = _end_of(spec, ck["scene"].dt, ck["step"])
+    if ("steps" in updates or "duration" in updates) and end <= ck["step"]:
+        key = "--steps" if spec.steps is not None else "--duration"
+        raise ConfigError(key, spec.steps if spec.steps is not None else spec.duration,
+                          f"a restart runs to this end counted from step 0 (step {end}), which must lie after "
+                          f"the checkpoint's step {ck['step']}")
+    return spec
+
+
+def _claim_output_folder(directory, overwrite: bool) -> None:
+    """A fresh run's folder must hold no other run's snapshots or checkpoints; with `overwrite` they are
+    removed (by rank 0 under MPI; the other ranks write nothing before the driver is built)."""
+    from .errors import ConfigError
+    from .io.run_folder import remove_run_files, run_files
+    found = run_files(directory)
+    if not found:
+        return
+    if not overwrite:
+        names = ", ".join(p.name for p in found[:3]) + (f" and {len(found) - 3} more" if len(found) > 3 else "")
+        raise ConfigError("output.dir", str(directory), f"already holds another run's files ({names}); give "
+                                                       "--overwrite to replace that run, or another --out")
+    rank = _this_rank()
+    if rank is None or rank[0] == 0:
+        remove_run_files(directory)
 
 
 def _this_rank():
@@ -152,11 +234,13 @@ def _writer(spec, sim, ranks, restart, background):
                      write=ranks.root)
 
 
-def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0, progress, out) -> int:
+def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, start_step, t0, progress, out,
+           check_signal) -> int:
     """The run proper: snapshots, stepping, the last files; the exit status."""
     if not restart:
         writer.snapshot(sim)
     try:
+        check_signal(sim)                   # a signal during the setup: checkpoint this step and stop
         if end > sim.step:
             sim.run(steps=end - sim.step, observers=observers, progress=progress)
     except _Stop:

@@ -12,9 +12,19 @@ from __future__ import annotations
 import math
 import time as _time
 
+import numpy as np
+
 from .backends import backend_class
 from .config import Scene
+from .errors import ConfigError
 from .model import Model, initial_arrays
+
+
+def _whole(x) -> bool:
+    """An integer (or a float with an integer value), not a boolean."""
+    if isinstance(x, (bool, np.bool_)):
+        return False
+    return isinstance(x, (int, np.integer)) or (isinstance(x, (float, np.floating)) and float(x).is_integer())
 
 
 class Driver:
@@ -51,6 +61,14 @@ class Driver:
         """Advance `steps` steps, or up to time `until`; call each observer (every, fn) on schedule."""
         if (steps is None) == (until is None):
             raise ValueError("give exactly one of steps or until")
+        if steps is not None and not (_whole(steps) and steps >= 0):
+            raise ConfigError("steps", steps, "must be an integer >= 0")
+        if until is not None and not math.isfinite(until):
+            raise ConfigError("until", until, "must be a finite time [s]")
+        for every, _ in observers:
+            if not (_whole(every) and every >= 1):
+                raise ConfigError("observers: every", every, "must be an integer >= 1 (steps between calls)")
+        observers = [(int(every), fn) for every, fn in observers]
         total = int(steps) if steps is not None else self.steps_until(until)
         end = self.step + total
         bar = None

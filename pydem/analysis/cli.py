@@ -12,7 +12,7 @@ from . import core
 
 def _vec(text):
     vals = [float(v) for v in text.split(",")]
-    if len(vals) != 6:
+    if len(vals) != 6 or not all(np.isfinite(vals)) or not all(a < b for a, b in zip(vals[:3], vals[3:])):
         raise ValueError
     return (vals[:3], vals[3:])
 
@@ -41,7 +41,15 @@ def main(args, out=None) -> int:
     try:
         region = _vec(args.region) if args.region else None
     except ValueError:
-        print(f"pydem: error: --region = {args.region!r}: must be six numbers x0,y0,z0,x1,y1,z1", file=sys.stderr)
+        print(f"pydem: error: --region = {args.region!r}: must be six finite numbers x0,y0,z0,x1,y1,z1 with "
+              "x0 < x1, y0 < y1, z0 < z1", file=sys.stderr)
+        return 2
+    if args.bins < 1:
+        print(f"pydem: error: --bins = {args.bins}: must be an integer >= 1", file=sys.stderr)
+        return 2
+    if not (np.isfinite(args.margin) and args.margin >= 0):
+        print(f"pydem: error: --margin = {args.margin}: must be a finite number >= 0 (particle diameters)",
+              file=sys.stderr)
         return 2
     try:
         run = core.load_run(args.run)

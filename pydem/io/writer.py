@@ -95,7 +95,10 @@ class RunWriter:
         self.dir = Path(out_dir)
         self.write = write            # False on MPI ranks other than 0: gather (collectives), write nothing
         if write:
-            self.dir.mkdir(parents=True, exist_ok=True)
+            try:
+                self.dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:          # (a file in the way, no permission, a read-only file system)
+                raise OutputError(self.dir, exc) from exc
         self.contacts = contacts
         self.fsync = fsync
         self.xdmf_path = self.dir / xdmf_name

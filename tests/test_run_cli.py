@@ -1,0 +1,151 @@
+"""`pydem run` / `pydem analyze` on bad input: one line naming the option (or field) and the value, exit 2;
+an output folder that cannot be made: exit 74; a folder holding another run: refused unless --overwrite;
+a restart applies --steps/--duration/--every and refuses what it cannot continue; a signal during the
+startup: exit 75. Tiny runs of the built-in 'bounce' scene (one sphere), in process."""
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from pydem import ConfigError, Simulation
+from pydem.cli import main
+from pydem.io import list_snapshots, read_checkpoint
+
+from conftest import wall_scene
+
+
+def run(capsys, *args):
+    rc = main(["run", *map(str, args), "--quiet"])
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def one_line_error(err, *words):
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert str(w) in lines[0], (w, lines[0])
+    return lines[0]
+
+
+@pytest.fixture
+def first_run(tmp_path, capsys):
+    """bounce for 40 steps, snapshots every 10, into tmp/first (checkpoint at step 40)."""
+    d = tmp_path / "first"
+    rc, out, err = run(capsys, "bounce", "--steps", 40, "--every", 10, "--out", d)
+    assert rc == 0, err
+    return d
+
+
+def test_fresh_run_into_another_runs_folder_is_refused_unless_overwrite(first_run, capsys):
+    (first_run / "notes.txt").write_text("mine")
+    rc, out, err = run(capsys, "bounce", "--steps", 20, "--out", first_run)
+    assert rc == 2
+    one_line_error(err, "output.dir", str(first_run), "checkpoint_0000000040.h5", "--overwrite")
+    assert (first_run / "snap_0000000040.h5").exists()              # nothing touched
+    rc, out, err = run(capsys, "bounce", "--steps", 20, "--every", 10, "--out", first_run, "--overwrite")
+    assert rc == 0, err
+    assert [p.name for p in list_snapshots(first_run)] == [f"snap_{k:010d}.h5" for k in (0, 10, 20)]
+    assert sorted(p.name for p in first_run.glob("checkpoint_*")) == ["checkpoint_0000000020.h5"]
+    assert (first_run / "notes.txt").read_text() == "mine"           # only pydem's own files go
+    assert "snap_0000000040" not in (first_run / "run.xdmf").read_text()
+
+
+@pytest.mark.parametrize("args,option,value", [
+    (["--every", "-5"], "--every", "-5"),
+    (["--every", "0"], "--every", "0"),
+    (["--steps", "-5"], "--steps", "-5"),
+    (["--steps", "0"], "--steps", "0"),
+    (["--duration", "-1"], "--duration", "-1"),
+    (["--duration", "nan"], "--duration", "nan"),
+    (["--duration", "inf"], "--duration", "inf"),
+    (["--steps", "10", "--duration", "0.01"], "--steps", "10"),
+])
+def test_bad_overrides_exit_2(tmp_path, capsys, args, option, value):
+    rc, out, err = run(capsys, "bounce", *args, "--out", tmp_path / "o")
+    assert rc == 2
+    one_line_error(err, f"{option} = {value}")
+    assert not (tmp_path / "o").exists()
+
+
+def test_driver_refuses_negative_steps_and_observer_intervals_below_1():
+    sim = Simulation(wall_scene())
+    for kw, field in ((dict(steps=-5), "steps"), (dict(steps=10, observers=[(0, print)]), "observers: every"),
+                      (dict(steps=10, observers=[(-5, print)]), "observers: every")):
+        with pytest.raises(ConfigError) as err:
+            sim.run(**kw)
+        assert err.value.field == field
+    assert sim.step == 0
+
+
+def test_restart_applies_steps_and_every_and_refuses_what_it_cannot_continue(first_run, tmp_path, capsys):
+    ck = first_run / "checkpoint_0000000040.h5"
+    rc, out, err = run(capsys, "--restart", ck, "--steps", 60, "--every", 5, "--out", tmp_path / "more")
+    assert rc == 0, err
+    assert read_checkpoint(tmp_path / "more" / "checkpoint_0000000060.h5")["step"] == 60
+    assert [p.name for p in list_snapshots(tmp_path / "more")] == [f"snap_{k:010d}.h5" for k in (45, 50, 55, 60)]
+    for args, option, value in (([ "--precision", "float32"], "--precision", "float32"),
+                                (["bounce"], "scene", "bounce"), (["--overwrite"], "--overwrite", "True"),
+                                (["--steps", "30"], "--steps", "30"), (["--every", "0"], "--every", "0")):
+        rc, out, err = run(capsys, "--restart", ck, *args, "--out", tmp_path / "no")
+        assert rc == 2, (args, err)
+        one_line_error(err, f"{option} = ", value)
+    assert not (tmp_path / "no").exists()
+
+
+def test_restart_from_a_missing_truncated_or_foreign_file_exits_2(first_run, tmp_path, capsys):
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes((first_run / "checkpoint_0000000040.h5").read_bytes()[:3000])
+    text = tmp_path / "text.h5"
+    text.write_text("not a checkpoint")
+    for path, why in ((tmp_path / "missing.h5", "no such file"), (cut, "truncated"), (text, "not an HDF5 file"),
+                      (first_run / "snap_0000000010.h5", "not a checkpoint")):
+        rc, out, err = run(capsys, "--restart", path, "--out", tmp_path / "r")
+        assert rc == 2, err
+        one_line_error(err, "--restart", str(path), why)
+
+
+def test_output_folder_that_cannot_be_created_exits_74(tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    rc, out, err = run(capsys, "bounce", "--steps", 5, "--out", tmp_path / "file" / "sub")
+    assert rc == 74
+    one_line_error(err, "cannot create the output folder", str(tmp_path / "file" / "sub"))
+
+
+def _signal_during(monkeypatch, name):
+    """SIGTERM to this process from inside run_loop's `name` (a long startup step)."""
+    import pydem.run_loop as rl
+    import pydem.decomposition.launch as launch
+    mod = launch if name == "make_driver" else rl
+    real = getattr(mod, name)
+
+    def slow(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)
+        return real(*a, **k)
+    monkeypatch.setattr(mod, name, slow)
+
+
+def test_signal_during_startup_checkpoints_or_exits_75(tmp_path, capsys, monkeypatch):
+    before = signal.getsignal(signal.SIGTERM)
+    _signal_during(monkeypatch, "make_driver")        # a state exists after the setup: checkpoint of step 0
+    rc, out, err = run(capsys, "bounce", "--steps", 50, "--out", tmp_path / "a")
+    assert rc == 75, err
+    assert "SIGTERM" in out and read_checkpoint(tmp_path / "a" / "checkpoint_0000000000.h5")["step"] == 0
+    monkeypatch.undo()
+    _signal_during(monkeypatch, "_claim_output_folder")      # before any state: nothing to save, still 75
+    rc, out, err = run(capsys, "bounce", "--steps", 50, "--out", tmp_path / "b")
+    assert rc == 75, err
+    assert "nothing to checkpoint" in out and not (tmp_path / "b").exists()
+    assert signal.getsignal(signal.SIGTERM) is before          # the handlers are put back
+
+
+def test_analyze_refuses_bad_bins_and_regions(first_run, capsys):
+    for args, words in ((["--bins", "0"], ["--bins = 0"]), (["--bins", "-3"], ["--bins = -3"]),
+                        (["--region", "0.01,0.01,0.05,-0.01,-0.01,0"], ["--region", "x0 < x1"]),
+                        (["--region", "nan,-0.01,0,0.01,0.01,0.05"], ["--region", "finite"])):
+        rc = main(["analyze", str(first_run), "--no-plots", *args])
+        err = capsys.readouterr().err
+        assert rc == 2, (args, err)
+        one_line_error(err, *words)
+    assert np.isfinite(1.0)
