@@ -19,7 +19,7 @@ CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | grep -v '\.rank[0-9]*\.h5$' | 
 if [ -n "$CKPT" ]; then
   ARGS=(--restart "$CKPT" --out "$OUT")
 else
-  ARGS=("$SCENE" --out "$OUT")
+  ARGS=("$SCENE" --out "$OUT" --overwrite)   # no checkpoint yet: start over (a requeue before the first one)
 fi
 if [ "$NP" -gt 1 ]; then
   mpirun -np "$NP" pydem run "${ARGS[@]}" --quiet &

@@ -23,7 +23,7 @@ CKPT=$(ls -1 "$OUT"/checkpoint_*.h5 2>/dev/null | grep -v '\.rank[0-9]*\.h5$' | 
 if [ -n "$CKPT" ]; then
   ARGS=(--restart "$CKPT" --out "$OUT")
 else
-  ARGS=("$SCENE" --out "$OUT" "$@")
+  ARGS=("$SCENE" --out "$OUT" --overwrite "$@")   # no checkpoint yet: start over (a requeue before the first one)
 fi
 # the batch shell forwards SIGUSR1 to the job step, then waits for it to write its checkpoint
 srun --kill-on-bad-exit=1 pydem run "${ARGS[@]}" --quiet &

@@ -52,3 +52,20 @@ def test_slurm_script_checkpoints_requeues_and_continues(tmp_path):
     assert again.returncode == 0, again.stdout + again.stderr
     assert (tmp_path / "out" / "checkpoint_0000040000.h5").exists()
     assert (tmp_path / "requeued").read_text().split() == ["requeue", "42"]     # not requeued again
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
+def test_fresh_start_replaces_a_requeued_runs_files(tmp_path):
+    """A job requeued before its first checkpoint starts over: the fresh-start branch passes --overwrite,
+    so the earlier attempt's snapshots in the folder do not stop it (nor mix with the new run's)."""
+    (tmp_path / "scene.toml").write_text(pile_toml(steps=20, every=10, counts=(2, 2, 2)))
+    (tmp_path / "out").mkdir()
+    stale = tmp_path / "out" / "snap_0000000030.h5"
+    stale.write_bytes(b"an earlier attempt's snapshot")
+    env = dict(os.environ, PATH=f"{_bin(tmp_path)}:{os.environ['PATH']}", SLURM_JOB_ID="7", PYDEM_OUT="out",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    res = subprocess.run(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert not stale.exists() and (tmp_path / "out" / "checkpoint_0000000020.h5").exists()
+    assert "--overwrite" in (ROOT / "jobs" / "pbs.sh").read_text().split("else", 1)[1].split("fi", 1)[0]
