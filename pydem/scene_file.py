@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from importlib import resources
+import math
 from pathlib import Path
 import tomllib
 
@@ -33,6 +34,11 @@ class RunSpec:
     rebalance_threshold: float = 1.2        # max/mean load that triggers a rebalance
 
 
+# the [[particles]] keys each generator reads (besides generator, material, velocity, angular_velocity)
+_GENERATOR_KEYS = {"lattice": ("counts", "spacing", "origin", "jitter", "radius", "seed"),
+                   "random": ("count", "lo", "hi", "radius", "seed"), "file": ("file",)}
+_GROUP_KEYS = ("generator", "material", "velocity", "angular_velocity")
+
 _SCHEMA = {
     "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
          "walls": list, "particles": list, "time": dict, "output": dict, "run": dict, "decomposition": dict},
@@ -45,7 +51,7 @@ _SCHEMA = {
     "walls": {"point": list, "normal": list, "material": (int, str)},
     "particles": {"generator": str, "material": (int, str), "radius": (int, float, dict), "velocity": list,
                   "angular_velocity": list, "seed": int, "counts": list, "spacing": _NUM, "origin": list,
-                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str, "density": _NUM},
+                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str},
     "time": {"dt": _NUM, "dt_factor": _NUM, "duration": _NUM, "steps": int, "allow_large_dt": bool},
     "output": {"dir": str, "every": int, "interval": _NUM, "contacts": bool, "checkpoint_every": int},
     "run": {"backend": str, "precision": str, "skin": _NUM, "velocity_estimate": str, "clamp_normal": bool,
@@ -93,9 +99,12 @@ def _material_index(name, val, materials) -> int:
 def load_scene_file(path: str | Path) -> tuple[Scene, RunSpec]:
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8")
     except OSError as exc:
         raise ConfigError("scene", str(path), f"cannot be read ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError("scene", str(path), f"is not UTF-8 text (byte {exc.start}: {exc.reason}); "
+                                              "TOML files must be UTF-8") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -130,10 +139,11 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     pairs = []
     for i, t in enumerate(data.get("pairs", [])):
         kw = {k: float(v) for k, v in t.items() if k not in ("a", "b")}
-        if "k" not in kw:
-            raise ConfigError(f"pairs[{i}].k", None, "a pair entry needs k")
-        pairs.append(PairParams(a=_material_index(f"pairs[{i}].a", t.get("a", 0), materials),
-                                b=_material_index(f"pairs[{i}].b", t.get("b", 0), materials), **kw))
+        for key in ("a", "b", "k"):
+            if key not in t:
+                raise ConfigError(f"pairs[{i}].{key}", None, "a pair entry needs a, b (the two materials) and k")
+        pairs.append(PairParams(a=_material_index(f"pairs[{i}].a", t["a"], materials),
+                                b=_material_index(f"pairs[{i}].b", t["b"], materials), **kw))
 
     dom = data.get("domain", {})
     if "lo" not in dom or "hi" not in dom:
@@ -181,13 +191,15 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     if "steps" in tm and "duration" in tm:
         raise ConfigError("time.steps", tm["steps"], "give time.steps or time.duration, not both")
     for key in ("steps", "duration"):
-        if key in tm and not tm[key] > 0:
-            raise ConfigError(f"time.{key}", tm[key], "must be > 0")
+        if key in tm and not (tm[key] > 0 and math.isfinite(tm[key])):
+            raise ConfigError(f"time.{key}", tm[key], "must be finite and > 0")
+    if "every" in out and "interval" in out:
+        raise ConfigError("output.every", out["every"], "give output.every or output.interval, not both")
     for key in ("every", "checkpoint_every"):
         if key in out and out[key] < 1:
             raise ConfigError(f"output.{key}", out[key], "must be >= 1 step")
-    if "interval" in out and not out["interval"] > 0:
-        raise ConfigError("output.interval", out["interval"], "must be > 0 s")
+    if "interval" in out and not (out["interval"] > 0 and math.isfinite(out["interval"])):
+        raise ConfigError("output.interval", out["interval"], "must be finite and > 0 s")
     dec = data.get("decomposition", {})
     if dec.get("method", "hilbert") not in ("hilbert", "slice"):
         raise ConfigError("decomposition.method", dec["method"], "must be 'hilbert' or 'slice'")
@@ -205,24 +217,30 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
 
 def _particle_group(where, t, materials, base: Path) -> dict:
     gen = t.get("generator")
+    if t.get("seed", 1) < 0:
+        raise ConfigError(f"{where}.seed", t["seed"], "must be an integer >= 0")
     rng = np.random.default_rng(t.get("seed", 1))
     mat = _material_index(f"{where}.material", t.get("material", 0), materials)
     needs = {"lattice": ("counts", "spacing"), "random": ("count", "lo", "hi"), "file": ("file",)}
     if gen not in needs:
         raise ConfigError(f"{where}.generator", gen, "must be 'lattice', 'random' or 'file'")
+    for key in t:
+        if key not in _GROUP_KEYS + _GENERATOR_KEYS[gen]:
+            raise ConfigError(f"{where}.{key}", t[key], f"generator '{gen}' does not use this key; it reads "
+                                                       f"{', '.join(_GROUP_KEYS[1:] + _GENERATOR_KEYS[gen])}")
     for key in needs[gen]:
         if key not in t:
             raise ConfigError(f"{where}.{key}", None, f"generator '{gen}' needs {', '.join(needs[gen])}")
     out: dict = {}
     if gen == "file":
-        out = generators.from_file(base / t["file"])
+        out = generators.from_file(base / t["file"], field=f"{where}.file")
         n = len(out["position"])
     else:
         if "radius" not in t:
             raise ConfigError(f"{where}.radius", None, "a number [m] or a distribution table is needed")
         if gen == "lattice":
             pos = generators.lattice(t["counts"], float(t["spacing"]), _vec3(f"{where}.origin", t.get("origin", [0, 0, 0])),
-                                     float(t.get("jitter", 0.0)), rng)
+                                     t.get("jitter", 0.0), rng, field=where)
             rad = generators.radii(t["radius"], len(pos), rng, f"{where}.radius")
         else:
             if t["count"] < 1:

@@ -188,3 +188,136 @@ def test_negative_particle_id_is_refused():
     assert err.value.field == "particles.id[1]" and "must be >= 0" in str(err.value)
     Scene(Particles(position=pos, radius=5e-4, id=[4, 0, 7]), materials=(Material(restitution=0.5),),
           domain=Domain((0, 0, 0), (0.01, 0.01, 0.01)))
+
+
+def _refused(text, field, value):
+    """`text` is refused with a ConfigError naming `field` and (in its message) `value`."""
+    with pytest.raises(ConfigError) as err:
+        load(text)
+    assert err.value.field == field, str(err.value)
+    assert f"{field} = {value}" in str(err.value)
+    return err.value
+
+
+@pytest.mark.parametrize("patch,field,value", [
+    ("[time]\nduration = inf", "time.duration", "inf"),
+    ("[time]\nduration = nan", "time.duration", "nan"),
+    ("[output]\ninterval = inf", "output.interval", "inf"),
+    ("[output]\nevery = 10\ninterval = 0.001", "output.every", "10"),
+    ("[[pairs]]\nb = 0\nk = 1000.0\nrestitution = 0.5", "pairs[0].a", "None"),
+    ("[[pairs]]\na = 0\nk = 1000.0\nrestitution = 0.5", "pairs[0].b", "None"),
+])
+def test_time_output_and_pairs_are_checked(patch, field, value):
+    _refused(patch + "\n" + BASE, field, value)
+
+
+def test_negative_seed_is_refused():
+    _refused(BASE.replace('radius = 0.0005', 'radius = 0.0005\nseed = -1'), "particles[0].seed", "-1")
+
+
+@pytest.mark.parametrize("opts,field,value", [
+    (dict(check_every=0), "run.check_every", "0"),
+    (dict(check_every=-3), "run.check_every", "-3"),
+    (dict(check_every=2.5), "run.check_every", "2.5"),
+    (dict(check_every=True), "run.check_every", "True"),
+    (dict(rotation="no"), "run.rotation", "'no'"),
+    (dict(clamp_normal="yes"), "run.clamp_normal", "'yes'"),
+    (dict(clamp_normal=None), "run.clamp_normal", "None"),
+])
+def test_options_are_checked(opts, field, value):
+    from pydem import Options
+    with pytest.raises(ConfigError) as err:
+        Scene(particles=_one(), domain=Domain((0,) * 3, (0.01,) * 3), walls=[Wall((0, 0, 0), (0, 0, 1))],
+              options=Options(**opts))
+    assert err.value.field == field and f"{field} = {value}" in str(err.value)
+
+
+def test_allow_large_dt_and_wall_point_are_checked():
+    dom = Domain((0,) * 3, (0.01,) * 3)
+    with pytest.raises(ConfigError) as err:
+        Scene(particles=_one(), domain=dom, walls=[Wall((0, 0, 0), (0, 0, 1))], allow_large_dt="no")
+    assert err.value.field == "time.allow_large_dt" and "'no'" in str(err.value)
+    for bad in ((0.0, 0.0, float("nan")), (0.0, float("inf"), 0.0)):
+        with pytest.raises(ConfigError) as err:
+            Scene(particles=_one(), domain=dom, walls=[Wall(bad, (0, 0, 1))])
+        assert err.value.field == "walls[0].point" and "finite" in str(err.value) and repr(bad) in str(err.value)
+
+
+@pytest.mark.parametrize("radius,field,value", [
+    ('{ distribution = "uniform", min = 0.0004 }', "particles[0].radius.max", "None"),
+    ('{ distribution = "uniform", min = "a", max = 0.0005 }', "particles[0].radius.min", "'a'"),
+    ('{ distribution = "uniform", min = 0.0004, mx = 0.0005 }', "particles[0].radius.mx", "0.0005"),
+    ('{ distribution = "uniform", min = 0.0004, max = inf }', "particles[0].radius.max", "inf"),
+    ('{ distribution = "uniform", min = 0.0005, max = 0.0004 }', "particles[0].radius.max", "0.0004"),
+    ('{ distribution = "lognormal", median = 0.0005 }', "particles[0].radius.sigma", "None"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = 0.1, min = 0.0006, max = 0.0004 }',
+     "particles[0].radius.max", "0.0004"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = -0.1 }', "particles[0].radius.sigma", "-0.1"),
+    ('{ distribution = "lognormal", median = 0.0005, sigma = 0.1, mean = 1.0 }', "particles[0].radius.mean", "1.0"),
+    ('{ distribution = "lognormal", median = nan, sigma = 0.1 }', "particles[0].radius.median", "nan"),
+])
+def test_radius_table_is_checked(radius, field, value):
+    _refused(BASE.replace("radius = 0.0005", f"radius = {radius}"), field, value)
+
+
+@pytest.mark.parametrize("old,new,field,value", [
+    ("counts = [2, 2, 2]", "counts = [2, 2, 4.9]", "particles[0].counts", "[2, 2, 4.9]"),
+    ("counts = [2, 2, 2]", "counts = [2, 'a', 2]", "particles[0].counts", "[2, 'a', 2]"),
+    ("counts = [2, 2, 2]", "counts = [2, 0, 2]", "particles[0].counts", "[2, 0, 2]"),
+    ("counts = [2, 2, 2]", "counts = [2, 2]", "particles[0].counts", "[2, 2]"),
+    ("spacing = 0.002", "spacing = 0.002\njitter = -0.0001", "particles[0].jitter", "-0.0001"),
+    ("spacing = 0.002", "spacing = 0.002\njitter = nan", "particles[0].jitter", "nan"),
+])
+def test_lattice_counts_and_jitter_are_checked(old, new, field, value):
+    _refused(BASE.replace(old, new), field, value)
+
+
+@pytest.mark.parametrize("old,new,field,value,rule", [
+    ("radius = 0.0005", "radius = 0.0005\ndensity = 8000.0", "particles[0].density", "8000.0", "unknown key"),
+    ("radius = 0.0005", "radius = 0.0005\ncount = 8", "particles[0].count", "8", "generator 'lattice'"),
+    ('generator = "lattice"\ncounts = [2, 2, 2]', 'generator = "random"\ncount = 8\nlo = [0.0, 0.0, 0.0]\n'
+     'hi = [0.01, 0.01, 0.01]', "particles[0].spacing", "0.002", "generator 'random'"),
+    ('generator = "lattice"\ncounts = [2, 2, 2]\nspacing = 0.002\norigin = [0.001, 0.001, 0.001]',
+     'generator = "file"\nfile = "parts.csv"', "particles[0].radius", "0.0005", "generator 'file'"),
+])
+def test_keys_a_generator_does_not_use_are_refused(old, new, field, value, rule):
+    err = _refused(BASE.replace(old, new), field, value)
+    assert rule in err.rule
+
+
+@pytest.mark.parametrize("name,content,why", [
+    ("p.csv", "x,y,z,r\n0.005,0.005,0.005,0.0005\n0.002,abc,0.002,0.0005\n", "row 3 column y: 'abc' is not a number"),
+    ("p.csv", "x,y,z,r\n0.005,0.005,0.005,0.0005\n0.002,0.002,0.002\n", "row 3: 3 values"),
+    ("p.csv", "x,y,z,r,id\n0.005,0.005,0.005,0.0005,1.5\n", "row 2 column id: 1.5 is not an integer"),
+    ("p.csv", b"x,y,z,r\n0.005,0.005,0.005,0.0005\xff\n", "cannot be read"),
+    ("p.h5", b"\x89HDF\r\n\x1a\n" + b"\0" * 40, "cannot be read as HDF5"),
+])
+def test_particle_file_errors_name_the_file_row_and_column(tmp_path, name, content, why):
+    path = tmp_path / name
+    (path.write_bytes if isinstance(content, bytes) else path.write_text)(content)
+    text = BASE.replace('generator = "lattice"\ncounts = [2, 2, 2]\nspacing = 0.002\norigin = [0.001, 0.001, 0.001]\n'
+                        'radius = 0.0005', f'generator = "file"\nfile = "{name}"')
+    import tomllib
+    with pytest.raises(ConfigError) as err:
+        scene_from_dict(tomllib.loads(text), base=tmp_path)
+    assert err.value.field == "particles[0].file" and str(path) in str(err.value) and why in str(err.value)
+
+
+def test_h5_particle_file_with_a_fractional_material(tmp_path):
+    import h5py
+    with h5py.File(tmp_path / "p.h5", "w") as f:
+        for k, v in dict(x=[0.005], y=[0.005], z=[0.005], r=[0.0005], material=[0.5]).items():
+            f[k] = np.array(v)
+    from pydem.generators import from_file
+    with pytest.raises(ConfigError) as err:
+        from_file(tmp_path / "p.h5", field="particles[1].file")
+    assert err.value.field == "particles[1].file" and "dataset material[0]: 0.5 is not an integer" in str(err.value)
+
+
+def test_scene_file_that_is_not_utf8(tmp_path):
+    from pydem.scene_file import load_scene_file
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes(("name = 'caf\u00e9'\n" + BASE).encode("latin-1"))
+    with pytest.raises(ConfigError) as err:
+        load_scene_file(bad)
+    assert err.value.field == "scene" and str(bad) in str(err.value) and "UTF-8" in str(err.value)
