@@ -137,14 +137,22 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     warnings.simplefilter("default")
     warnings.formatwarning = lambda msg, cat, *a, **k: f"pydem: warning: {msg}\n"
+    from .decomposition.launch import abort_all_ranks, launched_ranks
     try:
         return int(args.fn(args) or 0)
     except ConfigError as exc:
         print(f"pydem: error: {exc}", file=sys.stderr)
-        return 2
+        return abort_all_ranks(2)
     except KeyboardInterrupt:
         print("pydem: interrupted", file=sys.stderr)
         return 130
+    except Exception:
+        # under MPI, an error on one rank (a missing checkpoint part, a setup failure) ends every rank
+        if launched_ranks() > 1:
+            import traceback
+            traceback.print_exc()
+            abort_all_ranks(1)
+        raise
 
 
 if __name__ == "__main__":

@@ -112,6 +112,14 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     idsf, pf = _snap_positions(tmp_path / "more" / "snap_0000000600.h5")
     assert np.array_equal(idsf, ids3)
     assert np.max(np.abs(pf - p3)) <= 1e-9 * np.max(np.abs(p3))
+    # one rank's part missing: that rank's error ends every rank (the others would wait in a collective)
+    import shutil as sh
+    sh.copytree(tmp_path / "many", tmp_path / "broken")
+    part_name(tmp_path / "broken" / "checkpoint_0000000300.h5", 1).unlink()
+    broken = subprocess.run([exe, "-n", "3", sys.executable, "-m", "pydem", "run", "--restart",
+                             str(tmp_path / "broken" / "checkpoint_0000000300.h5"), "--out", "b2", "--quiet"],
+                            capture_output=True, text=True, timeout=60, env=env, cwd=tmp_path)
+    assert broken.returncode != 0 and "rank 1 of 3) is missing" in broken.stderr, broken.stderr
 
 
 def _rank_pids(marker: str) -> list[int]:

@@ -6,6 +6,7 @@ common single-process case never imports mpi4py.
 from __future__ import annotations
 
 import os
+import sys
 
 
 _SIZE_VARS = ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_SIZE", "MV2_COMM_WORLD_SIZE", "MPI_LOCALNRANKS")
@@ -18,6 +19,17 @@ def launched_ranks() -> int:
         if val and val.isdigit():
             return int(val)
     return 1
+
+
+def abort_all_ranks(status: int) -> int:
+    """Under an MPI launcher, end every rank with `status` (a rank that leaves alone, on an error during
+    setup, would leave the others waiting in their next collective for ever); else return `status`."""
+    if launched_ranks() > 1:
+        from mpi4py import MPI
+        sys.stdout.flush()
+        sys.stderr.flush()
+        MPI.COMM_WORLD.Abort(status)
+    return status
 
 
 class RankInfo:
