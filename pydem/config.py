@@ -33,15 +33,17 @@ class Material:
 
 @dataclass(frozen=True)
 class PairParams:
-    """Explicit parameters for the contact between materials a and b (overrides mixing)."""
+    """Explicit parameters for the contact between materials a and b (overrides mixing). The normal law
+    (k and one of gamma / restitution) is given whole; kt, gamma_t and mu left as None are the two
+    materials' mixed values (a pair that sets only k keeps its friction)."""
     a: int
     b: int
     k: float
     gamma: float | None = None
     restitution: float | None = None
-    kt: float = 0.0
-    gamma_t: float = 0.0
-    mu: float = 0.0
+    kt: float | None = None
+    gamma_t: float | None = None
+    mu: float | None = None
 
 
 @dataclass(frozen=True)
@@ -178,10 +180,10 @@ def _check_contact_law(prefix, p):
         e = p.restitution
         if not isinstance(e, (int, float)) or not (0.0 < e <= 1.0):
             raise ConfigError(f"{prefix}.restitution", e, "must be in (0, 1]")
-    _finite_positive(f"{prefix}.kt", p.kt, allow_zero=True)
-    _finite_positive(f"{prefix}.gamma_t", p.gamma_t, allow_zero=True)
-    _finite_positive(f"{prefix}.mu", p.mu, allow_zero=True)
-    if p.mu > 0 and p.kt <= 0:
+    for f in ("kt", "gamma_t", "mu"):          # (a pair's None: the materials' mixed value, checked there)
+        if getattr(p, f) is not None:
+            _finite_positive(f"{prefix}.{f}", getattr(p, f), allow_zero=True)
+    if p.mu is not None and p.kt is not None and p.mu > 0 and p.kt <= 0:
         raise ConfigError(f"{prefix}.kt", p.kt, "friction (mu > 0) needs a tangential stiffness kt > 0")
 
 

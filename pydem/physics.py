@@ -105,8 +105,17 @@ def contact_tables(scene) -> ContactTables:
                 ea, eb = mats[a].restitution, mats[b].restitution
                 mean[2] = beta_from_restitution(math.sqrt(ea * eb))   # e mixes geometrically
             t[:, a, b] = mean
-    for p in scene.pairs:
-        law = _law(p)
+    for i, p in enumerate(scene.pairs):
+        law = t[:, p.a, p.b].copy()              # the mixed law, for what the pair leaves out
+        law[0] = float(p.k)
+        law[1] = 0.0 if p.gamma is None else float(p.gamma)
+        law[2] = 0.0 if p.restitution is None else beta_from_restitution(p.restitution)
+        for q, v in ((3, p.kt), (4, p.gamma_t), (5, p.mu)):
+            if v is not None:
+                law[q] = float(v)
+        if law[5] > 0 and law[3] <= 0:
+            raise ConfigError(f"pairs[{i}].kt", p.kt, f"friction (mu = {law[5]:g}, given or mixed from the "
+                              "materials) needs a tangential stiffness kt > 0")
         t[:, p.a, p.b] = law
         t[:, p.b, p.a] = law
     return ContactTables(*t)

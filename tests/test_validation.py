@@ -321,3 +321,26 @@ def test_scene_file_that_is_not_utf8(tmp_path):
     with pytest.raises(ConfigError) as err:
         load_scene_file(bad)
     assert err.value.field == "scene" and str(bad) in str(err.value) and "UTF-8" in str(err.value)
+
+
+def test_a_pair_entry_keeps_the_mixed_friction_it_does_not_set():
+    """A [[pairs]] entry gives the normal law; kt, gamma_t and mu it leaves out are the materials' mixed
+    values (arithmetic means here), not zero: setting only k must not switch the pair's friction off."""
+    from pydem import PairParams
+    from pydem.physics import contact_tables
+    mats = (Material(k=1000.0, restitution=0.5, kt=300.0, gamma_t=0.01, mu=0.5),
+            Material(k=2000.0, restitution=0.7, kt=500.0, gamma_t=0.03, mu=0.3))
+    pos = np.array([[1e-3, 1e-3, 1e-3], [3e-3, 1e-3, 1e-3]])
+    scene = lambda *pairs: Scene(Particles(pos, np.full(2, 5e-4), material=np.array([0, 1])), materials=mats,
+                                 domain=Domain((0, 0, 0), (4e-3, 4e-3, 4e-3)), pairs=pairs, dt=1e-7)
+    t = contact_tables(scene(PairParams(0, 1, k=1500.0, restitution=0.6)))
+    assert t.k[0, 1] == t.k[1, 0] == 1500.0
+    assert t.kt[0, 1] == 400.0 and t.gamma_t[0, 1] == 0.02 and t.mu[0, 1] == 0.4 and t.mu[1, 0] == 0.4
+    t = contact_tables(scene(PairParams(0, 1, k=1500.0, restitution=0.6, mu=0.0)))
+    assert t.mu[0, 1] == 0.0 and t.kt[0, 1] == 400.0          # given: kept, even zero
+    bare = tuple(Material(k=m.k, restitution=m.restitution) for m in mats)
+    with pytest.raises(ConfigError) as err:                   # mu given, kt mixed from frictionless materials
+        contact_tables(Scene(Particles(pos, np.full(2, 5e-4), material=np.array([0, 1])), materials=bare,
+                             domain=Domain((0, 0, 0), (4e-3, 4e-3, 4e-3)),
+                             pairs=(PairParams(0, 1, k=1500.0, restitution=0.6, mu=0.5),), dt=1e-7))
+    assert err.value.field == "pairs[0].kt" and "mu = 0.5" in str(err.value)
