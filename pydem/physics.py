@@ -81,10 +81,15 @@ class ContactTables:
         return all(np.all(t == t.flat[0]) for t in (self.k, self.gamma, self.beta, self.kt, self.gamma_t, self.mu))
 
 
-def _law(p):
+def _normal_law(p):
+    """(k, gamma, beta) of a material or a pair entry (exactly one of gamma / restitution is given)."""
     beta = 0.0 if p.restitution is None else beta_from_restitution(p.restitution)
     gamma = 0.0 if p.gamma is None else float(p.gamma)
-    return float(p.k), gamma, beta, float(p.kt), float(p.gamma_t), float(p.mu)
+    return float(p.k), gamma, beta
+
+
+def _law(p):
+    return _normal_law(p) + (float(p.kt), float(p.gamma_t), float(p.mu))
 
 
 def contact_tables(scene) -> ContactTables:
@@ -107,9 +112,7 @@ def contact_tables(scene) -> ContactTables:
             t[:, a, b] = mean
     for i, p in enumerate(scene.pairs):
         law = t[:, p.a, p.b].copy()              # the mixed law, for what the pair leaves out
-        law[0] = float(p.k)
-        law[1] = 0.0 if p.gamma is None else float(p.gamma)
-        law[2] = 0.0 if p.restitution is None else beta_from_restitution(p.restitution)
+        law[:3] = _normal_law(p)
         for q, v in ((3, p.kt), (4, p.gamma_t), (5, p.mu)):
             if v is not None:
                 law[q] = float(v)
