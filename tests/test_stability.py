@@ -329,3 +329,22 @@ def test_nan_injected_stops_within_one_step(what, value, backend):
     assert victim in exc.value.ids
     assert seen == []                           # no observer (snapshot writer) saw the bad state
     assert "step 11" in str(exc.value) and str(victim) in str(exc.value)
+
+
+def test_finite_check_finds_a_bad_spin_and_lets_an_overflowed_sum_pass():
+    """The NumPy backend clears an array by its sum and looks at rows only when the sum is not finite:
+    a NaN spin is still found by id, and finite values whose sum overflows are no error."""
+    _quiet()
+    base = _lattice_scene(e=0.5)
+    scene = Scene(base.particles, materials=(Material(density=RHO, k=K, restitution=0.5, kt=0.3 * K, mu=0.5),),
+                  domain=base.domain)
+    sim = Simulation(scene, backend="numpy")
+    sim.run(steps=3)
+    be = sim.backend
+    assert be.w is not None
+    be.v[[2, 9], 0] = 1e308                     # finite; their sum is inf
+    be._check_finite(7)
+    be.w[4, 2] = np.nan
+    with pytest.raises(InstabilityError) as exc:
+        be._check_finite(7)
+    assert exc.value.step == 7 and exc.value.ids == [int(be.id[4])]

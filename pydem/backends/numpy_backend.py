@@ -96,14 +96,17 @@ class NumpyBackend:
         d = self.x - self.x_ref
         return float(np.max(np.einsum("ij,ij->i", d, d))) > (0.5 * self.model.skin) ** 2
 
-    def _check_inside(self):
+    def _check_inside(self, step=None, x=None, ids=None):
+        """Stop with the step and ids of the rows of x (default: all) outside the domain on a closed axis."""
         m = self.model
+        x, ids = (self.x, self.id) if x is None else (x, ids)
         for ax in range(3):
             if m.periodic[ax]:
                 continue
-            bad = np.flatnonzero((self.x[:, ax] < m.lo[ax]) | (self.x[:, ax] > m.hi[ax]))
+            bad = np.flatnonzero((x[:, ax] < m.lo[ax]) | (x[:, ax] > m.hi[ax]))
             if len(bad):
-                raise InstabilityError(self.step, self.id[bad], f"left the domain on axis {'xyz'[ax]}")
+                raise InstabilityError(self.step if step is None else step, ids[bad],
+                                       f"left the domain on axis {'xyz'[ax]}")
 
     # ---- history rows (partner ids, survive re-sorting, migration and restart) -------------------
     def history_rows(self) -> dict:
@@ -347,18 +350,19 @@ class NumpyBackend:
                 self._check_finite(self.step + 1)
         self.step = step0 + nsteps
 
-    def _check_finite(self, step):
-        ok = np.isfinite(self.x).all(1) & np.isfinite(self.v).all(1)
-        if self.w is not None:
-            ok &= np.isfinite(self.w).all(1)
-        if not ok.all():
-            raise InstabilityError(step, self.id[~ok], "non-finite position or velocity")
-        m = self.model
-        for ax in range(3):
-            if not m.periodic[ax]:
-                bad = (self.x[:, ax] < m.lo[ax]) | (self.x[:, ax] > m.hi[ax])
-                if bad.any():
-                    raise InstabilityError(step, self.id[bad], f"left the domain on axis {'xyz'[ax]}")
+    def _check_finite(self, step, keep=None):
+        """Stop with the step and ids where a position or velocity is not finite or a particle left the
+        domain; keep: a mask of the rows to check (a subdomain's owned rows), default all."""
+        sel = (lambda a: a) if keep is None else (lambda a: a[keep])
+        x, ids = sel(self.x), sel(self.id)
+        arrays = [x, sel(self.v)] + ([sel(self.w)] if self.w is not None else [])
+        # NaN and inf carry through a sum, so a finite sum clears its array; the rows are looked at only
+        # when a sum is not finite (a bad row, or finite values whose sum overflowed)
+        if not all(np.isfinite(a.sum()) for a in arrays):
+            ok = np.logical_and.reduce([np.isfinite(a).all(1) for a in arrays])
+            if not ok.all():
+                raise InstabilityError(step, ids[~ok], "non-finite position or velocity")
+        self._check_inside(step, x, ids)
 
     # ---- reading the state back -----------------------------------------------------------------
     def state(self) -> dict:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..backends.numpy_backend import NumpyBackend
-from ..errors import InstabilityError
 from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
@@ -76,20 +75,8 @@ class SubdomainBackend(NumpyBackend):
     def _needs_rebuild(self) -> bool:            # the driver decides, for all ranks at once
         return False
 
-    def _check_finite(self, step):
-        keep = self.owned
-        if keep.all():
-            return super()._check_finite(step)
-        ok = np.isfinite(self.x[keep]).all(1) & np.isfinite(self.v[keep]).all(1)
-        if not ok.all():
-            raise InstabilityError(step, self.id[keep][~ok], "non-finite position or velocity")
-        m = self.model
-        for ax in range(3):
-            if not m.periodic[ax]:
-                xs = self.x[keep, ax]
-                bad = (xs < m.lo[ax]) | (xs > m.hi[ax])
-                if bad.any():
-                    raise InstabilityError(step, self.id[keep][bad], f"left the domain on axis {'xyz'[ax]}")
+    def _check_finite(self, step):              # owned rows only: a ghost's are its owner's to check
+        return super()._check_finite(step, None if self.owned.all() else self.owned)
 
     def check_errors(self):                     # (advance raised them already)
         return None
