@@ -177,24 +177,28 @@ def min_contact_time(scene, tables: ContactTables) -> float:
 COLLECTIVE_MODE_FACTOR = 1.77
 
 
-def _amplification(h: float, zeta: float, estimate: str) -> np.ndarray:
-    """One leapfrog step of x'' = -x - 2 zeta x' (omega0 = 1, step h) on (x, v_half, a_prev, a_prev2)."""
+def _amplification(h: float, zeta: float, estimate: str, history: bool = False) -> np.ndarray:
+    """One leapfrog step of x'' = -x - 2 zeta x' (omega0 = 1, step h) on (x, v_half, a_prev, a_prev2).
+    history: x is a tangential spring's history xi, advanced by the velocity estimate before the force
+    (xi += h v_est, as contact_law.advance_history), not from the positions after it."""
     if estimate == "half_step":
         est = np.array([0.0, 1.0, 0.0, 0.0])
     elif estimate == "extrapolated2":
         est = np.array([0.0, 1.0, h, -h / 2])
     else:
         est = np.array([0.0, 1.0, h / 2, 0.0])
-    acc = np.array([-1.0, 0.0, 0.0, 0.0]) - 2 * zeta * est
+    x_at_force = np.array([1.0, 0.0, 0.0, 0.0]) + (h * est if history else 0.0)
+    acc = -x_at_force - 2 * zeta * est
     v_new = np.array([0.0, 1.0, 0.0, 0.0]) + h * acc
-    x_new = np.array([1.0, 0.0, 0.0, 0.0]) + h * v_new
+    x_new = x_at_force if history else np.array([1.0, 0.0, 0.0, 0.0]) + h * v_new
     return np.array([x_new, v_new, acc, [0.0, 0.0, 1.0, 0.0]])
 
 
-def stable_step_limit(zeta: float, estimate: str = "extrapolated") -> float:
+def stable_step_limit(zeta: float, estimate: str = "extrapolated", history: bool = False) -> float:
     """Largest omega0 * dt for which one damped contact stays stable under the given velocity estimate
-    (spectral radius of the step's amplification matrix <= 1); 2 for the undamped contact."""
-    stable = lambda h: np.max(np.abs(np.linalg.eigvals(_amplification(h, zeta, estimate)))) <= 1 + 1e-9
+    (spectral radius of the step's amplification matrix <= 1); 2 for the undamped normal contact.
+    history: the tangential spring (its history advanced by the estimate), 1 undamped under extrapolated2."""
+    stable = lambda h: np.max(np.abs(np.linalg.eigvals(_amplification(h, zeta, estimate, history)))) <= 1 + 1e-9
     lo, hi = 0.0, 2.0
     for h in np.linspace(0.01, 2.0, 200):      # first unstable point, then bisect below it
         if not stable(h):
@@ -209,11 +213,19 @@ def stable_step_limit(zeta: float, estimate: str = "extrapolated") -> float:
     return float(lo)
 
 
+# 1/m of a sticking contact's tangential motion is (1 + r^2 m/I) / m_eff with rotation: 3.5 / m_eff
+# for solid spheres (I = 2/5 m r^2), the same between two spheres and at a wall
+TANGENTIAL_MASS_FACTOR = 1.0 / 3.5
+
+
 def time_step_limits(scene) -> tuple[float, float]:
-    """(t_c of the stiffest, lightest contact, the integrator's dense-packing stability limit for dt)."""
+    """(t_c of the stiffest, lightest contact, the integrator's dense-packing stability limit for dt: the
+    lowest over the lightest contacts' normal modes (k, gamma) and, where mu > 0, tangential ones (kt,
+    gamma_t, with the spin's inertia when rotation is on))."""
     tables = contact_tables(scene)
     tc = min_contact_time(scene, tables)
     est = scene.options.velocity_estimate
+    rotation = tables.friction if scene.options.rotation is None else bool(scene.options.rotation)
     dt_stab = math.inf
     for a, b, m_eff in _lightest_contacts(scene):
         k = tables.k[a, b]
@@ -221,6 +233,12 @@ def time_step_limits(scene) -> tuple[float, float]:
         omega0 = math.sqrt(k / m_eff)
         zeta = gamma / (2 * math.sqrt(m_eff * k))
         dt_stab = min(dt_stab, stable_step_limit(zeta, est) / omega0 / COLLECTIVE_MODE_FACTOR)
+        kt, gamma_t = tables.kt[a, b], tables.gamma_t[a, b]
+        if tables.mu[a, b] > 0 and kt > 0:
+            m_t = m_eff * (TANGENTIAL_MASS_FACTOR if rotation else 1.0)
+            zeta_t = gamma_t / (2 * math.sqrt(m_t * kt))
+            limit_t = stable_step_limit(zeta_t, est, history=True) / math.sqrt(kt / m_t)
+            dt_stab = min(dt_stab, limit_t / COLLECTIVE_MODE_FACTOR)
     return tc, dt_stab
 
 
@@ -236,7 +254,7 @@ def check_time_step(scene) -> None:
         if dt > dt_stab:
             raise ConfigError("time.dt", dt, f"must be <= {dt_stab:.4g} s, the stability limit of leapfrog with the "
                               f"'{scene.options.velocity_estimate}' velocity estimate for the lightest, most damped "
-                              f"contact in a dense packing; use a smaller dt, another run.velocity_estimate, or set "
+                              f"contact in a dense packing (normal k, gamma; tangential kt, gamma_t); use a smaller dt, another run.velocity_estimate, or set "
                               "time.allow_large_dt = true")
     if dt > tc / 20:
         warnings.warn(f"time.dt = {dt:.4g} s exceeds t_c/20 = {tc / 20:.4g} s; DEM practice is about t_c/50",

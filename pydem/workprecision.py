@@ -281,8 +281,9 @@ def _slide_roll(div, backend, precision, estimate):
     z0 = R - m * G / K                                          # at the equilibrium overlap
     scene = Scene(Particles(position=[[0, 0, z0]], radius=R, velocity=[[u0, 0, 0]]), materials=(mat,),
                   walls=(Wall((0, 0, 0), (0, 0, 1)),), domain=Domain((-0.01, -0.01, 0), (0.05, 0.01, 0.01)),
-                  gravity=(0, 0, -G), dt=tc / div, options=_opts(backend, precision, estimate))
-    sim = Simulation(scene)
+                  gravity=(0, 0, -G), dt=tc / div, options=_opts(backend, precision, estimate),
+                  allow_large_dt=True)     # one contact: the guard's dense-packing margin (1.77) does not apply;
+    sim = Simulation(scene)                 # its damped tangential spring is stable to omega dt = 0.41 (t_c/7.6)
     end = t_slip + 12 * tc
     ts, slips, tail = [], [], []
     while sim.time < end:

@@ -348,3 +348,41 @@ def test_finite_check_finds_a_bad_spin_and_lets_an_overflowed_sum_pass():
     with pytest.raises(InstabilityError) as exc:
         be._check_finite(7)
     assert exc.value.step == 7 and exc.value.ids == [int(be.id[4])]
+
+
+def _rolling_on_floor(dt, allow):
+    """A sphere resting on a floor (kt = k, mu large: sticking) given a 1 mm/s push."""
+    g, k, r = 9.81, 1000.0, 5e-4
+    m = RHO * 4 / 3 * math.pi * r ** 3
+    return Scene(Particles(position=[[0, 0, r - m * g / k]], radius=r, velocity=[[1e-3, 0, 0]]),
+                 materials=(Material(density=RHO, k=k, restitution=0.9, kt=k, mu=10.0),),
+                 walls=(Wall((0, 0, 0), (0, 0, 1)),), domain=Domain((-0.02, -0.02, 0), (0.02, 0.02, 0.05)),
+                 gravity=(0, 0, -g), dt=dt, allow_large_dt=allow)
+
+
+def test_guard_counts_the_tangential_spring():
+    """The history xi is advanced by the velocity estimate, so a tangential spring is stable only for
+    omega_t dt < 1 under extrapolated2 (omega_t = sqrt(3.5 kt / m) with rotation). With kt = k that is
+    tighter than t_c/5: the guard refuses t_c/5, and the sticking contact blows up just past the
+    single-contact limit and keeps its energy bounded just inside it (NumPy backend, 1,000 steps)."""
+    from pydem.physics import stable_step_limit
+    _quiet()
+    k, m = 1000.0, RHO * 4 / 3 * math.pi * (5e-4) ** 3
+    tc = contact_time(k, 2 * beta_from_restitution(0.9) * math.sqrt(m * k), m)
+    with pytest.raises(ConfigError) as exc:
+        _rolling_on_floor(tc / 5, False)
+    assert "tangential" in str(exc.value)
+    omega_t = math.sqrt(3.5 * k / m)
+    single = stable_step_limit(0.0, "extrapolated2", history=True) / omega_t    # gamma_t = 0
+    assert single == pytest.approx(1.0 / omega_t, rel=1e-6)
+    energies = {}
+    for factor in (0.9, 1.1):
+        sim = Simulation(_rolling_on_floor(factor * single, True))
+        ke0 = sum(sim.kinetic_energy_parts())
+        try:
+            sim.run(steps=1000)
+            energies[factor] = sum(sim.kinetic_energy_parts()) / ke0
+        except InstabilityError:
+            energies[factor] = math.inf
+    assert energies[0.9] == pytest.approx(5 / 7, rel=1e-3)    # rolls: v = 5/7 v0, KE = 7/10 m v^2
+    assert energies[1.1] > 10.0                 # the spring pumps energy in
