@@ -231,6 +231,7 @@ def validate_scene(scene: Scene) -> None:
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise ConfigError("gravity", scene.gravity, "must be three finite numbers [m/s^2]")
 
+    planes = []                               # (unit normal, offset) of the walls so far
     for i, w in enumerate(scene.walls):
         n = np.asarray(w.normal, float)
         if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
@@ -240,6 +241,18 @@ def validate_scene(scene: Scene) -> None:
             raise ConfigError(f"walls[{i}].point", w.point, "must be a finite 3-vector")
         if not (0 <= w.material < nmat):
             raise ConfigError(f"walls[{i}].material", w.material, f"must be a material index in [0, {nmat})")
+        unit = n / np.linalg.norm(n)
+        for ax in range(3):
+            if d.periodic[ax] and abs(unit[ax]) > 1e-12:
+                raise ConfigError(f"walls[{i}].normal", w.normal, f"has a component along the periodic axis "
+                                  f"{'xyz'[ax]}: a plane tilted across a periodic axis is not periodic (its "
+                                  f"images do not meet at the boundary); tilt it about that axis instead")
+        for j, (u, off) in enumerate(planes):
+            if np.allclose(u, unit, rtol=0, atol=1e-12) and math.isclose(off, unit @ pt, rel_tol=1e-12, abs_tol=1e-15):
+                raise ConfigError(f"walls[{i}]", (tuple(w.point), tuple(w.normal)), f"is the plane of walls[{j}] "
+                                  "again (a domain.box_walls wall and a [[walls]] entry?): two walls there would "
+                                  "double the contact stiffness")
+        planes.append((unit, float(unit @ pt)))
 
     p = scene.particles
     n = len(p)

@@ -121,6 +121,12 @@ def contact_tables(scene) -> ContactTables:
                               "materials) needs a tangential stiffness kt > 0")
         t[:, p.a, p.b] = law
         t[:, p.b, p.a] = law
+    for a in range(m):
+        for b in range(a + 1, m):
+            if t[5, a, b] > 0 and t[3, a, b] <= 0:    # harmonic kt of a frictional and a frictionless material
+                raise ConfigError(f"materials[{b}]", mats[b].name, f"mixes with materials[{a}] ({scene.mixing}) to "
+                                  f"kt = {t[3, a, b]:g} with mu = {t[5, a, b]:g}: friction needs kt > 0; add a "
+                                  "[[pairs]] entry for the two (kt and mu, or mu = 0)")
     return ContactTables(*t)
 
 

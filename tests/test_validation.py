@@ -344,3 +344,63 @@ def test_a_pair_entry_keeps_the_mixed_friction_it_does_not_set():
                              domain=Domain((0, 0, 0), (4e-3, 4e-3, 4e-3)),
                              pairs=(PairParams(0, 1, k=1500.0, restitution=0.6, mu=0.5),), dt=1e-7))
     assert err.value.field == "pairs[0].kt" and "mu = 0.5" in str(err.value)
+
+
+def _two_spheres(**kw):
+    p = Particles(position=[[0.002, 0.002, 0.002], [0.004, 0.002, 0.002]], radius=0.0005, material=[0, 1])
+    mats = (Material(k=1000.0, restitution=0.5, kt=285.7, mu=0.5), Material(k=1000.0, restitution=0.5))
+    return Scene(p, materials=kw.pop("materials", mats), domain=kw.pop("domain", Domain((0, 0, 0), (0.01,) * 3)), **kw)
+
+
+def test_harmonic_mixing_that_leaves_friction_without_kt_is_refused():
+    """kt mixes harmonically to 0 between a frictional and a frictionless material while mu mixes to 0.25:
+    that pair would slide with no tangential spring. Refused, naming the materials; a [[pairs]] entry, or
+    the arithmetic mean (kt/2), is accepted."""
+    from pydem.config import PairParams
+    with pytest.raises(ConfigError) as err:
+        _two_spheres(mixing="harmonic")
+    assert err.value.field == "materials[1]" and "kt = 0" in str(err.value) and "mu = 0.25" in str(err.value)
+    _two_spheres(mixing="harmonic", pairs=(PairParams(a=0, b=1, k=1000.0, restitution=0.5, mu=0.0),))
+    _two_spheres(mixing="mean")
+
+
+@pytest.mark.parametrize("periodic, normal, ok", [
+    ((True, False, False), (0.02, 0.0, 1.0), False),   # tilted across periodic x
+    ((True, False, False), (0.0, 0.02, 1.0), True),    # tilted about x: its images meet
+    ((False, False, False), (0.02, 0.0, 1.0), True),
+])
+def test_a_wall_tilted_across_a_periodic_axis_is_refused(periodic, normal, ok):
+    mats = (Material(k=1000.0, restitution=0.5),) * 2
+    make = lambda: _two_spheres(materials=mats, walls=(Wall((0, 0, 0), normal),),
+                                domain=Domain((0, 0, 0), (0.01,) * 3, periodic))
+    if ok:
+        make()
+        return
+    with pytest.raises(ConfigError) as err:
+        make()
+    assert err.value.field == "walls[0].normal" and "periodic axis x" in str(err.value)
+
+
+def test_the_same_plane_twice_is_refused():
+    """box_walls plus an explicit floor gave two walls in one plane: twice the floor's stiffness."""
+    with pytest.raises(ConfigError) as err:
+        load(BASE.replace("[domain]\n", "[domain]\nbox_walls = true\n") +
+             "[[walls]]\npoint = [0.003, 0.004, 0.0]\nnormal = [0.0, 0.0, 2.0]\n")
+    assert err.value.field == "walls[5]" and "walls[0]" in str(err.value)     # the z = lo box wall
+    load(BASE.replace("[domain]\n", "[domain]\nbox_walls = true\n") +
+         "[[walls]]\npoint = [0.0, 0.0, -0.001]\nnormal = [0.0, 0.0, 1.0]\n")   # another plane: accepted
+
+
+def test_readme_scene_example_loads_and_runs(tmp_path):
+    """README's annotated scene file is a scene: every key it shows is accepted, and it steps."""
+    import re
+    from pathlib import Path
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", readme, re.S).group(1)
+    scene, spec = load(block)
+    assert [m.name for m in scene.materials] == ["glass", "steel"] and len(scene.walls) == 7
+    assert spec.snapshot_every == 2000 and spec.checkpoint_every == 20000
+    from pydem import Simulation
+    sim = Simulation(scene)
+    sim.run(steps=20)
+    assert np.isfinite(sim.state()["position"]).all()
