@@ -1,6 +1,6 @@
 """Restitution error of an isolated equal-sphere collision against the start phase, dt = t_c/div with div
 whole or not (NumPy backend, float64). Prints mean and max |e_measured/e - 1| over 12 start phases."""
-import math, sys, warnings
+import math, warnings
 import numpy as np
 from pydem import Domain, Material, Options, Particles, Scene, Simulation
 from pydem.physics import beta_from_restitution, contact_time
