@@ -6,8 +6,19 @@
 
 struct Law { creal k, gamma, two_beta, kt, gamma_t, mu; };
 
-// Normal law: fn = k delta + gam ddot (gam = gamma + 2 beta sqrt(m_eff k) when some beta > 0).
-// Returns fn (unclamped; the Coulomb limit uses max(fn, 0)); the pushing part is fn_push.
+#ifdef DAMPING
+// The dashpot jumps by gam ddot where a contact begins and ends; a sample within one step of delta = 0
+// is weighted by 1/2 + delta / (|ddot| dt), its step's share of the jump's impulse, else 1 (the NumPy
+// twin, pydem/contact_law.py dashpot_weight, says why): restitution second order for any dt.
+__device__ __forceinline__ creal dashpot_weight(creal delta, creal ddot)
+{
+    const creal reach = fabs(ddot) * (creal)P_DT;
+    return delta < reach ? (creal)0.5 + delta / reach : (creal)1;
+}
+#endif
+
+// Normal law: fn = k delta + w gam ddot (gam = gamma + 2 beta sqrt(m_eff k) when some beta > 0; w the
+// dashpot weight). Returns fn (unclamped; the Coulomb limit uses max(fn, 0)); the pushing part is fn_push.
 __device__ __forceinline__ creal normal_fn(const Law& L, creal delta, creal ddot, creal m_eff)
 {
 #ifdef DAMPING
@@ -16,7 +27,7 @@ __device__ __forceinline__ creal normal_fn(const Law& L, creal delta, creal ddot
 #else
     creal gam = L.gamma;
 #endif
-    return L.k * delta + gam * ddot;
+    return L.k * delta + gam * ddot * dashpot_weight(delta, ddot);
 #else
     return L.k * delta;
 #endif

@@ -42,9 +42,27 @@ def damping_coefficient(gamma, beta, m_eff, k):
     return gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma
 
 
-def normal_magnitude(k, delta, gamma_eff=None, ddot=None):
-    """k delta + gamma delta_dot: the repulsive magnitude (force on i is -N times this)."""
-    return k * delta if gamma_eff is None else k * delta + gamma_eff * ddot
+def normal_magnitude(k, delta, gamma_eff=None, ddot=None, dt=None):
+    """k delta + w gamma delta_dot: the repulsive magnitude (force on i is -N times this).
+
+    w (dashpot_weight) is 1 except within one step of delta = 0; pass the step dt with a dashpot."""
+    if gamma_eff is None:
+        return k * delta
+    return k * delta + gamma_eff * ddot * dashpot_weight(delta, ddot, dt)
+
+
+def dashpot_weight(delta, ddot, dt):
+    """The dashpot jumps by gamma ddot where a contact begins and where it ends, and one force sample a
+    step stands for the impulse of its whole step: sampled as it is, the jump leaves an impulse error of
+    up to gamma ddot dt/2 (restitution first order in dt unless t_c/dt is whole). A sample within one step
+    of delta = 0 (delta < |ddot| dt; the contact began, or ends, delta/|ddot| away) is weighted by
+    1/2 + delta/(|ddot| dt), the share of its step and of the step before (or after) spent in contact, so
+    the sampled impulse is the jump's integral to second order. kernels/contact_laws.cuh has its twin."""
+    reach = np.abs(ddot) * dt
+    near = delta < reach
+    if not np.any(near):
+        return 1.0
+    return np.where(near, 0.5 + delta / np.where(near, reach, 1.0), 1.0)
 
 
 def normal_force(nrm, fn, clamp: bool):

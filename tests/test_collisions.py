@@ -67,17 +67,17 @@ def test_extrapolated_velocity_is_second_order():
     assert errs[0] / errs[1] > 8
 
 
-def test_restitution_is_first_order_when_tc_over_dt_is_not_whole():
-    """The dashpot's jump of gamma v at delta = 0, sampled once a step, leaves an impulse error that
-    depends on where in the step the contact begins and ends; only for whole t_c/dt do the two ends
-    cancel. Against the analytic e (equal spheres, e = 0.5, 6 start phases): about 1.2% at t_c/50.37 and
-    four times less at four times the steps (README's table)."""
+def test_restitution_is_second_order_when_tc_over_dt_is_not_whole():
+    """The dashpot jumps by gamma v at delta = 0; sampled once a step as it is, that leaves an impulse
+    error that depends on where in the step the contact begins and ends (1.2% at t_c/50.37 for e = 0.5,
+    first order). The sample within one step of delta = 0 is weighted by its step's share of the contact
+    (contact_law.dashpot_weight). Against the analytic e (equal spheres, e = 0.5, 6 start phases): below
+    1e-3 at t_c/50.37 and more than 10 times less at 4 times the steps (second order)."""
     import sys
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).parent.parent / "notes" / "probes"))
     from restitution_phase import restitution
     err = {div: np.mean(np.abs([restitution(0.5, div, g, "extrapolated2") for g in np.linspace(2e-5, 2.6e-5, 6)]))
-           for div in (50, 50.37, 200.37)}
-    assert err[50] < 3e-4                                  # whole: the ends cancel
-    assert 5e-3 < err[50.37] < 2e-2
-    assert 3.0 < err[50.37] / err[200.37] < 5.0            # order 1
+           for div in (50.37, 200.37, 800.37)}
+    assert err[50.37] < 1e-3
+    assert err[200.37] / err[800.37] > 10

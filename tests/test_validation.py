@@ -156,8 +156,14 @@ def test_guard_knows_the_velocity_estimate():
         Scene(**kw)
     with pytest.warns(UserWarning):
         scene = Scene(**kw, allow_large_dt=True)
-    with pytest.raises(InstabilityError):
-        Simulation(scene).run(steps=2000)
+    sim = Simulation(scene)
+    ke0 = sim.kinetic_energy()
+    try:                          # the overlap check stops it, or the dashpot's weight near delta = 0 bounds
+        sim.run(steps=2000)       # a wild oscillation (KE ~1e7 times the start's)
+        grown = sim.kinetic_energy() / ke0
+    except InstabilityError:
+        grown = np.inf
+    assert grown > 1e4
 
 
 def test_cuda_backend_without_cupy_or_device_is_a_clear_error(monkeypatch):

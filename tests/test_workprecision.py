@@ -16,9 +16,10 @@ def test_work_precision_quick(tmp_path):
     # restitution of the unclamped law at t_c/50, mean |error| over start phases (issue 4 goal: 0.1%)
     assert by[("wall", "extrapolated2", 50)]["err_restitution"] < 1e-3
     assert 1e-3 < by[("wall", "extrapolated", 50)]["err_restitution"] < 2e-3
-    # second order: t_c/10 -> t_c/50 shrinks the error by about 25
+    # at least second order: t_c/10 -> t_c/50 shrinks the error by 25 or more (36 with the dashpot's
+    # weight at contact start and end; 25 without it at these whole t_c/dt)
     ratio = by[("wall", "extrapolated", 10)]["err_restitution"] / by[("wall", "extrapolated", 50)]["err_restitution"]
-    assert 20 < ratio < 30
+    assert 20 < ratio < 60
     # Coulomb sliding under a constant normal force is integrated exactly by leapfrog
     assert by[("slide_roll", "extrapolated", 50)]["error"] < 1e-9
     assert all(np.isfinite(r["wall_time"]) and r["wall_time"] > 0 for r in rows)

@@ -85,7 +85,7 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     k, gamma, beta = t.k[mi, mj], t.gamma[mi, mj], t.beta[mi, mj]
     if f.damping:
         gam = law.damping_coefficient(gamma, beta, m[i] * m[j] / (m[i] + m[j]), k)
-        fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm))
+        fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm), dt)
     else:
         fn = law.normal_magnitude(k, delta)
     fnorm = law.normal_force(nrm, fn, f.clamp_normal)
@@ -117,7 +117,7 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
         wm, pm = int(model.walls_material[iw]), mat[c]
         k, gamma, beta = t.k[wm, pm], t.gamma[wm, pm], t.beta[wm, pm]
         if f.damping:                                   # m_eff = m_i at a wall
-            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k), vi @ -nw_)
+            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k), vi @ -nw_, dt)
         else:
             fnw = law.normal_magnitude(k, dl[c])
         fnv = law.normal_force(nrm_c, fnw, f.clamp_normal)
