@@ -7,18 +7,19 @@
 struct Law { creal k, gamma, two_beta, kt, gamma_t, mu; };
 
 #ifdef DAMPING
-// The dashpot jumps by gam ddot where a contact begins and ends; a sample within one step of delta = 0
-// is weighted by 1/2 + delta / (|ddot| dt), its step's share of the jump's impulse, else 1 (the NumPy
-// twin, pydem/contact_law.py dashpot_weight, says why): restitution second order for any dt.
-__device__ __forceinline__ creal dashpot_weight(creal delta, creal ddot)
+// gam ddot, except within one step of delta = 0 (delta < |ddot| dt), where the sample is weighted by
+// 1/2 + delta / (|ddot| dt), its step's share of the jump's impulse at contact start and end:
+// gam (ddot / 2 + sign(ddot) delta / dt), no division (pydem/contact_law.py dashpot says why).
+__device__ __forceinline__ creal dashpot(creal gam, creal delta, creal ddot)
 {
-    const creal reach = fabs(ddot) * (creal)P_DT;
-    return delta < reach ? (creal)0.5 + delta / reach : (creal)1;
+    if (delta < fabs(ddot) * (creal)P_DT)
+        return gam * ((creal)0.5 * ddot + copysign(delta, ddot) * (creal)(1.0 / P_DT));
+    return gam * ddot;
 }
 #endif
 
-// Normal law: fn = k delta + w gam ddot (gam = gamma + 2 beta sqrt(m_eff k) when some beta > 0; w the
-// dashpot weight). Returns fn (unclamped; the Coulomb limit uses max(fn, 0)); the pushing part is fn_push.
+// Normal law: fn = k delta + dashpot (gam = gamma + 2 beta sqrt(m_eff k) when some beta > 0).
+// Returns fn (unclamped; the Coulomb limit uses max(fn, 0)); the pushing part is fn_push.
 __device__ __forceinline__ creal normal_fn(const Law& L, creal delta, creal ddot, creal m_eff)
 {
 #ifdef DAMPING
@@ -27,7 +28,7 @@ __device__ __forceinline__ creal normal_fn(const Law& L, creal delta, creal ddot
 #else
     creal gam = L.gamma;
 #endif
-    return L.k * delta + gam * ddot * dashpot_weight(delta, ddot);
+    return L.k * delta + dashpot(gam, delta, ddot);
 #else
     return L.k * delta;
 #endif

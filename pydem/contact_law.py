@@ -43,26 +43,29 @@ def damping_coefficient(gamma, beta, m_eff, k):
 
 
 def normal_magnitude(k, delta, gamma_eff=None, ddot=None, dt=None):
-    """k delta + w gamma delta_dot: the repulsive magnitude (force on i is -N times this).
-
-    w (dashpot_weight) is 1 except within one step of delta = 0; pass the step dt with a dashpot."""
+    """k delta + the dashpot (`dashpot`, which needs the step dt): the repulsive magnitude (force on i is
+    -N times this)."""
     if gamma_eff is None:
         return k * delta
-    return k * delta + gamma_eff * ddot * dashpot_weight(delta, ddot, dt)
+    return k * delta + dashpot(gamma_eff, delta, ddot, dt)
 
 
-def dashpot_weight(delta, ddot, dt):
-    """The dashpot jumps by gamma ddot where a contact begins and where it ends, and one force sample a
-    step stands for the impulse of its whole step: sampled as it is, the jump leaves an impulse error of
-    up to gamma ddot dt/2 (restitution first order in dt unless t_c/dt is whole). A sample within one step
-    of delta = 0 (delta < |ddot| dt; the contact began, or ends, delta/|ddot| away) is weighted by
-    1/2 + delta/(|ddot| dt), the share of its step and of the step before (or after) spent in contact, so
-    the sampled impulse is the jump's integral to second order. kernels/contact_laws.cuh has its twin."""
-    reach = np.abs(ddot) * dt
-    near = delta < reach
+def dashpot(gamma_eff, delta, ddot, dt: float):
+    """gamma ddot, except within one step of delta = 0.
+
+    The dashpot jumps by gamma ddot where a contact begins and where it ends, and one force sample a step
+    stands for the impulse of its whole step: sampled as it is, the jump leaves an impulse error of up to
+    gamma ddot dt/2 (restitution first order in dt unless t_c/dt is whole). A sample with delta < |ddot| dt
+    (the contact began, or ends, delta/|ddot| away) is weighted by 1/2 + delta/(|ddot| dt), the share of
+    its step and of the step before (or after) spent in contact: gamma (ddot/2 + sign(ddot) delta/dt), so
+    the sampled impulse is the jump's integral to second order. dt is the step in double (1/dt is taken
+    there, then cast, as kernels/contact_laws.cuh does)."""
+    full = gamma_eff * ddot
+    real = np.asarray(delta).dtype.type
+    near = delta < np.abs(ddot) * real(dt)
     if not np.any(near):
-        return 1.0
-    return np.where(near, 0.5 + delta / np.where(near, reach, 1.0), 1.0)
+        return full
+    return np.where(near, gamma_eff * (real(0.5) * ddot + np.copysign(delta, ddot) * real(1.0 / dt)), full)
 
 
 def normal_force(nrm, fn, clamp: bool):

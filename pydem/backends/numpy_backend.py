@@ -201,7 +201,7 @@ class NumpyBackend:
                 mi, mj = self.m[ci], self.m[cj]
                 m_eff = (mi * mj / (mi + mj)).astype(fd)
             gam = law.damping_coefficient(gamma, beta, m_eff, k)
-            fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm), fd(dt))
+            fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm), dt)
         else:
             fn = law.normal_magnitude(k, delta)
         fpair = law.normal_force(nrm, fn, f.clamp_normal)          # force on i
@@ -269,7 +269,7 @@ class NumpyBackend:
                                                (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
             if f.damping:                                              # m_eff = m_i at a wall
                 gam = law.damping_coefficient(gamma, beta, self.m[c].astype(fd), k)
-                fn = law.normal_magnitude(k, delta, gam, vi @ (-nrm_w).astype(fd), fd(m.dt))
+                fn = law.normal_magnitude(k, delta, gam, vi @ (-nrm_w).astype(fd), m.dt)
             else:
                 fn = law.normal_magnitude(k, delta)
             fw = law.normal_force(nrm, fn, f.clamp_normal)
