@@ -67,12 +67,19 @@ def cmd_run(args) -> int:
     from .run_loop import execute
     if args.restart:
         # a restart continues the checkpoint's run: its scene and precision are the checkpoint's
-        for given, option in ((args.scene, "scene"), (args.precision, "--precision"), (args.overwrite, "--overwrite")):
+        for given, option in ((args.scene, "scene"), (args.overwrite, "--overwrite")):
             if given:
                 raise ConfigError(option, given, "cannot be combined with --restart (a restart continues the "
                                                  "checkpoint's run, in the folder --out names)")
+        expect = None
+        if args.expect_scene:       # (the job scripts: refuse a checkpoint of another scene in the folder)
+            sc = _load(args.expect_scene)[0]
+            expect = (args.expect_scene, sc.name, len(sc.particles))
         return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend,
-                       output_dir=args.out, updates=_spec_updates(args))
+                       output_dir=args.out, updates=_spec_updates(args), precision=args.precision,
+                       expect_scene=expect)
+    if args.expect_scene:
+        raise ConfigError("--expect-scene", args.expect_scene, "only goes with --restart")
     scene, spec = _with_overrides(*_load(args.scene), args)
     return execute(scene, spec, progress=not args.quiet, overwrite=args.overwrite)
 
@@ -110,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--every", type=int, help="steps between snapshots")
     r.add_argument("--restart", metavar="CHECKPOINT", help="continue exactly from a checkpoint file (--steps, "
                    "--duration and --every may change the run's end and snapshots, counted from step 0)")
+    r.add_argument("--expect-scene", metavar="SCENE", help="with --restart: refuse (exit 2) a checkpoint whose "
+                   "scene is not SCENE (another name or particle count); the job scripts pass their scene")
     r.add_argument("--overwrite", action="store_true",
                    help="a fresh run replaces another run's snapshots and checkpoints in the output folder")
     r.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -61,12 +61,15 @@ def _snapshot_every(sim, spec) -> int | None:
 
 def execute(scene, spec, restart: str | None = None, progress: bool = True, backend: str | None = None,
             signal_check_every: int = 100, background: bool = True, out=None, output_dir: str | None = None,
-            overwrite: bool = False, updates: dict | None = None) -> int:
+            overwrite: bool = False, updates: dict | None = None, precision: str | None = None,
+            expect_scene: tuple | None = None) -> int:
     """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status.
 
     A fresh run refuses an output folder that holds another run's snapshots or checkpoints (ConfigError)
     unless `overwrite`, which removes those files first. On a restart, `updates` are RunSpec fields to
-    change in the checkpoint's spec (steps, duration, snapshot_every: the schedule counts from step 0)."""
+    change in the checkpoint's spec (steps, duration, snapshot_every: the schedule counts from step 0);
+    `precision`, if given, must be the checkpoint's; `expect_scene` = (what was asked for, scene name,
+    particle count): a checkpoint of another scene is refused (ConfigError)."""
     from .decomposition.launch import launched_ranks, make_driver
     from .io import clean_stale_temps
     from .scene_file import RunSpec
@@ -77,6 +80,7 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
     try:
         if restart:
             ck = _read_restart(restart)
+            _check_restart_matches(restart, ck, precision, expect_scene)
             spec = _restart_spec(spec or ck["spec"] or RunSpec(), ck, output_dir, updates or {})
         else:
             spec = spec or RunSpec()
@@ -176,6 +180,23 @@ def _read_restart(path) -> dict:
         raise ConfigError("--restart", str(path), exc.what) from None
     except OSError as exc:
         raise ConfigError("--restart", str(path), f"cannot be read ({exc})") from None
+
+
+def _check_restart_matches(restart, ck: dict, precision, expect_scene) -> None:
+    """A restart continues the checkpoint's run: a --precision other than its own, or (--expect-scene)
+    a checkpoint of another scene than the one asked for, is a ConfigError (exit 2)."""
+    from .errors import ConfigError
+    sc = ck["scene"]
+    if precision is not None and precision != sc.options.precision:
+        raise ConfigError("--precision", precision, f"cannot be combined with --restart of {restart}: a restart "
+                                                    f"continues the checkpoint's run, which is {sc.options.precision}")
+    if expect_scene is not None:
+        asked, name, n = expect_scene
+        if (name, n) != (sc.name, len(sc.particles)):
+            raise ConfigError("--expect-scene", asked,
+                              f"is scene '{name}' ({n} particles), but the checkpoint {restart} is of scene "
+                              f"'{sc.name}' ({len(sc.particles)} particles): another run's folder; give another "
+                              f"output folder (PYDEM_OUT) or remove that run")
 
 
 def _restart_spec(spec, ck: dict, output_dir, updates: dict):

@@ -69,3 +69,60 @@ def test_fresh_start_replaces_a_requeued_runs_files(tmp_path):
     assert res.returncode == 0, res.stdout + res.stderr
     assert not stale.exists() and (tmp_path / "out" / "checkpoint_0000000020.h5").exists()
     assert "--overwrite" in (ROOT / "jobs" / "pbs.sh").read_text().split("else", 1)[1].split("fi", 1)[0]
+
+
+def _job(tmp_path, script, *args, **env_extra):
+    env = dict(os.environ, PATH=f"{tmp_path / 'bin'}:{os.environ['PATH']}", SLURM_JOB_ID="9",
+               PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""), **env_extra)
+    for k in ("PYDEM_OUT", "PYDEM_ARGS", "SCENE"):
+        if k not in env_extra:
+            env.pop(k, None)
+    return subprocess.run(["bash", str(ROOT / "jobs" / script), *args], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+def _steps_in(folder):
+    return sorted(int(p.name[11:21]) for p in folder.glob("checkpoint_*.h5") if ".rank" not in p.name)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
+def test_slurm_script_keeps_scenes_apart_passes_options_on_restart_and_refuses_another_scenes_checkpoint(tmp_path):
+    """The default folder is runs/<scene>, so another scene's job starts fresh beside the first; a job on
+    a folder with a checkpoint continues it with the job's options (a larger --steps extends the run);
+    a checkpoint of another scene in PYDEM_OUT is refused with one line (exit 2, no requeue)."""
+    _bin(tmp_path)
+    (tmp_path / "a.toml").write_text(pile_toml(steps=20, every=10, counts=(2, 2, 2)))
+    res = _job(tmp_path, "slurm.sh", "a.toml", "--steps", "10")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert _steps_in(tmp_path / "runs" / "a") == [10]
+    res = _job(tmp_path, "slurm.sh", "bounce", "--steps", "5")         # another scene: its own folder
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert _steps_in(tmp_path / "runs" / "bounce") == [5]
+    res = _job(tmp_path, "slurm.sh", "a.toml", "--steps", "30", "--every", "10")   # extends run a
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert _steps_in(tmp_path / "runs" / "a") == [10, 30]
+    assert sorted(p.name for p in (tmp_path / "runs" / "a").glob("snap_*.h5")) == \
+        [f"snap_{k:010d}.h5" for k in (0, 10, 20, 30)]
+    before = sorted(p.name for p in (tmp_path / "runs" / "a").iterdir())
+    res = _job(tmp_path, "slurm.sh", "bounce", "--steps", "50", PYDEM_OUT="runs/a")
+    assert res.returncode == 2, res.stdout + res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--expect-scene = 'bounce'" in lines[0] and "'pile'" in lines[0], res.stderr
+    assert sorted(p.name for p in (tmp_path / "runs" / "a").iterdir()) == before
+    assert not (tmp_path / "requeued").exists()
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
+def test_pbs_script_passes_pydem_args_on_restart_and_refuses_another_scenes_checkpoint(tmp_path):
+    _bin(tmp_path)
+    (tmp_path / "a.toml").write_text(pile_toml(steps=20, every=10, counts=(2, 2, 2)))
+    res = _job(tmp_path, "pbs.sh", SCENE="a.toml", PYDEM_ARGS="--steps 10 --every 5")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert _steps_in(tmp_path / "runs" / "a") == [10]
+    res = _job(tmp_path, "pbs.sh", SCENE="a.toml", PYDEM_ARGS="--steps 15 --every 5")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert _steps_in(tmp_path / "runs" / "a") == [10, 15]
+    res = _job(tmp_path, "pbs.sh", SCENE="bounce", PYDEM_OUT="runs/a")
+    assert res.returncode == 2, res.stdout + res.stderr
+    assert "--expect-scene = 'bounce'" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert _steps_in(tmp_path / "runs" / "a") == [10, 15]
