@@ -113,7 +113,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--precision", choices=("float64", "float32", "mixed"))
     r.add_argument("--steps", type=int, help="number of steps (overrides the scene's duration)")
     r.add_argument("--duration", type=float, help="simulated seconds")
-    r.add_argument("--out", help="output folder (snapshots, checkpoints)")
+    r.add_argument("--out", help="output folder (snapshots, checkpoints); with --restart, by default the "
+                   "checkpoint's own folder")
     r.add_argument("--every", type=int, help="steps between snapshots")
     r.add_argument("--restart", metavar="CHECKPOINT", help="continue exactly from a checkpoint file (--steps, "
                    "--duration and --every may change the run's end and snapshots, counted from step 0)")

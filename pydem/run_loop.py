@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 import signal
 import sys
 import threading
@@ -66,7 +67,8 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
     """Run `scene` as `spec` says (or continue the checkpoint `restart`); returns the exit status.
 
     A fresh run refuses an output folder that holds another run's snapshots or checkpoints (ConfigError)
-    unless `overwrite`, which removes those files first. On a restart, `updates` are RunSpec fields to
+    unless `overwrite`, which removes those files first. A restart with neither `spec` nor `output_dir`
+    writes into the checkpoint's own folder. On a restart, `updates` are RunSpec fields to
     change in the checkpoint's spec (steps, duration, snapshot_every: the schedule counts from step 0);
     `precision`, if given, must be the checkpoint's; `expect_scene` = (what was asked for, scene name,
     particle count): a checkpoint of another scene is refused (ConfigError)."""
@@ -81,6 +83,10 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
         if restart:
             ck = _read_restart(restart)
             _check_restart_matches(restart, ck, precision, expect_scene)
+            if spec is None and not output_dir:
+                # no --out: the run goes on in the checkpoint's own folder (the spec's output_dir is as the
+                # first run was given it, perhaps relative to another working directory)
+                output_dir = str(Path(restart).parent)
             spec = _restart_spec(spec or ck["spec"] or RunSpec(), ck, output_dir, updates or {})
         else:
             spec = spec or RunSpec()

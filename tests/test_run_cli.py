@@ -149,3 +149,21 @@ def test_analyze_refuses_bad_bins_and_regions(first_run, capsys):
         assert rc == 2, (args, err)
         one_line_error(err, *words)
     assert np.isfinite(1.0)
+
+
+def test_restart_without_out_continues_in_the_checkpoints_folder(tmp_path, capsys, monkeypatch):
+    """The checkpoint's spec holds the folder as it was given (here relative to where the first run
+    started); a restart from elsewhere without --out must still write beside the checkpoint."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    monkeypatch.chdir(tmp_path / "a")
+    rc, out, err = run(capsys, "bounce", "--steps", 40, "--every", 10, "--out", "relrun")
+    assert rc == 0, err
+    monkeypatch.chdir(tmp_path / "b")
+    rc, out, err = run(capsys, "--restart", "../a/relrun/checkpoint_0000000040.h5", "--steps", 60)
+    assert rc == 0, err
+    run_dir = tmp_path / "a" / "relrun"
+    assert read_checkpoint(run_dir / "checkpoint_0000000060.h5")["step"] == 60
+    assert [p.name for p in list_snapshots(run_dir)] == [f"snap_{k:010d}.h5" for k in (0, 10, 20, 30, 40, 50, 60)]
+    assert "snap_0000000010.h5" in (run_dir / "run.xdmf").read_text()       # one index for the whole run
+    assert list((tmp_path / "b").iterdir()) == []
