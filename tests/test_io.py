@@ -262,10 +262,10 @@ def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
     """Each rank writes its own particles, rank 0 joins them once both parts of this run are on disk:
     not before rank 1's part comes, and never the part an earlier run left in the folder. The joined
     file reads as the whole state; the run folder lists it once, the XDMF indexes it."""
-    stale = part_name(tmp_path / "snap_0000000120.h5", 1)
+    stale = part_name(tmp_path / "snap_0000000120.h5", 1, 2)
     write_part(tmp_path / "snap_0000000120.h5", 1, {**{k: v[:3] for k, v in sim.state().items()
                                                        if isinstance(v, np.ndarray)}, "step": 120, "time": 0.0},
-               snapshot_meta(sim))                   # an earlier run's part of the same step, 3 particles
+               snapshot_meta(sim), nranks=2)        # an earlier run's part of the same step, 3 particles
 
     def late(write, rank0_looked):                  # rank 1's part comes late: rank 0 must wait for it
         rank0_looked.wait(10)
@@ -282,6 +282,39 @@ def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
     assert writers[1].written == [stale] and writers[0].written[-1] == master
 
 
+def test_a_run_on_another_rank_count_never_breaks_an_existing_joining_file(tmp_path, sim, monkeypatch):
+    """snap_120.h5 joins two ranks' parts (a first attempt). A restart on three ranks writes its parts of
+    the same step and is killed before its joining file: the old file must still read as the whole state
+    (the parts used to share the name snap_<step>.rank<r>.h5, and a 3-rank part overwrote a 2-rank one).
+    Once the 3-rank joining file is written, it reads right and the 2-rank parts are gone."""
+    from pydem.io.parts_writer import PartsWriter
+    writers, errors, _ = _two_ranks(tmp_path, sim, monkeypatch, lambda write, looked: write())
+    assert not errors
+    master, st = tmp_path / "snap_0000000120.h5", sim.state()
+    meta = snapshot_meta(sim)
+    thirds = np.array_split(np.arange(sim.n), 3)
+    three = [PartsWriter(tmp_path, r, 3, lambda obj: "second-run", background=False) for r in range(3)]
+    for r in (0, 1):                                 # ranks 0 and 1 of 3 wrote their parts, then the kill
+        part = {**{k: st[k][thirds[r]] for k in ("position", "velocity", "angular_velocity", "radius", "mass",
+                                                  "id", "material")}, "step": sim.step, "time": sim.time}
+        three[r]._do(("part", master, lambda part=part: part, meta))
+    snap = read_snapshot(master)
+    for k in ("id", "position", "velocity", "radius"):
+        assert np.array_equal(snap[k], st[k]), k
+    part = {**{k: st[k][thirds[2]] for k in ("position", "velocity", "angular_velocity", "radius", "mass",
+                                              "id", "material")}, "step": sim.step, "time": sim.time}
+    three[2]._do(("part", master, lambda: part, meta))
+    three[0]._do(("master", master, dict(step=sim.step, time=sim.time, n=sim.n), meta, "float64"))
+    snap = read_snapshot(master)
+    for k in ("id", "position", "velocity", "radius"):
+        assert np.array_equal(snap[k], st[k]), k
+    with h5py.File(master, "r") as f:
+        assert f["parameters"].attrs["nranks"] == 3
+    assert sorted(p.name for p in tmp_path.glob("snap_0000000120.*rank*")) == \
+        [part_name(master, r, 3).name for r in range(3)]
+    assert list_snapshots(tmp_path) == [master]
+
+
 def test_a_rank_that_cannot_write_its_part_stops_rank_0_at_once(tmp_path, sim, monkeypatch):
     """Rank 1's part fails (a full disk): rank 0 does not wait out its timeout for it, it reports rank 1's
     error, naming the part, as a file error; no joining file is written."""
@@ -293,7 +326,7 @@ def test_a_rank_that_cannot_write_its_part_stops_rank_0_at_once(tmp_path, sim, m
     writers, errors, _ = _two_ranks(tmp_path, sim, monkeypatch, full)
     assert time.monotonic() - t0 < 20
     assert isinstance(errors.get(1), OutputError) and isinstance(errors.get(0), OutputError)
-    assert "rank 1 could not write snap_0000000120.rank00001.h5" in str(errors[0]) and "No space left" in str(errors[0])
+    assert "rank 1 could not write snap_0000000120.np00002.rank00001.h5" in str(errors[0]) and "No space left" in str(errors[0])
     assert not (tmp_path / "snap_0000000120.h5").exists()
 
 

@@ -84,10 +84,10 @@ def test_pydem_run_under_mpiexec_matches_one_rank_and_restarts_exactly(tmp_path)
     master = tmp_path / "many" / "snap_0000000600.h5"
     with h5py.File(master, "r") as f:
         v = f["particles/all/position/value"]
-        assert v.is_virtual and {s.file_name for s in v.virtual_sources()} == {part_name(master, r).name for r in range(3)}
+        assert v.is_virtual and {s.file_name for s in v.virtual_sources()} == {part_name(master, r, 3).name for r in range(3)}
     counts = []
     for r in range(3):
-        with h5py.File(part_name(master, r), "r") as f:
+        with h5py.File(part_name(master, r, 3), "r") as f:
             counts.append(f["particles/all/id/value"].shape[1])
     assert sum(counts) == 288 and min(counts) > 0
     assert [q.name for q in list_snapshots(tmp_path / "many")] == [f"snap_{k:010d}.h5" for k in (0, 300, 600)]

@@ -1,9 +1,15 @@
 """Many ranks, one logical snapshot: per-rank part files joined by HDF5 virtual datasets (VDS).
 
 Choice (notes/io.md has the reasoning): each rank writes its own particles, in the same H5MD layout
-as a single-writer snapshot, to `NAME.rank00003.h5` (atomically, in parallel, compressing on its own
-cores); after a barrier, rank 0 writes `NAME.h5`, whose every /particles/all/<q>/value is a virtual
-dataset concatenating the ranks' parts along the particle axis. Readers (h5py, ParaView via XDMF,
+as a single-writer snapshot, to `NAME.np<P>.rank<r>.h5`, e.g. `snap_0000000300.np00004.rank00003.h5`
+(atomically, in parallel, compressing on its own cores); then rank 0 writes `NAME.h5`, whose every
+/particles/all/<q>/value is a virtual dataset concatenating the ranks' parts along the particle axis.
+The rank count P in a snapshot part's name keeps layouts apart: a run on another rank count (a
+restart on more nodes) never overwrites a part that an existing `NAME.h5` joins, so that file stays
+readable until the new one replaces it; then the other layouts' parts of NAME are removed. (Parts
+written before this naming, `NAME.rank<r>.h5`, are read as before: the joining file names its parts.
+Checkpoint parts keep `NAME.rank<r>.h5`: a checkpoint's parts carry its run id, which
+read_checkpoint checks.) Readers (h5py, ParaView via XDMF,
 `pydem.io.read_snapshot`) see one file with the single-writer layout; particles are in rank order,
 and /particles/all/id identifies them (read_snapshot returns id order).
 
@@ -18,6 +24,7 @@ only needs each rank's state part and, on rank 0, the parts' particle counts.
 from __future__ import annotations
 
 from pathlib import Path
+import re
 import time
 
 import h5py
@@ -26,9 +33,27 @@ import numpy as np
 from .atomic import atomic_path
 from .h5md import PARTICLE_QUANTITIES, VECTORS, value_dtype, write_h5md
 
+_PART_SUFFIX = re.compile(r"^(\.np\d+)?\.rank\d+\.h5$")
 
-def part_name(path: Path, rank: int) -> Path:
-    return path.with_name(f"{path.stem}.rank{rank:05d}{path.suffix}")
+
+def part_name(path: Path, rank: int, nranks: int | None = None) -> Path:
+    """Rank `rank`'s part of `path`: NAME.rank<r>.h5, or NAME.np<P>.rank<r>.h5 with `nranks` = P."""
+    layout = "" if nranks is None else f".np{int(nranks):05d}"
+    return path.with_name(f"{path.stem}{layout}.rank{rank:05d}{path.suffix}")
+
+
+def remove_other_layouts(path, nranks: int) -> list[Path]:
+    """Once `path` joins the parts of `nranks` ranks: remove its parts of any other layout (another
+    rank count, or the older names without one), which no joining file refers to any more."""
+    path = Path(path)
+    keep = {part_name(path, r, nranks).name for r in range(nranks)}
+    gone = []
+    for p in path.parent.glob(f"{path.stem}.*rank*{path.suffix}"):
+        rest = p.name[len(path.stem):]
+        if p.name not in keep and _PART_SUFFIX.match(rest):
+            p.unlink(missing_ok=True)
+            gone.append(p)
+    return gone
 
 
 def failed_name(part: Path) -> Path:
@@ -55,7 +80,8 @@ def part_info(part: Path) -> tuple:
     return (v.decode() if isinstance(v, bytes) else (None if v is None else str(v))), n
 
 
-def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None, poll: float = 0.005) -> list[int]:
+def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None, poll: float = 0.005,
+                   nranks_in_names: bool = False) -> list[int]:
     """Wait until every rank's part of `path` written by this run (`run_id`) is on disk; their particle
     counts, in rank order. A part appears by an atomic rename, so one that exists is whole; one of
     another run (an earlier run in the folder) is waited past, never joined. OSError at once when a rank
@@ -68,7 +94,7 @@ def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None,
     while missing:
         still = []
         for r in missing:
-            part = part_name(path, r)
+            part = part_name(path, r, nranks if nranks_in_names else None)
             if part.exists():
                 theirs, counts[r] = part_info(part)
                 if run_id is None or theirs == run_id:
@@ -93,10 +119,11 @@ def wait_for_parts(path, nranks: int, timeout: float, run_id: str | None = None,
 
 
 def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True, run_id: str | None = None,
-               kind: str = "snapshot-part", extra=None) -> Path:
+               kind: str = "snapshot-part", extra=None, nranks: int | None = None) -> Path:
     """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only);
-    `extra(f)` adds more to the open file (a checkpoint part's raw rows)."""
-    part = part_name(Path(path), rank)
+    `extra(f)` adds more to the open file (a checkpoint part's raw rows); `nranks`: the rank count goes
+    into the part's name (part_name)."""
+    part = part_name(Path(path), rank, nranks)
     with atomic_path(part, fsync) as tmp:
         with h5py.File(tmp, "w") as f:
             write_h5md(f, state_part, {**meta, "kind": kind, "write_contacts": False}, None, compress=True)
@@ -108,9 +135,11 @@ def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True
     return part
 
 
-def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True, extra=None) -> Path:
+def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True, extra=None,
+                 nranks_in_names: bool = False) -> Path:
     """Rank 0, after all parts are on disk: the virtual snapshot joining them (the common layout);
-    `extra(f)` adds more to the open file (a checkpoint's groups)."""
+    `extra(f)` adds more to the open file (a checkpoint's groups); `nranks_in_names`: the parts were
+    written with the rank count in their names."""
     path = Path(path)
     n = int(sum(counts))
     fdt = value_dtype(meta.get("precision", "float64"))
@@ -129,7 +158,7 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
                 for rank, c in enumerate(counts):
                     if c == 0:
                         continue
-                    src = h5py.VirtualSource(part_name(path, rank).name, f"particles/all/{q}/value",
+                    src = h5py.VirtualSource(part_name(path, rank, len(counts) if nranks_in_names else None).name, f"particles/all/{q}/value",
                                              shape=(1, c) + comps, dtype=dtype)
                     layout[:, start:start + c] = src
                     start += c

@@ -2,9 +2,12 @@
 
 `pydem run` on P ranks (pydem/run_loop.py) uses this writer for snapshots without contacts. At each
 snapshot every rank copies only the particles it owns (on the GPU, the same deferred device-to-host
-copies as one GPU) and its writer thread writes them to `snap_<step>.rank<r>.h5`, compressing on that
-rank's cores. Rank 0's writer thread then writes `snap_<step>.h5`, whose datasets are virtual datasets
+copies as one GPU) and its writer thread writes them to `snap_<step>.np<P>.rank<r>.h5`, compressing on
+that rank's cores. Rank 0's writer thread then writes `snap_<step>.h5`, whose datasets are virtual datasets
 over the P parts (pydem/io/parallel.py), and the XDMF index; readers see the single-writer layout.
+The rank count in a part's name keeps a run on another rank count (a restart on more nodes) from
+overwriting the parts an existing `snap_<step>.h5` joins; once the new joining file is in place, the
+step's parts of other layouts are removed.
 
 No collective runs for a snapshot: rank 0 waits for this run's parts on disk (a part appears by an
 atomic rename, so one that exists is whole; every part carries the run's id, so an earlier run's part
@@ -21,7 +24,7 @@ import uuid
 
 from .checkpoint import snapshot_meta
 from .checkpoint_parts import capture_head, capture_part, write_checkpoint_master, write_checkpoint_part
-from .parallel import mark_failed, part_name, wait_for_parts, write_master, write_part
+from .parallel import mark_failed, part_name, remove_other_layouts, wait_for_parts, write_master, write_part
 from .writer import RunWriter, snapshot_name
 
 PART_WAIT_S = 600.0      # how long rank 0 waits for a part with no sign of progress before the write fails
@@ -57,19 +60,19 @@ class PartsWriter(RunWriter):
             self.flush()
         return path
 
-    def _joined(self, path, n: int) -> list[int]:
+    def _joined(self, path, n: int, nranks_in_names: bool = False) -> list[int]:
         """The parts' particle counts once all of this run's parts of `path` are on disk."""
-        counts = wait_for_parts(path, self.nranks, PART_WAIT_S, run_id=self.run_id)
+        counts = wait_for_parts(path, self.nranks, PART_WAIT_S, run_id=self.run_id, nranks_in_names=nranks_in_names)
         if sum(counts) != n:
             raise OSError(f"the parts of {path.name} hold {sum(counts)} particles, not the run's {n}")
         return counts
 
-    def _own_part(self, path, write):
+    def _own_part(self, path, write, nranks=None):
         """Write this rank's part; on failure leave a marker that rank 0's wait reports at once."""
         try:
             return write()
         except Exception as exc:
-            mark_failed(part_name(path, self.rank), self.run_id, exc)
+            mark_failed(part_name(path, self.rank, nranks), self.run_id, exc)
             raise
 
     def _do(self, job):
@@ -85,14 +88,16 @@ class PartsWriter(RunWriter):
             state = job[2]()
             t1 = time.perf_counter()
             written = self._own_part(path, lambda: write_part(path, self.rank, state, job[3], self.fsync,
-                                                              run_id=self.run_id))
+                                                              run_id=self.run_id, nranks=self.nranks),
+                                     nranks=self.nranks)
             self.phase_seconds["state"] += t1 - t0
             self.phase_seconds["file"] += time.perf_counter() - t1
         elif kind == "master":
             _, _, head, meta, precision = job
-            counts = self._joined(path, head["n"])
+            counts = self._joined(path, head["n"], nranks_in_names=True)
             t1 = time.perf_counter()
-            written = write_master(path, counts, head, meta, fsync=self.fsync)
+            written = write_master(path, counts, head, meta, fsync=self.fsync, nranks_in_names=True)
+            remove_other_layouts(path, self.nranks)      # (no joining file refers to them any more)
             self._index(path, head["step"], head["time"], sum(counts), precision)
             self.phase_seconds["index"] += time.perf_counter() - t1
         else:

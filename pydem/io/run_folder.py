@@ -1,5 +1,5 @@
 """The files a run leaves in its output folder, by pydem's own names: snap_<step>.h5,
-checkpoint_<step>.h5, their per-rank parts (.rank<r>.h5) and a part's .failed marker, and run.xdmf.
+checkpoint_<step>.h5, their per-rank parts (.np<P>.rank<r>.h5 for snapshots, .rank<r>.h5) and a part's .failed marker, and run.xdmf.
 
 A fresh `pydem run` into a folder that holds another run's snapshots or checkpoints would mix the two
 runs (readers list every snap_*.h5, job scripts restart from the newest checkpoint_*.h5): run_loop
@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 import re
 
-_STEP_FILE = re.compile(r"^(snap|checkpoint)_\d+(\.rank\d+)?\.h5(\.failed)?$")
+_STEP_FILE = re.compile(r"^(snap|checkpoint)_\d+((\.np\d+)?\.rank\d+)?\.h5(\.failed)?$")
 XDMF_NAME = "run.xdmf"
 
 
