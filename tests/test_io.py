@@ -465,3 +465,36 @@ def test_snapshot_is_not_a_checkpoint(snap_file, tmp_path, sim):
         del f["checkpoint/raw/history_xi"]
     with pytest.raises(SnapshotError, match=r"missing /checkpoint/raw/history_xi"):
         read_checkpoint(ck)
+
+
+def test_units_are_where_h5md_readers_look(snap_file, tmp_path, sim):
+    """H5MD's units module (and readers following it, MDAnalysis's H5MD reader) read `unit` from the
+    `value` and `time` datasets; the contact datasets carry their own units; the element groups keep
+    theirs. A joining file's virtual `value` datasets carry them too."""
+    units = dict(position="m", velocity="m s-1", angular_velocity="s-1", radius="m", mass="kg")
+    with h5py.File(snap_file, "r") as f:
+        for q, u in units.items():
+            g = f[f"particles/all/{q}"]
+            assert g["value"].attrs["unit"] == u and g.attrs["unit"] == u, q
+        for q in ("position", "velocity", "angular_velocity", "radius", "mass", "id", "material"):
+            assert f[f"particles/all/{q}/time"].attrs["unit"] == "s", q
+        for q in ("id", "material"):
+            assert "unit" not in f[f"particles/all/{q}/value"].attrs and f[f"particles/all/{q}/value"].attrs["description"]
+        c = f["contacts"]
+        for k, u in dict(overlap="m", normal_force="N", tangential_force="N", xi="m", branch="m", wall_overlap="m",
+                         wall_normal_force="N", wall_tangential_force="N", wall_xi="m").items():
+            assert c[k].attrs["unit"] == u, k
+        for k in ("i", "j", "wall_particle", "wall"):
+            assert "unit" not in c[k].attrs and c[k].attrs["description"], k
+        w = f["observables/wall_force"]
+        assert w["value"].attrs["unit"] == "N" and w["time"].attrs["unit"] == "s" and w.attrs["unit"] == "N"
+    st = sim.state()
+    st["step"], st["time"] = sim.step, sim.time
+    meta = snapshot_meta(sim)
+    write_part(tmp_path / "j" / "snap_0000000120.h5", 0, st, meta)
+    master = write_master(tmp_path / "j" / "snap_0000000120.h5", [sim.n], st, meta)
+    with h5py.File(master, "r") as f:
+        assert f["particles/all/position/value"].is_virtual
+        for q, u in units.items():
+            assert f[f"particles/all/{q}/value"].attrs["unit"] == u, q
+        assert f["particles/all/position/time"].attrs["unit"] == "s"

@@ -5,10 +5,15 @@
     /particles/all/<q>/step    (1,) int64      q = position, velocity, angular_velocity (value (1, N, 3))
     /particles/all/<q>/time    (1,) float64        radius, mass (float), id (int64), material (int32)
     /particles/all/<q>/value   (1, N, ...)         (value (1, N))
+                               units (H5MD units module): attribute `unit` on each `value` dataset
+                               (position m, velocity m s-1, angular_velocity s-1, radius m, mass kg;
+                               also on the element group, as before) and on each `time` (s); id and
+                               material have a `description` instead (no unit)
     /observables/wall_force/{step,time,value (1, W, 3)}     when the scene has walls
     /contacts/...              optional: i, j, overlap, normal_force, tangential_force, xi, branch,
                                wall_particle, wall, wall_overlap, wall_normal_force,
-                               wall_tangential_force, wall_xi (see pydem/io/forces.py for conventions)
+                               wall_tangential_force, wall_xi (see pydem/io/forces.py for conventions);
+                               each with a `description` and, where it has one, a `unit` (m, N)
     /parameters                attrs: kind, step, time, dt, n_particles, backend, precision,
                                pydem_version, scene (JSON of the Scene), features (JSON)
 
@@ -44,6 +49,20 @@ SCALARS = ("radius", "mass", "id", "material")
 PARTICLE_QUANTITIES = VECTORS + SCALARS
 CONTACT_FIELDS = ("i", "j", "overlap", "normal_force", "tangential_force", "xi", "branch",
                   "wall_particle", "wall", "wall_overlap", "wall_normal_force", "wall_tangential_force", "wall_xi")
+UNITS = {"position": "m", "velocity": "m s-1", "angular_velocity": "s-1", "radius": "m", "mass": "kg"}
+DESCRIPTIONS = {"id": "particle id (unique; the scene's particle order)",
+                "material": "index into the scene's materials (/parameters attribute scene, JSON)"}
+CONTACT_UNITS = dict(overlap="m", normal_force="N", tangential_force="N", xi="m", branch="m", wall_overlap="m",
+                     wall_normal_force="N", wall_tangential_force="N", wall_xi="m")
+CONTACT_DESCRIPTIONS = dict(
+    i="id of particle i of each pair (the smaller id)", j="id of particle j of each pair",
+    overlap="r_i + r_j - |x_j - x_i| (> 0)", normal_force="normal force on particle i from j",
+    tangential_force="tangential force on particle i from j", xi="tangential spring elongation (goes with the "
+    "tangential force)", branch="x_j - x_i (periodic image included)", wall_particle="id of the particle of "
+    "each wall contact", wall="index of the wall (scene order)", wall_overlap="r - distance to the wall (> 0)",
+    wall_normal_force="normal force on the particle from the wall",
+    wall_tangential_force="tangential force on the particle from the wall",
+    wall_xi="tangential spring elongation of the wall contact")
 
 
 class SnapshotError(ValueError):
@@ -71,6 +90,18 @@ def _create(g, name, data, compress: bool):
             return create_deflated(g, name, data, chunks, COMPRESSION["compression_opts"])
         kw = dict(chunks=chunks, **COMPRESSION)
     return g.create_dataset(name, data=data, **kw)
+
+
+def element_attrs(g, q: str) -> None:
+    """The unit (or, for id and material, a description) of the H5MD element `g` = /particles/all/<q>: on
+    its `value` dataset, where H5MD readers look, and its `time` (s); the group keeps its own `unit`."""
+    if "time" in g:
+        g["time"].attrs["unit"] = "s"
+    if q in UNITS:
+        g.attrs["unit"] = UNITS[q]
+        g["value"].attrs["unit"] = UNITS[q]
+    elif q in DESCRIPTIONS:
+        g["value"].attrs["description"] = DESCRIPTIONS[q]
 
 
 def value_dtype(precision: str):
@@ -103,23 +134,26 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
         if q not in ("id", "material"):
             val = val.astype(fdt)
         _create(g, "value", val[None], compress)
-        if q in ("position", "velocity", "angular_velocity", "radius", "mass"):
-            g.attrs["unit"] = {"position": "m", "velocity": "m s-1", "angular_velocity": "s-1",
-                               "radius": "m", "mass": "kg"}[q]
+        element_attrs(g, q)
     if contacts is not None and "wall_force" in contacts and len(contacts["wall_force"]):
         g = f.create_group("observables/wall_force")
         g.create_dataset("step", data=np.array([step], np.int64))
         g.create_dataset("time", data=np.array([time], np.float64))
         g.create_dataset("value", data=np.asarray(contacts["wall_force"], np.float64)[None])
-        g.attrs["unit"] = "N"
+        g["time"].attrs["unit"] = "s"
+        g["value"].attrs["unit"] = g.attrs["unit"] = "N"
         g.attrs["meaning"] = "total force the particles exert on each wall (scene order)"
     if contacts is not None and meta.get("write_contacts", True):
         c = f.create_group("contacts")
         c.attrs["step"], c.attrs["time"] = step, time
         c.attrs["conventions"] = ("forces on particle i (smaller id) from j, or on the particle from the wall; "
                                   "branch = x_j - x_i; xi goes with the tangential force (pydem/io/forces.py)")
+        c.attrs["time_unit"] = "s"
         for k in CONTACT_FIELDS:
-            _create(c, k, np.asarray(contacts[k]), compress)
+            d = _create(c, k, np.asarray(contacts[k]), compress)
+            d.attrs["description"] = CONTACT_DESCRIPTIONS[k]
+            if k in CONTACT_UNITS:
+                d.attrs["unit"] = CONTACT_UNITS[k]
     p = f.create_group("parameters")
     for k in ("kind", "backend", "precision", "scene", "features", "scene_name"):
         if k in meta:

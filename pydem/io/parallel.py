@@ -31,7 +31,7 @@ import h5py
 import numpy as np
 
 from .atomic import atomic_path
-from .h5md import PARTICLE_QUANTITIES, VECTORS, value_dtype, write_h5md
+from .h5md import PARTICLE_QUANTITIES, VECTORS, element_attrs, value_dtype, write_h5md
 
 _PART_SUFFIX = re.compile(r"^(\.np\d+)?\.rank\d+\.h5$")
 
@@ -165,6 +165,7 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
                 g = f[f"particles/all/{q}"]
                 del g["value"]
                 g.create_virtual_dataset("value", layout, fillvalue=0)
+                element_attrs(g, q)           # (the unit on the new value dataset too)
             f["parameters"].attrs["n_particles"] = n
             f["parameters"].attrs["nranks"] = len(counts)
             f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
