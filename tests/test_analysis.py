@@ -149,3 +149,19 @@ def test_cli_clear_error_for_a_foreign_file(tmp_path, capsys):
     acli.add_arguments(p)
     assert acli.main(p.parse_args([str(tmp_path / "other.h5"), "--no-plots"])) == 2
     assert "other.h5: foreign HDF5 file" in capsys.readouterr().err
+
+
+def test_force_tail_is_not_fitted_when_all_forces_are_equal(lattice_snapshot):
+    """The lattice's contact forces are all k delta (f/<f> = 1 up to rounding): no exponential tail to fit
+    (it printed exp(-1.16e+13 f/<f>)); a real exponential tail is still fitted."""
+    from pydem.analysis.core import _tail_slope
+    f = analysis.force_distribution(lattice_snapshot)
+    assert np.isnan(f["exp_tail"])
+    p = argparse.ArgumentParser()
+    acli.add_arguments(p)
+    out = io.StringIO()
+    assert acli.main(p.parse_args([lattice_snapshot["path"], "--bins", "3"]), out=out) == 0
+    line = next(l for l in out.getvalue().splitlines() if "normal contact forces" in l)
+    assert "tail n/a" in line and "exp(" not in line
+    x = 1 + np.random.default_rng(5).exponential(1 / 2.5, 20000)
+    assert _tail_slope(x) == pytest.approx(2.5, rel=0.05)

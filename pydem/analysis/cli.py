@@ -86,9 +86,11 @@ def main(args, out=None) -> int:
         for row in st["sigma"]:
             p("      " + "  ".join(f"{v:12.5g}" for v in row))
         forces = core.force_distribution(snap)
+        beta = forces.get("exp_tail", float("nan"))
+        tail = f"exp(-{beta:.3g} f/<f>)" if np.isfinite(beta) else "n/a (fewer than 10 forces above <f>)"
         p(f"  normal contact forces      {forces['n_contacts']} contacts, mean {forces['mean']:.4g} N, "
           f"max {forces['max']:.4g} N = {forces['max'] / forces['mean'] if forces['mean'] else float('nan'):.3g} <f>, "
-          f"tail exp(-{forces.get('exp_tail', float('nan')):.3g} f/<f>)")
+          f"tail {tail}")
     else:
         p("  (no contacts stored in this snapshot: coordination, stress and forces need output.contacts = true)")
     if "wall_force" in snap:

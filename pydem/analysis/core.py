@@ -203,8 +203,10 @@ def force_distribution(s, bins: int = 30, component: str = "normal") -> dict:
 
 
 def _tail_slope(x):
-    """Decay rate beta of P(f/<f>) ~ exp(-beta f/<f>) fitted for f > <f> (the usual exponential tail)."""
-    t = np.sort(x[x > 1])
+    """Decay rate beta of P(f/<f>) ~ exp(-beta f/<f>) fitted for f > <f> (the usual exponential tail);
+    nan without a tail: fewer than 10 forces above <f> by more than rounding (all forces equal, a
+    lattice, gives f/<f> = 1 + 1e-16 and would fit beta ~ 1e16)."""
+    t = np.sort(x[x > 1 + 1e-6])
     if len(t) < 10:
         return float("nan")
     return float(1.0 / np.mean(t - 1))
