@@ -191,9 +191,19 @@ def test_a_missing_part_is_a_clear_error(tmp_path, sim):
                    "step": st["step"], "time": st["time"]}, meta)
     master = write_master(tmp_path / "snap_0000000120.h5", [int(half.sum()), int((~half).sum())], st, meta)
     assert read_snapshot(master)["n"] == sim.n
+    with h5py.File(master, "r") as f:       # what the joining file says of the parts' data
+        assert f["parameters"].attrs["compression"].startswith("gzip level 1 + shuffle")
+    with h5py.File(part_name(master, 1), "r") as f:
+        assert f["particles/all/position/value"].compression == "gzip"
     part_name(master, 1).unlink()
     with pytest.raises(SnapshotError, match=r"snap_0000000120\.rank00001\.h5 is missing"):
         read_snapshot(master)
+    with h5py.File(master, "r") as f:       # plain h5py sees the gap: ids -1 and NaN, not zeros
+        ids, r = f["particles/all/id/value"][0], f["particles/all/radius/value"][0]
+        mat = f["particles/all/material/value"][0]
+    gap = int((~half).sum())
+    assert np.sum(ids == -1) == gap and np.sum(np.isnan(r)) == gap and np.sum(mat == -1) == gap
+    assert np.array_equal(np.sort(ids[ids >= 0]), np.sort(st["id"][half]))
 
 
 class _RankView:

@@ -164,11 +164,15 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
                     start += c
                 g = f[f"particles/all/{q}"]
                 del g["value"]
-                g.create_virtual_dataset("value", layout, fillvalue=0)
+                # a missing part reads as this (plain h5py; read_snapshot refuses): ids -1, NaN, not 0
+                fill = -1 if q in ("id", "material") else np.nan
+                g.create_virtual_dataset("value", layout, fillvalue=fill)
                 element_attrs(g, q)           # (the unit on the new value dataset too)
             f["parameters"].attrs["n_particles"] = n
             f["parameters"].attrs["nranks"] = len(counts)
             f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
+            # (the skeleton above is uncompressed; the particle data in the parts is not)
+            f["parameters"].attrs["compression"] = "gzip level 1 + shuffle (in the per-rank part files)"
             if extra is not None:
                 extra(f)
     return path
