@@ -12,8 +12,10 @@ struct Law { creal k, gamma, two_beta, kt, gamma_t, mu; };
 // gam (ddot / 2 + sign(ddot) delta / dt), no division (pydem/contact_law.py dashpot says why).
 __device__ __forceinline__ creal dashpot(creal gam, creal delta, creal ddot)
 {
-    if (delta < fabs(ddot) * (creal)P_DT)
+#ifndef DASHPOT_SAMPLED       // -DDASHPOT_SAMPLED: the plain point sample, for a bench A/B of the weight's
+    if (delta < fabs(ddot) * (creal)P_DT)   // cost only (not the reference's law: parity fails under it)
         return gam * ((creal)0.5 * ddot + copysign(delta, ddot) * (creal)(1.0 / P_DT));
+#endif
     return gam * ddot;
 }
 #endif

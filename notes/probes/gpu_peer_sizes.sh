@@ -26,6 +26,8 @@ import json, pathlib, sys
 work = pathlib.Path(sys.argv[1]); best, flags = 0.0, ""
 for line in (work / "variants.txt").read_text().splitlines():
     name, v = line.split("|", 1)
+    if "DASHPOT_SAMPLED" in v:          # a cost probe, not a candidate default
+        continue
     for f in (work / name).glob("bench-*.json"):
         r = json.loads(f.read_text())
         if r.get("friction") and r["particle_steps_per_s"] > best:
@@ -40,6 +42,7 @@ parity() {   # $1 = variant flags
 }
 {
   ab "" ab0 --n 160
+  ab "-DDASHPOT_SAMPLED" dps --n 160          # the weighted dashpot's cost (bench only: not the reference's law)
   ab "-DSTAGE_WINDOW=64" w64 --n 160
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" w64r2 --n 160
   ab "-DSTAGE_WINDOW=32 -DSTAGE_REST=1" w32r1 --n 160
@@ -61,6 +64,7 @@ parity() {   # $1 = variant flags
   ab "-DFAST_MATH -DPREFETCH_ALWAYS -DSTREAM_LOADS" ab2 --n 160
   b 170 --largest --n 47 --steps 200 --warmup 20 --out "$WORK/largest"
   ab "" nf0 --n 160 --frictionless
+  ab "-DDASHPOT_SAMPLED" nfdps --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64" nfw64 --n 160 --frictionless
   ab "-DSTAGE_WINDOW=64 -DSTAGE_REST=2" nfw64r2 --n 160 --frictionless
   ab "-DFAST_MATH -DPREFETCH_ALWAYS" nf1 --n 160 --frictionless
