@@ -10,7 +10,7 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
-from .physics import ContactTables, contact_tables, particle_masses
+from .physics import ContactTables, contact_tables, particle_masses, rotation_on
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class Model:
         tables = contact_tables(scene)
         p = scene.particles
         r_max = float(p.radius.max())
-        rotation = tables.friction if opt.rotation is None else bool(opt.rotation)
+        rotation = rotation_on(opt, tables)
         feats = Features(
             friction=tables.friction,
             rotation=rotation,

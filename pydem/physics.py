@@ -130,6 +130,11 @@ def contact_tables(scene) -> ContactTables:
     return ContactTables(*t)
 
 
+def rotation_on(options, tables: ContactTables) -> bool:
+    """Whether spins are integrated: run.rotation, or when it is unset, whether any pair has friction."""
+    return tables.friction if options.rotation is None else bool(options.rotation)
+
+
 def kinetic_energy_of(state: dict) -> tuple[float, float]:
     """(translational, rotational) kinetic energy of a state or snapshot: 1/2 m v^2, 1/2 I w^2 with
     I = 2/5 m r^2 (solid spheres)."""
@@ -231,7 +236,7 @@ def time_step_limits(scene) -> tuple[float, float]:
     tables = contact_tables(scene)
     tc = min_contact_time(scene, tables)
     est = scene.options.velocity_estimate
-    rotation = tables.friction if scene.options.rotation is None else bool(scene.options.rotation)
+    rotation = rotation_on(scene.options, tables)
     dt_stab = math.inf
     for a, b, m_eff in _lightest_contacts(scene):
         k = tables.k[a, b]
