@@ -71,6 +71,26 @@ def test_lattice_packing_fraction(lattice_snapshot):
     np.testing.assert_allclose(prof["phi"], exact, rtol=1e-9)
 
 
+def test_default_region_leaves_out_the_headspace_above_a_bed(tmp_path):
+    """A simple cubic bed of touching spheres (6 x 6 x 5 layers) on the floor of a box three times as
+    tall: the default region is where the spheres are, less two diameters at the walls and at the top,
+    which bounds whole lattice cells, so its packing fraction is pi/6 exactly. The box shrunk by the
+    margin alone (the old default) counts the empty headspace: 0.14."""
+    g = lambda c: (np.arange(c) + 0.5) * D
+    pos = np.stack(np.meshgrid(g(6), g(6), g(5), indexing="ij"), -1).reshape(-1, 3)
+    st = dict(position=pos, velocity=np.zeros_like(pos), angular_velocity=np.zeros_like(pos),
+              radius=np.full(len(pos), D / 2), mass=np.full(len(pos), 1e-6), id=np.arange(len(pos)),
+              material=np.zeros(len(pos), np.int32), step=0, time=0.0)
+    snap = analysis.load_run(write_snapshot(tmp_path / "snap_0000000000.h5", st,
+                                            dict(precision="float64", lo=(0, 0, 0), hi=(6 * D, 6 * D, 15 * D)))).read(-1)
+    lo, hi = analysis.default_region(snap)
+    np.testing.assert_allclose(lo, [2 * D, 2 * D, 2 * D], rtol=1e-12)
+    np.testing.assert_allclose(hi, [4 * D, 4 * D, 3 * D], rtol=1e-12)
+    assert analysis.packing_fraction(snap) == pytest.approx(np.pi / 6, rel=1e-9)
+    box_only = (np.full(3, 2 * D), np.array([4 * D, 4 * D, 13 * D]))
+    assert analysis.packing_fraction(snap, box_only) == pytest.approx(np.pi / 6 * 3 / 11, rel=1e-9)
+
+
 def test_lattice_coordination(lattice_snapshot):
     c = analysis.coordination(lattice_snapshot, (np.zeros(3), np.full(3, 6 * A)))
     assert c["mean"] == 6.0 and list(c["values"]) == [6] and c["n_particles"] == 216 and c["rattlers"] == 0

@@ -22,8 +22,9 @@ def add_arguments(p):
     p.add_argument("--snapshot", type=int, default=-1,
                    help="which snapshot for the packing/contact analysis: index in step order (default -1, the last)")
     p.add_argument("--region", metavar="X0,Y0,Z0,X1,Y1,Z1",
-                   help="analysis box [m] (default: the box minus --margin diameters at walls)")
-    p.add_argument("--margin", type=float, default=2.0, help="distance from walls in particle diameters (default 2)")
+                   help="analysis box [m] (default: where the spheres are, within the box, minus --margin "
+                        "diameters at each face that is not periodic)")
+    p.add_argument("--margin", type=float, default=2.0, help="distance from walls and from the spheres' extent, in particle diameters (default 2)")
     p.add_argument("--axis", choices=("x", "y", "z"), default="z", help="axis of the profiles (default z)")
     p.add_argument("--bins", type=int, default=20, help="bins of the profiles (default 20)")
     p.add_argument("--plots", metavar="DIR", help="folder for the PNG plots (default RUN/analysis)")

@@ -1,8 +1,11 @@
 """What granular users look at, computed from snapshot files (or the dicts `read_snapshot` returns).
 
 Conventions
-- A region is a box (lo, hi) [m]. `default_region` is the snapshot's box shrunk by `margin` particle
-  diameters (default 2) on every axis that is not periodic: "away from the walls".
+- A region is a box (lo, hi) [m]. `default_region` is, on every axis that is not periodic, the part
+  of the snapshot's box that the spheres occupy (from the lowest sphere surface to the highest), shrunk
+  by `margin` particle diameters (default 2): away from the walls and from a bed's free surface, and
+  not the empty headspace above a settled bed. (A particle in flight far above a bed stretches it:
+  give a region then.) Periodic axes keep the whole box.
 - Packing fraction = sum over spheres of the exact volume of the sphere inside the region, over the
   region's volume (pydem/analysis/geometry.py); lens-shaped overlaps of touching spheres count twice
   (a few 1e-5 of the volume for DEM overlaps).
@@ -82,10 +85,14 @@ def box(s) -> tuple[np.ndarray, np.ndarray]:
 def default_region(s, margin: float = 2.0):
     s = _snap(s, False)
     lo, hi = box(s)
+    r = s["radius"][:, None]
+    lo = np.maximum(lo, (s["position"] - r).min(0))          # where the spheres are, within the box
+    hi = np.minimum(hi, (s["position"] + r).max(0))
     per = s.get("periodic", (False,) * 3)
     m = margin * 2 * float(s["radius"].max())
-    lo = np.where(per, lo, lo + m)
-    hi = np.where(per, hi, hi - m)
+    blo, bhi = box(s)
+    lo = np.where(per, blo, lo + m)
+    hi = np.where(per, bhi, hi - m)
     if np.any(hi <= lo):
         raise ValueError(f"the box is too small for a margin of {margin} diameters; give a region")
     return lo, hi
