@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 import warnings
 
@@ -165,5 +166,19 @@ def main(argv=None) -> int:
         raise
 
 
+def entry() -> int:
+    """The `pydem` command: main()'s status as the process's. A run stopped by a failed write (74) ends
+    at once, stdio flushed (os._exit): on a full disk HDF5 2.0 keeps the file whose close failed and can
+    crash while the interpreter shuts down, which turned the one-line error's 74 into a segfault's 139.
+    Nothing is left unfinished: every file is written atomically and the failed one's temporary is gone."""
+    from .run_loop import EXIT_OUTPUT
+    rc = main()
+    if rc == EXIT_OUTPUT:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    return rc
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

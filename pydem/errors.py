@@ -25,7 +25,8 @@ class OutputError(RuntimeError):
 
     def __init__(self, path, cause: BaseException):
         self.path, self.cause = str(path), cause
-        super().__init__(f"snapshot writer failed: cannot write {path}: {type(cause).__name__}: {cause}")
+        why = " ".join(str(cause).split())          # (HDF5's messages span lines: the report is one)
+        super().__init__(f"snapshot writer failed: cannot write {path}: {type(cause).__name__}: {why}")
 
 
 class CapacityError(RuntimeError):

@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import time
+import types
 import xml.etree.ElementTree as ET
 
 import h5py
@@ -388,6 +389,97 @@ def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsy
         assert np.all(np.isfinite(read_snapshot(s)["position"]))
     assert len(calls) == 3 and ".snap_0000000100.h5.tmp" in calls[2]    # the failure hit a temporary file
     assert not [p for p in out.iterdir() if p.name.startswith(".")]      # ... and it was cleaned up
+
+
+def test_a_full_disk_at_the_xdmf_index_names_the_index(tmp_path, capsys, monkeypatch):
+    """The disk fills after a snapshot is in place, while the XDMF index is rewritten: the one line
+    names run.xdmf, not the snapshot, which is whole and reads (found on a 2 MB tmpfs, where the error
+    blamed snap_0000003000.h5, a complete file)."""
+    import errno
+    from pydem.io import writer
+    real, calls = writer.write_xdmf, []
+
+    def failing(path, *a, **k):
+        calls.append(path)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(path, *a, **k)
+    monkeypatch.setattr(writer, "write_xdmf", failing)
+    out = tmp_path / "full"
+    rc = execute(agitated_box(), RunSpec(steps=400, output_dir=str(out), snapshot_every=50), progress=False,
+                 out=io.StringIO())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 74 and len(err) == 1 and "No space left on device" in err[0]
+    assert "run.xdmf" in err[0] and "snap_0000000050.h5" not in err[0], err[0]
+    snaps = list_snapshots(out)
+    assert [s.name for s in snaps] == ["snap_0000000000.h5", "snap_0000000050.h5"]
+    assert read_snapshot(snaps[-1])["step"] == 50
+
+
+def _tmpfs(path, size):
+    """Mount a tmpfs of `size` at `path` (root and a mount(8) that may: else skip)."""
+    import shutil
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root")
+    path.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.decode().strip()}")
+
+
+@pytest.mark.parametrize("size", ["1500k", "1700k"])
+def test_pydem_run_on_a_full_tmpfs_ends_with_74_and_one_line(tmp_path, size):
+    """`pydem run settle` into a tmpfs too small for its snapshots, as a job would meet a full disk:
+    status 74 and one error line, no traceback, no temporary left, the earlier snapshots whole. On
+    1700k the disk filled inside an HDF5 file: h5py printed 18 tracebacks while letting the file's
+    objects go, and HDF5 2.0 crashed at interpreter shutdown (exit 139)."""
+    mnt = tmp_path / "small"
+    _tmpfs(mnt, size)
+    try:
+        r = subprocess.run([sys.executable, "-m", "pydem", "run", "settle", "--out", str(mnt / "run"), "--steps",
+                            "3000", "--every", "200", "--quiet"], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 74, r.stderr[-3000:]
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("pydem: error:") and "No space left" in lines[0], r.stderr[-3000:]
+        files = sorted(p.name for p in (mnt / "run").iterdir())
+        assert not [f for f in files if f.startswith(".")], files
+        snaps = list_snapshots(mnt / "run")
+        assert len(snaps) >= 3
+        for s in snaps:
+            assert read_snapshot(s)["position"].shape == (2000, 3)
+    finally:
+        subprocess.run(["umount", str(mnt)], capture_output=True)
+
+
+def test_h5py_release_errors_are_left_out_and_others_kept(monkeypatch):
+    """The hooks drop only the RuntimeError h5py's own code raises for a failed write's objects."""
+    from pydem.io import writer
+    seen = []
+    monkeypatch.setattr(sys, "excepthook", lambda t, v, tb: seen.append(v))
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(u.exc_value))
+    writer.quiet_h5py_release_errors()
+    report = textwrap.dedent("""
+        import sys, types
+        def release():
+            raise RuntimeError("Can't decrement id ref count (file write failed: errno = 28, "
+                               "error message = 'No space left on device')")
+        def dealloc(release=release):          # as Cython reports an error in __dealloc__
+            try:
+                release()
+            except RuntimeError as exc:
+                sys.excepthook(type(exc), exc, exc.__traceback__)
+                sys.unraisablehook(types.SimpleNamespace(exc_type=type(exc), exc_value=exc,
+                                                         exc_traceback=exc.__traceback__))
+        """)
+    h5py_like, ours = {}, {}
+    exec(compile(report, "h5py/_objects.pyx", "exec"), h5py_like)
+    exec(compile(report, __file__, "exec"), ours)
+
+    def pydem_fault():
+        raise RuntimeError("file write failed, but in pydem")
+    h5py_like["dealloc"]()
+    ours["dealloc"](pydem_fault)
+    assert [str(v) for v in seen] == ["file write failed, but in pydem"] * 2
 
 
 def test_h5pys_runtime_error_at_close_is_a_file_error():

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from pathlib import Path
 import queue
+import sys
 import threading
 import time
 
@@ -67,6 +68,37 @@ def _is_file_error(err: BaseException) -> bool:
     return False
 
 
+def _h5py_release_error(exc_type, exc, tb) -> bool:
+    """The RuntimeError h5py reports, from its own code only, for each object of a file whose write
+    failed ("file write failed ... No space left on device") as it lets the object go."""
+    if exc_type is None or not issubclass(exc_type, RuntimeError) or "file write failed" not in str(exc):
+        return False
+    frames = []
+    while tb is not None:
+        frames.append(tb.tb_frame.f_code.co_filename)
+        tb = tb.tb_next
+    return bool(frames) and all("h5py" in f for f in frames)
+
+
+def quiet_h5py_release_errors():
+    """Leave out h5py's report of each object it fails to release after a failed write: on a full disk
+    that was dozens of tracebacks around the run's one-line error, all consequences of it. Every other
+    exception still reaches the hooks as before. (Installed once, by the first writer.)"""
+    if getattr(sys.excepthook, "_pydem_quiet", False):
+        return
+    except_hook, unraisable_hook = sys.excepthook, sys.unraisablehook
+
+    def excepthook(t, v, tb):          # (Cython prints a __dealloc__ error through sys.excepthook first)
+        if not _h5py_release_error(t, v, tb):
+            except_hook(t, v, tb)
+
+    def unraisablehook(u):             # (... then reports it as "Exception ignored in")
+        if not _h5py_release_error(u.exc_type, u.exc_value, u.exc_traceback):
+            unraisable_hook(u)
+    excepthook._pydem_quiet = True
+    sys.excepthook, sys.unraisablehook = excepthook, unraisablehook
+
+
 def _reraise(path, err: BaseException):
     """A file error becomes an OutputError naming the file; anything else is a fault in pydem,
     raised as itself."""
@@ -94,6 +126,7 @@ class RunWriter:
                  write: bool = True):
         self.dir = Path(out_dir)
         self.write = write            # False on MPI ranks other than 0: gather (collectives), write nothing
+        quiet_h5py_release_errors()
         if write:
             try:
                 self.dir.mkdir(parents=True, exist_ok=True)
@@ -196,7 +229,12 @@ class RunWriter:
         """The XDMF index, with the snapshot `path` added."""
         self.entries[int(step)] = dict(file=path.name, step=int(step), time=float(time_), n=int(n),
                                        float_bytes=value_dtype(precision)().itemsize)
-        write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+        try:
+            write_xdmf(self.xdmf_path, list(self.entries.values()), fsync=self.fsync)
+        except Exception as exc:       # the snapshot is whole by now: the error names the index file
+            if not _is_file_error(exc):
+                raise
+            raise OutputError(self.xdmf_path, exc) from exc
 
     def _do(self, job):
         t0 = time.perf_counter()
