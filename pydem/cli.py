@@ -25,6 +25,16 @@ def _load(scene_arg: str | None):
     return load_builtin(scene_arg)
 
 
+def _identity(scene_arg: str) -> tuple[str, int]:
+    """(name, particle count) of the scene `_load` would load, without generating its particles."""
+    from .scene_file import builtin_path, scene_identity
+    from pathlib import Path
+    if scene_arg.endswith(".toml") or Path(scene_arg).exists():
+        return scene_identity(scene_arg)
+    with builtin_path(scene_arg) as p:
+        return scene_identity(p)
+
+
 def _with_overrides(scene, spec, args):
     opt = {}
     if args.backend:
@@ -74,8 +84,7 @@ def cmd_run(args) -> int:
                                                  "checkpoint's run, in the folder --out names)")
         expect = None
         if args.expect_scene:       # (the job scripts: refuse a checkpoint of another scene in the folder)
-            sc = _load(args.expect_scene)[0]
-            expect = (args.expect_scene, sc.name, len(sc.particles))
+            expect = (args.expect_scene, *_identity(args.expect_scene))
         return execute(None, None, restart=args.restart, progress=not args.quiet, backend=args.backend,
                        output_dir=args.out, updates=_spec_updates(args), precision=args.precision,
                        expect_scene=expect)

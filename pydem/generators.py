@@ -138,6 +138,21 @@ def from_file(path: str | Path, field: str = "particles.file") -> dict:
     return out
 
 
+def row_count(path: str | Path) -> int:
+    """How many particles `from_file` reads from `path`, without reading its columns (ValueError, OSError
+    when it is not a file that from_file would read)."""
+    path = Path(path)
+    if path.suffix.lower() in (".h5", ".hdf5"):
+        import h5py
+        with h5py.File(path, "r") as f:
+            return int(f["x"].shape[0])
+    with open(path, newline="", encoding="utf-8-sig") as fh:
+        rows = [row for row in csv.reader(fh) if row]
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no rows")
+    return len(rows) - 1
+
+
 def _csv_columns(path: Path, bad) -> tuple[dict, list]:
     """-> ({column: float64 values}, the line number of each row)."""
     try:

@@ -116,12 +116,50 @@ def builtin_scene_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files("pydem.scenes").iterdir() if p.name.endswith(".toml"))
 
 
-def load_builtin(name: str) -> tuple[Scene, RunSpec]:
+def builtin_path(name: str):
+    """`with builtin_path(name) as p:` the built-in scene file `name` as a path."""
     ref = resources.files("pydem.scenes") / f"{name}.toml"
     if not ref.is_file():
         raise ConfigError("scene", name, f"no built-in scene of that name; built-ins are {builtin_scene_names()}")
-    with resources.as_file(ref) as p:
+    return resources.as_file(ref)
+
+
+def load_builtin(name: str) -> tuple[Scene, RunSpec]:
+    with builtin_path(name) as p:
         return load_scene_file(p)
+
+
+def scene_identity(path: str | Path) -> tuple[str, int]:
+    """(name, particle count) of a scene file without generating its particles: lattice groups count
+    their cells, random ones their count, files their rows. A requeued job checks its checkpoint against
+    the scene it was given (`--expect-scene`) with it; the restart takes its particles from the
+    checkpoint, so generating a large scene there only cost time and host memory. A file this cannot
+    read at a glance is loaded whole, which reports any error as loading always does."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        n = 0
+        for t in data["particles"]:
+            gen = t["generator"]
+            if gen == "lattice":
+                counts = t["counts"]
+                if not (len(counts) == 3 and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1
+                                                 for c in counts)):
+                    raise ValueError(counts)
+                n += math.prod(counts)
+            elif gen == "random" and isinstance(t["count"], int) and t["count"] >= 1:
+                n += t["count"]
+            elif gen == "file":
+                n += generators.row_count(path.parent / t["file"])
+            else:
+                raise ValueError(gen)
+        name = data.get("name", "scene")
+        if not isinstance(name, str) or n == 0:
+            raise ValueError(name)
+        return name, n
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
+        scene, _ = load_scene_file(path)
+        return scene.name, len(scene.particles)
 
 
 def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]:

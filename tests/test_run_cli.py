@@ -167,3 +167,52 @@ def test_restart_without_out_continues_in_the_checkpoints_folder(tmp_path, capsy
     assert [p.name for p in list_snapshots(run_dir)] == [f"snap_{k:010d}.h5" for k in (0, 10, 20, 30, 40, 50, 60)]
     assert "snap_0000000010.h5" in (run_dir / "run.xdmf").read_text()       # one index for the whole run
     assert list((tmp_path / "b").iterdir()) == []
+
+
+def test_scene_identity_counts_without_generating(tmp_path, monkeypatch):
+    """`--expect-scene`'s (name, particle count), read without generating particles, equals the loaded
+    scene's: every built-in scene, and a file with lattice, random, CSV and HDF5 groups. With the lattice
+    and random generators made to fail, the count still comes; a file it cannot read at a glance is
+    loaded whole, so its error is the loader's."""
+    import h5py
+    from pydem import generators
+    from pydem.scene_file import builtin_path, builtin_scene_names, load_builtin, load_scene_file, scene_identity
+    for name in builtin_scene_names():
+        scene, _ = load_builtin(name)
+        with builtin_path(name) as p:
+            assert scene_identity(p) == (scene.name, len(scene.particles)), name
+    (tmp_path / "a.csv").write_text("x,y,z,r\n0.004,0.004,0.004,0.0005\n\n0.006,0.004,0.004,0.0005\n")
+    with h5py.File(tmp_path / "b.h5", "w") as f:
+        for k, v in dict(x=[0.002, 0.004, 0.006], y=[0.008] * 3, z=[0.008] * 3, r=[0.0005] * 3).items():
+            f[k] = np.asarray(v)
+    (tmp_path / "mixed.toml").write_text("""
+name = "mixed"
+domain = { lo = [0, 0, 0], hi = [0.01, 0.01, 0.02] }
+[[particles]]
+generator = "lattice"
+counts = [3, 2, 4]
+spacing = 0.0015
+origin = [0, 0, 0.011]
+radius = 0.0005
+[[particles]]
+generator = "random"
+count = 5
+lo = [0, 0, 0.0]
+hi = [0.01, 0.01, 0.003]
+radius = 0.0004
+[[particles]]
+generator = "file"
+file = "a.csv"
+[[particles]]
+generator = "file"
+file = "b.h5"
+""")
+    scene, _ = load_scene_file(tmp_path / "mixed.toml")
+    assert len(scene.particles) == 24 + 5 + 2 + 3
+    (tmp_path / "bad.toml").write_text('domain = { lo = [0, 0, 0], hi = [1, 1, 1] }\n[[particles]]\n'
+                                       'generator = "lattice"\ncounts = [2, 0, 2]\nspacing = 0.1\nradius = 0.01\n')
+    with pytest.raises(ConfigError, match="counts"):
+        scene_identity(tmp_path / "bad.toml")
+    monkeypatch.setattr(generators, "lattice", lambda *a, **k: 1 / 0)
+    monkeypatch.setattr(generators, "random_fill", lambda *a, **k: 1 / 0)
+    assert scene_identity(tmp_path / "mixed.toml") == ("mixed", 34)
