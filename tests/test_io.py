@@ -364,19 +364,26 @@ def test_unstable_run_stops_with_status_3_and_clean_snapshots(tmp_path, capsys):
         assert all(np.all(np.isfinite(d[k])) for k in ("position", "velocity", "angular_velocity"))
 
 
+def _enospc_at_call(monkeypatch, module, name, k) -> list:
+    """module.name raises ENOSPC at its k-th call and runs as it is otherwise; -> the files of the calls
+    (each call's first argument, or its file name when that is an open HDF5 file)."""
+    import errno
+    real, calls = getattr(module, name), []
+
+    def failing(first, *a, **kw):
+        calls.append(getattr(first, "filename", first))
+        if len(calls) == k:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(first, *a, **kw)
+    monkeypatch.setattr(module, name, failing)
+    return calls
+
+
 def test_full_disk_stops_with_status_74_and_earlier_files_intact(tmp_path, capsys, monkeypatch):
     """A write that fails (here: ENOSPC on the third snapshot) stops the run with one line naming the
     file and the cause, exit status 74; the snapshots written before still read."""
-    import errno
     from pydem.io import h5md
-    real, calls = h5md.write_h5md, []
-
-    def failing(f, *a, **k):            # inside the real write: the temporary file exists by now
-        calls.append(f.filename)
-        if len(calls) == 3:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(f, *a, **k)
-    monkeypatch.setattr(h5md, "write_h5md", failing)
+    calls = _enospc_at_call(monkeypatch, h5md, "write_h5md", 3)   # inside the real write: the temporary exists
     out = tmp_path / "full"
     rc = execute(agitated_box(), RunSpec(steps=400, output_dir=str(out), snapshot_every=50), progress=False,
                  out=io.StringIO())
@@ -395,16 +402,8 @@ def test_a_full_disk_at_the_xdmf_index_names_the_index(tmp_path, capsys, monkeyp
     """The disk fills after a snapshot is in place, while the XDMF index is rewritten: the one line
     names run.xdmf, not the snapshot, which is whole and reads (found on a 2 MB tmpfs, where the error
     blamed snap_0000003000.h5, a complete file)."""
-    import errno
     from pydem.io import writer
-    real, calls = writer.write_xdmf, []
-
-    def failing(path, *a, **k):
-        calls.append(path)
-        if len(calls) == 2:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        return real(path, *a, **k)
-    monkeypatch.setattr(writer, "write_xdmf", failing)
+    _enospc_at_call(monkeypatch, writer, "write_xdmf", 2)
     out = tmp_path / "full"
     rc = execute(agitated_box(), RunSpec(steps=400, output_dir=str(out), snapshot_every=50), progress=False,
                  out=io.StringIO())
