@@ -49,6 +49,7 @@ class Model:
     max_overlap: float
     check_every: int
     precision: str
+    mass0: float = 0.0         # the first particle's mass (every particle's in a monodisperse scene)
 
     @classmethod
     def from_scene(cls, scene) -> "Model":
@@ -83,7 +84,7 @@ class Model:
         return cls(feats, tables, float(scene.dt), np.asarray(scene.gravity, float), pts, nrm, wm,
                    np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
                    np.asarray(scene.domain.periodic, bool), skin, 2 * r_max + skin, r_max,
-                   float(opt.max_overlap), int(opt.check_every), opt.precision)
+                   float(opt.max_overlap), int(opt.check_every), opt.precision, float(particle_masses(scene)[0]))
 
 
 def initial_arrays(scene):

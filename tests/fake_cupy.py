@@ -145,8 +145,9 @@ class _Function:
                 cell = np.array(a)
             keep.append(cell)
             ptrs[q] = cell.ctypes.data
-        if grid > 0:
-            self._launch(int(grid), int(block), ptrs)
+        if grid <= 0 or block <= 0:    # as cuLaunchKernel: an empty grid or block is an invalid value
+            raise RuntimeError(f"{self.name}: launch over grid {grid}, block {block}: CUDA_ERROR_INVALID_VALUE")
+        self._launch(int(grid), int(block), ptrs)
 
 
 _KERNEL = re.compile(r'extern\s+"C"\s+void\s+(\w+)\s*\(')

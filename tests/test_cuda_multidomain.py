@@ -79,6 +79,8 @@ def test_subdomains_on_two_gpus(gpu):
     ref = Simulation(scene, backend="numpy")
     ref.run(100)
     _compare(ref, md, 1e-9, 1e-5)
+    # each subdomain sums its owned rows on its own GPU
+    assert np.allclose(md.kinetic_energy_parts(), ref.kinetic_energy_parts(), rtol=1e-9, atol=0)
 
 
 def test_moving_periodic_scene_on_cuda_subdomains(gpu):
@@ -141,17 +143,44 @@ def test_errors_at_ghost_rows_are_left_to_their_owners(gpu):
     assert info.value.step == 7 and info.value.ids == [int(b.id[own])]
 
 
-def test_an_empty_cuda_subdomain_is_a_clear_error(gpu):
-    """27 spheres in a corner of a large box on 4 slice-grid subdomains: one holds none (NumPy runs it)."""
-    from pydem import Domain, Material, Particles, Scene
-    from pydem.errors import ConfigError
-    g = (np.arange(3) + 0.5) * 1.1e-3
+def _drifting_cluster():
+    """27 frictional spheres bunched in a corner of a box periodic in x, drifting along x at 3 m/s with
+    a little random motion between walls in y and z: on 4 slice subdomains some hold no particle at the start, and each empties
+    and fills again as the cluster crosses it."""
+    from pydem import Domain, Material, Options, Particles, Scene, Wall
+    rng = np.random.default_rng(5)
+    g = (np.arange(3) + 0.5) * 1.0e-3
     pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-    scene = Scene(Particles(pos, np.full(27, 0.5e-3)), materials=(Material(k=1000.0, restitution=0.5),),
-                  domain=Domain((0, 0, 0), (0.02, 0.02, 0.02)), dt=1e-6)
-    assert min(MultiDomainSimulation(scene, 4, partitioner="slice").stats()["owned"]) == 0
-    with pytest.raises(ConfigError, match="holds no particles"):
-        MultiDomainSimulation(scene, 4, partitioner="slice", backend="cuda")
+    vel = np.array([3.0, 0.0, 0.0]) + rng.normal(0, 0.1, pos.shape)
+    mat = Material(density=2500.0, k=1000.0, gamma=0.0131, kt=2000.0 / 7, mu=0.5)
+    hi = (0.012, 0.0034, 0.0034)
+    walls = tuple(Wall(tuple(p), tuple(n)) for ax in (1, 2) for p, n in
+                  (((0, 0, 0), np.eye(3)[ax]), (hi, -np.eye(3)[ax])))
+    return Scene(Particles(pos, np.full(27, 0.5e-3), velocity=vel), materials=(mat,), walls=walls,
+                 domain=Domain((0, 0, 0), hi, (True, False, False)), dt=1.6e-6,
+                 options=Options(precision="float64"), name="cluster")
+
+
+def test_cuda_subdomains_empty_and_fill_again(gpu):
+    """A CUDA subdomain that owns no particle (and holds no ghost) launches nothing and steps on: the
+    drifting cluster runs on 4 slices against the NumPy reference (positions to 1e-9, equal contact
+    sets), with ids checked every step, while subdomains empty and fill again."""
+    scene = _drifting_cluster()
+    md = MultiDomainSimulation(scene, 4, partitioner="slice", backend="cuda", check_ownership=True,
+                               rebalance_threshold=1e9)              # (never rebalance: the slices stay put)
+    held = [np.array(md.stats()["owned"])]
+    for _ in range(8):
+        md.run(300)
+        held.append(np.array(md.stats()["owned"]))
+    held = np.array(held)
+    assert held[0].min() == 0                                    # empty at the start
+    emptied = (held[:-1] > 0) & (held[1:] == 0)                  # a subdomain that held some, then none
+    filled = (held[:-1] == 0) & (held[1:] > 0)
+    assert emptied.any() and filled.any(), held
+    ref = Simulation(scene, backend="numpy")
+    ref.run(md.step)
+    _compare(ref, md, 1e-9, 1e-5)
+    assert np.allclose(md.kinetic_energy_parts(), ref.kinetic_energy_parts(), rtol=1e-9, atol=0)
 
 
 def test_cuda_subdomain_restart_continues(gpu):
@@ -191,6 +220,25 @@ def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, 
     a.run(150)
     b.run(150)
     assert a.n_redistributions > r0 and b.n_redistributions == a.n_redistributions - r0
+    same_bits(a, b)
+
+
+def test_a_checkpoint_with_empty_cuda_subdomains_continues_bit_for_bit(gpu, tmp_path):
+    """The drifting cluster checkpointed at step 1,300, when three of its four CUDA subdomains hold no
+    row: the restart loads every subdomain's GPU rows as they were (the empty ones too) and continues
+    to the same bits as the unbroken run, through the subdomains filling again."""
+    from pydem.io.checkpoint import read_checkpoint, write_checkpoint
+    scene = _drifting_cluster()
+    opts = dict(partitioner="slice", backend="cuda", check_ownership=True, rebalance_threshold=1e9)
+    a = MultiDomainSimulation(scene, 4, **opts)
+    a.run(1300)
+    assert sorted(d.backend.n for d in a.doms)[:3] == [0, 0, 0]
+    ck = read_checkpoint(write_checkpoint(tmp_path / "ck.h5", a))
+    b = MultiDomainSimulation(ck["scene"], 4, _raw=ck["raw"], _step=ck["step"], **opts)
+    assert b.restored == "GPU rows as they were"
+    a.run(800)
+    b.run(800)
+    assert a.stats()["owned"][0] > 0                      # (filled again)
     same_bits(a, b)
 
 

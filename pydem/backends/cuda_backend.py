@@ -73,6 +73,8 @@ def contact_table(model, materials: int, cdt):
 
 def history_capacity(radius: np.ndarray, walls: int) -> int:
     """First guess of list slots per particle (the first build's count then sets the capacity)."""
+    if len(radius) == 0:
+        return 12
     q = float(radius.max() / radius.min())
     if q == 1.0:
         return 12
@@ -94,6 +96,23 @@ def fixed_capacity(slots):
     """A capacity the caller fixed (argument or PYDEM_HISTORY_SLOTS): overflow is then an error."""
     env = os.environ.get("PYDEM_HISTORY_SLOTS")
     return slots or (int(env) if env else None)
+
+
+class _Module:
+    """A compiled module whose functions skip a launch over no blocks. CUDA refuses an empty grid
+    (CUDA_ERROR_INVALID_VALUE), and a subdomain that owns no particles, and has no ghosts, launches over
+    no rows: there every kernel is a no-op."""
+
+    def __init__(self, module):
+        self.module = module
+
+    def get_function(self, name):
+        fn = self.module.get_function(name)
+
+        def launch(grid, block, args, **kw):
+            if min(grid) > 0:
+                fn(grid, block, args, **kw)
+        return launch
 
 
 class CudaBackend(CudaStateIO):
@@ -118,9 +137,9 @@ class CudaBackend(CudaStateIO):
             raise CapacityError(f"N = {n}: at most 2^31 - 2 particles per GPU")
         pos, vel = host("position", self.rdt), host("velocity", self.rdt)
         rad, mass = host("radius", self.rdt), host("mass", self.rdt)
-        if not f.polydisperse and (np.any(rad != rad[0]) or np.any(mass != mass[0])):
+        if n and not f.polydisperse and (np.any(rad != rad[0]) or np.any(mass != mass[0])):
             raise ValueError("a monodisperse build needs one radius and one mass")
-        self.id64 = bool(ids.min() < -(2 ** 31) + 64 or ids.max() >= 2 ** 31 - 1)
+        self.id64 = bool(n and (ids.min() < -(2 ** 31) + 64 or ids.max() >= 2 ** 31 - 1))
         self.idt = np.int64 if self.id64 else np.int32
         self.fixed_slots = fixed_capacity(slots)
         self.slots = self.fixed_slots or history_capacity(rad, f.walls)
@@ -128,7 +147,9 @@ class CudaBackend(CudaStateIO):
             raise CapacityError(f"{self.slots} list slots: at most 255")
         self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
         self.ncells = int(np.prod(self.grid.ncell))
-        self._r0, self._m0 = float(rad[0]), float(mass[0])
+        # the monodisperse build's constants (a subdomain that holds no rows: the scene's, which a
+        # monodisperse pack that arrives later leaves out)
+        self._r0, self._m0 = (float(rad[0]), float(mass[0])) if n else (model.r_max, model.mass0)
         self._compile()
         self._check_memory()
         try:
@@ -148,19 +169,19 @@ class CudaBackend(CudaStateIO):
         cc = int(self.cp.cuda.Device().compute_capability)
         built = self.flags + list(kl.build_tuning(self.flags, cc))     # the scene's flags + tuning knobs
         self.built_flags = built
-        step_mod = kl.module("step.cu", built)
-        cells_mod = kl.module("cells.cu", built)
-        perm_mod = kl.module("permute.cu", built)
+        step_mod = _Module(kl.module("step.cu", built))
+        cells_mod = _Module(kl.module("cells.cu", built))
+        perm_mod = _Module(kl.module("permute.cu", built))
         self.k_step = {m: step_mod.get_function(k) for m, k in enumerate(("dem_step", "dem_prime", "dem_contacts"))}
         self.step_block = kl.define_value(built, "STEP_BLOCK", BLOCK)
         self.step_lanes = kl.define_value(built, "STEP_LANES", 1)      # threads per particle (step, prime)
-        self.k_build = kl.module("nlist.cu", built).get_function("build_list")
+        self.k_build = _Module(kl.module("nlist.cu", built)).get_function("build_list")
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
         self.k_gather = {s: perm_mod.get_function(f"gather_{s}") for s in (1, 4, 8, 16, 32)}
         self.k_gather_rows = {s: perm_mod.get_function(f"gather_rows_{s}") for s in (4, 8)}
         self.k_id_order = perm_mod.get_function("id_order")
-        self.k_energy = kl.module("reduce.cu", built).get_function("kinetic_energy")
+        self.k_energy = _Module(kl.module("reduce.cu", built)).get_function("kinetic_energy")
 
     # ---- memory ---------------------------------------------------------------------------------
     def bytes_per_particle(self, slots: int | None = None) -> int:
@@ -249,7 +270,7 @@ class CudaBackend(CudaStateIO):
         return ((self.n + BLOCK - 1) // BLOCK,), (BLOCK,)
 
     def _gather_into(self, a, perm, out):
-        per = a.nbytes // self.n
+        per = a.itemsize * int(np.prod(a.shape[1:]))       # bytes a row
         self.k_gather[per](*self._grid(), (a, perm, out, np.int32(self.n)))
         return out
 
@@ -265,7 +286,7 @@ class CudaBackend(CudaStateIO):
         n = self.n
         assert table.flags.c_contiguous, "a list table must be C-contiguous (its rows are gathered in place)"
         rows = table.reshape(-1, n)
-        fit = max(1, scratch.nbytes // (n * rows.itemsize))
+        fit = max(1, scratch.nbytes // max(1, n * rows.itemsize))
         for q in range(0, rows.shape[0], fit):
             m = min(fit, rows.shape[0] - q)
             tmp = scratch[:m * n * rows.itemsize].view(rows.dtype).reshape(m, n)
@@ -294,6 +315,8 @@ class CudaBackend(CudaStateIO):
         cp, n, f = self.cp, self.n, self.f
         c, nx = self.cur, 1 - self.cur
         self._mark("start")
+        if n == 0:                     # (a subdomain that holds no rows: nothing to carry, an empty list)
+            return self._listed(cp.empty(0, np.int32))
         packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
         shift = sort_key_shift(self.grid.bits, n)
         self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n), np.int32(shift)))
@@ -338,12 +361,15 @@ class CudaBackend(CudaStateIO):
             self._gather_table(self.hidx, perm, scratch)
             self._gather_table(self.hxi, perm, scratch)
         self._mark("carry rows")
+        self._listed(perm)
+
+    def _listed(self, perm):
+        """The re-sort's end: cell ranges and the list for the rows in their new order."""
         self.cells.fill(0)
-        self.k_ranges(*self._grid(), (self.X[c], self.cells, np.int32(n)))
+        self.k_ranges(*self._grid(), (self.X[self.cur], self.cells, np.int32(self.n)))
         self._mark("cell ranges")
         self._build(perm)
         self._mark("list build")
-        del perm
         self.VH[:, 3] = 0
         self.maxpath.fill(0)
         self.n_rebuilds += 1

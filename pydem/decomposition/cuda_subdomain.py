@@ -29,7 +29,6 @@ import contextlib
 import numpy as np
 
 from ..backends.cuda_backend import CudaBackend
-from ..errors import ConfigError
 from .subdomain import owned_contacts, owned_raw, rows_of
 
 # The kernel's rows a ghost refresh carries: (attribute, a ping-pong pair?). A partner's thread reads
@@ -52,12 +51,6 @@ def device_for(rank: int, transport) -> int:
     return int(local % max(1, count))
 
 
-def _not_empty(n: int):
-    if n == 0:
-        raise ConfigError("decomposition.n_domains", None, "a CUDA subdomain holds no particles (the CUDA "
-                          "backend needs at least one); run fewer ranks for this scene")
-
-
 class CudaSubdomainBackend(CudaBackend):
     name = "cuda-subdomain"
 
@@ -66,7 +59,6 @@ class CudaSubdomainBackend(CudaBackend):
         """first_rm: the polydisperse build's (P_R, P_M) to keep (a restart's image); else this
         construction's."""
         import cupy as cp
-        _not_empty(len(arrays["id"]))
         self.device_id = int(device)
         self.host_packs = bool(host_packs)
         # device packs may go to another GPU, whose copy is not ordered after this GPU's gathers
@@ -244,7 +236,6 @@ class CudaSubdomainBackend(CudaBackend):
         parts = [owned] if ghosts is None else [owned, ghosts]
         pk = {k: np.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
         n = len(pk["id"])
-        _not_empty(n)
         mono = lambda key, v: pk[key] if key in pk else np.full(n, v)
         radius, mass = mono("radius", self._r0), mono("mass", self._m0)
         material = mono("material", 0).astype(np.int32)
@@ -344,6 +335,10 @@ class CudaSubdomainBackend(CudaBackend):
             return {k: v[keep] for k, v in out.items()}
         done.wait = finish.wait
         return done
+
+    def kinetic_energy(self) -> tuple[float, float]:
+        with self._on_device():              # (on its own GPU: the kernel and the rows are there)
+            return super().kinetic_energy()
 
     def owned_raw_state(self) -> dict:
         with self._on_device():
