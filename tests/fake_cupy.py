@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 import types
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -39,11 +40,44 @@ DEVICES = int(os.environ.get("PYDEM_FAKE_CUPY_DEVICES", "1"))
 _current = [0]
 
 
+# The memory pool's figures: every buffer that backs a device array counts from the first device array
+# over it until it is freed (its last view gone), so `total_bytes` is the high-water mark of a pool that
+# reuses every freed byte (CuPy's keeps freed blocks and splits them; it rounds to 512 B, this does not).
+_live = [0, 0]                  # bytes held now, the most held since free_all_blocks
+_counted: dict = {}
+
+
+def _root(a):
+    while isinstance(getattr(a, "base", None), np.ndarray):
+        a = a.base
+    return a
+
+
+def _count(a):
+    r = _root(a)
+    if id(r) not in _counted and r.nbytes:
+        _counted[id(r)] = r.nbytes
+        _live[0] += r.nbytes
+        _live[1] = max(_live[1], _live[0])
+        weakref.finalize(r, _release, id(r))
+
+
+def _release(key):
+    _live[0] -= _counted.pop(key)
+
+
 class ndarray(np.ndarray):
     """A device array: a NumPy array whose `.get()` gives a host copy."""
 
     def __array_finalize__(self, obj):
         self._device_id = getattr(obj, "_device_id", _current[0])
+        _count(self)
+
+    def sort(self, axis=-1):
+        """In place, holding a second buffer of the keys while it sorts (thrust's radix sort does)."""
+        scratch = empty(self.shape, self.dtype)
+        super().sort(axis=axis, kind="stable")
+        del scratch
 
     @property
     def device(self):
@@ -97,7 +131,10 @@ def arange(*args, **kw):
 
 
 def argsort(a, axis=-1):
-    return _dev(np.argsort(np.asarray(a), axis=axis, kind="stable"))
+    scratch = empty(np.shape(a), np.asarray(a).dtype), empty(np.shape(a), np.int64)    # (keys and order, twice)
+    out = _dev(np.argsort(np.asarray(a), axis=axis, kind="stable"))
+    del scratch
+    return out
 
 
 def asnumpy(a, stream=None, order="C", out=None, blocking=True):
@@ -268,17 +305,19 @@ class Device(_Synchronous):
 
 
 class _Pool:
+    """CuPy's default pool as `_live` counts it: total = the most ever held since free_all_blocks."""
+
     def free_bytes(self):
-        return 0
+        return _live[1] - _live[0]
 
     def used_bytes(self):
-        return 0
+        return _live[0]
 
     def total_bytes(self):
-        return 0
+        return _live[1]
 
     def free_all_blocks(self):
-        return None
+        _live[1] = _live[0]
 
 
 _POOL = _Pool()

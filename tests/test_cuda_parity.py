@@ -433,3 +433,32 @@ def _wall_entries(be):
     idx = be.hidx.get() & 0x7FFFFFFF
     s = np.arange(be.slots)[:, None]
     return int(((s < cnt[None, :]) & (idx >= be.n)).sum())
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
+    """The pool's high-water mark over construction, priming, steps and three re-sorts of sc-dense
+    (float32, 27,000 spheres): the state's bytes (bytes_per_particle at the list's capacity), the cell
+    ranges, and what a re-sort allocates beyond them (_sort_scratch_bytes), to within 16 KB of small
+    buffers. Frictionless, the sort's temporary and the permutation sit in the list's memory (the list is
+    let go for the sort), so a sort adds nothing; the test fails with the list kept (12 B a particle more).
+    On the CPU stand-in the pool counts every buffer from its first device array to its last view."""
+    from pydem.backends.cuda_backend import CudaBackend
+    from pydem.bench_gpu import build
+    cp = gpu
+    pool = cp.get_default_memory_pool()
+    model, arrays = build("sc-dense", 30, "float32", friction)
+    pool.free_all_blocks()
+    base = pool.total_bytes()
+    be = CudaBackend(model, arrays)
+    be.prime()
+    be.advance(5, 0)
+    for q in range(3):
+        be._resort()
+        be.advance(2, 5 + 2 * q)
+    be.synchronize()
+    peak = pool.total_bytes() - base
+    n = be.n
+    expect = n * (be.bytes_per_particle() + be._sort_scratch_bytes()) + 8 * be.ncells
+    assert (be._sort_scratch_bytes() == 0) is (not friction)
+    assert expect - 16384 <= peak <= expect + 16384, (peak / n, expect / n, be.slots)

@@ -118,6 +118,7 @@ class _Module:
 class CudaBackend(CudaStateIO):
     name = "cuda"
     slots_floor = 0          # the first list's least capacity (a subdomain keeps its capacity when rebuilt)
+    _kept_slots = 0          # the capacity of a frictionless list let go for a re-sort (rebuilt at it)
 
     def __init__(self, model: Model, arrays: dict, features=None, slots: int | None = None, sort: bool = True):
         """sort=False leaves the rows unsorted and unlisted: for a caller that calls load_raw_state next
@@ -201,10 +202,12 @@ class CudaBackend(CudaStateIO):
         return b
 
     def _sort_scratch_bytes(self) -> int:
-        """A re-sort's own allocations a particle: the permutation and the sort's temporary (12 B); the
-        argsort of a key too wide to share 64 bits with the index also holds a copy of the keys and an
-        int64 order (36 B)."""
-        return 12 if sort_key_shift(self.grid.bits, self.n) else 36
+        """A re-sort's own allocations a particle beyond the state: the permutation and the sort's
+        temporary (12 B); the argsort of a key too wide to share 64 bits with the index also holds a copy
+        of the keys and an int64 order (36 B). A frictionless build lets its list go for the sort (it is
+        rebuilt whole), so these take the list's memory first."""
+        own = 12 if sort_key_shift(self.grid.bits, self.n) else 36
+        return own if self.f.friction else max(0, own - 4 * self.slots)
 
     def _free_bytes(self) -> int:
         """Free GPU memory, counting what CuPy's pool holds unused."""
@@ -317,6 +320,10 @@ class CudaBackend(CudaStateIO):
         self._mark("start")
         if n == 0:                     # (a subdomain that holds no rows: nothing to carry, an empty list)
             return self._listed(cp.empty(0, np.int32))
+        if not f.friction and self.hidx is not None:
+            # a frictionless list carries nothing through a re-sort (it is rebuilt whole): let it go, so
+            # that its memory holds the sort's temporary and the permutation instead of the peak growing
+            self._kept_slots, self.hidx = self.slots, None
         packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
         shift = sort_key_shift(self.grid.bits, n)
         self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n), np.int32(shift)))
@@ -361,6 +368,8 @@ class CudaBackend(CudaStateIO):
             self._gather_table(self.hidx, perm, scratch)
             self._gather_table(self.hxi, perm, scratch)
         self._mark("carry rows")
+        if not f.friction:
+            perm = None                # (the frictionless list build reads no old rows: free it first)
         self._listed(perm)
 
     def _listed(self, perm):
@@ -388,9 +397,10 @@ class CudaBackend(CudaStateIO):
             if self.fixed_slots and need > self.fixed_slots:
                 raise CapacityError(self._overflow_message(need))
             cap = self.fixed_slots or max(1, need + 1)
-            if self.slots_floor and not self.fixed_slots:     # a subdomain's list rebuilt: keep its capacity
-                cap = self.slots_floor if need <= self.slots_floor else \
-                    max(need + 2, int(math.ceil(self.slots_floor * 1.25)))
+            # a list rebuilt (a subdomain's, a frictionless one let go for the sort) keeps its capacity
+            keep = self.slots_floor or self._kept_slots
+            if keep and not self.fixed_slots:
+                cap = keep if need <= keep else max(need + 2, int(math.ceil(keep * 1.25)))
             self._resize(cap, need)
         elif need > self.slots:
             if self.fixed_slots:
