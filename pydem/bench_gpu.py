@@ -255,11 +255,12 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     from .backends.cuda_backend import CudaBackend, history_capacity
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
-    stepping = probe.bytes_per_particle() + 16     # + the permutation and the sort's temporary
+    stepping = probe.bytes_per_particle() + probe._sort_scratch_bytes() + 4    # (+ the permutation, the sort)
     first = history_capacity(np.asarray(arrays["radius"]), probe.f.walls)
-    starting = 1.05 * (probe.bytes_per_particle(first) + 12)   # what the backend's own check asks before its first list
+    # what the backend's own check asks before its first list
+    starting = 1.05 * (probe.bytes_per_particle(first) + probe._sort_scratch_bytes(first))
     per = max(stepping, starting)
-    cells_per = 8 * probe.ncells / probe.n         # the cell count grows with N as the volume does
+    cells_per = probe.cell_table_bytes() / probe.n   # (0 where the ranges fit the dead X buffer)
     del probe
     pool = cp.get_default_memory_pool()
     pool.free_all_blocks()

@@ -438,10 +438,11 @@ def _wall_entries(be):
 @pytest.mark.parametrize("friction", [False, True])
 def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     """The pool's high-water mark over construction, priming, steps and three re-sorts of sc-dense
-    (float32, 27,000 spheres): the state's bytes (bytes_per_particle at the list's capacity), the cell
-    ranges, and what a re-sort allocates beyond them (_sort_scratch_bytes), to within 16 KB of small
-    buffers. Frictionless, the sort's temporary and the permutation sit in the list's memory (the list is
-    let go for the sort), so a sort adds nothing; the test fails with the list kept (12 B a particle more).
+    (float32, 27,000 spheres): the state's bytes (bytes_per_particle at the list's capacity) and what a
+    re-sort allocates beyond them (_sort_scratch_bytes), to within 16 KB of small buffers. The cell
+    ranges live in the dead X buffer while the list is built (5.8 B a particle if they had their own).
+    Frictionless, the sort's temporary and the permutation sit in the list's memory (the list is let go
+    for the sort), so a sort adds nothing; the test fails with the list kept (12 B a particle more).
     On the CPU stand-in the pool counts every buffer from its first device array to its last view."""
     from pydem.backends.cuda_backend import CudaBackend
     from pydem.bench_gpu import build
@@ -459,6 +460,7 @@ def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     be.synchronize()
     peak = pool.total_bytes() - base
     n = be.n
-    expect = n * (be.bytes_per_particle() + be._sort_scratch_bytes()) + 8 * be.ncells
+    expect = n * (be.bytes_per_particle() + be._sort_scratch_bytes()) + be.cell_table_bytes()
     assert (be._sort_scratch_bytes() == 0) is (not friction)
+    assert be.cell_table_bytes() == 0               # (0.74 cells a particle: the ranges fit the dead X buffer)
     assert expect - 16384 <= peak <= expect + 16384, (peak / n, expect / n, be.slots)

@@ -201,13 +201,22 @@ class CudaBackend(CudaStateIO):
         b += 1 + (slots or self.slots) * (4 + (3 * c if f.friction else 0))
         return b
 
-    def _sort_scratch_bytes(self) -> int:
+    def _sort_scratch_bytes(self, slots: int | None = None) -> int:
         """A re-sort's own allocations a particle beyond the state: the permutation and the sort's
         temporary (12 B); the argsort of a key too wide to share 64 bits with the index also holds a copy
         of the keys and an int64 order (36 B). A frictionless build lets its list go for the sort (it is
-        rebuilt whole), so these take the list's memory first."""
+        rebuilt whole), so these take the list's memory first (with this capacity or `slots`)."""
         own = 12 if sort_key_shift(self.grid.bits, self.n) else 36
-        return own if self.f.friction else max(0, own - 4 * self.slots)
+        return own if self.f.friction else max(0, own - 4 * (slots or self.slots))
+
+    def _cells_fit_spare(self) -> bool:
+        """Whether the cell ranges (8 B a cell) fit the dead X buffer a re-sort builds the list beside."""
+        return 8 * self.ncells <= self.n * 4 * np.dtype(self.rdt).itemsize
+
+    def cell_table_bytes(self) -> int:
+        """The cell ranges' own memory: none where they fit the dead X buffer, else 8 B a cell (allocated
+        for each re-sort's list build)."""
+        return 0 if self._cells_fit_spare() else 8 * self.ncells
 
     def _free_bytes(self) -> int:
         """Free GPU memory, counting what CuPy's pool holds unused."""
@@ -218,8 +227,8 @@ class CudaBackend(CudaStateIO):
     def _oom_message(self, slots: int | None = None):
         """How many particles fit, with this list capacity or `slots`."""
         free = self._free_bytes()
-        per = self.bytes_per_particle(slots) + self._sort_scratch_bytes()
-        table = 8 * self.ncells                  # the cell ranges: fixed by the domain, not by N
+        per = self.bytes_per_particle(slots) + self._sort_scratch_bytes(slots)
+        table = self.cell_table_bytes()          # the cell ranges: fixed by the domain, not by N
         fits = max(0, int((free / 1.05 - table) / per))
         return (f"N = {self.n} particles with {slots or self.slots} list slots need about {(per * self.n + table) / 1e9:.2f} GB "
                 f"of GPU memory ({per:.0f} B per particle with this scene's features, plus {table / 1e9:.2f} GB of "
@@ -227,7 +236,7 @@ class CudaBackend(CudaStateIO):
 
     def _check_memory(self):
         per = self.bytes_per_particle() + self._sort_scratch_bytes()
-        need = per * self.n + 8 * self.ncells
+        need = per * self.n + self.cell_table_bytes()
         if need * 1.05 > self._free_bytes():
             raise CapacityError(self._oom_message())
 
@@ -259,7 +268,6 @@ class CudaBackend(CudaStateIO):
         self.hcount = cp.zeros(n, np.uint8)
         self.hidx = None                          # allocated at the first build, sized by its count
         self.hxi = None
-        self.cells = cp.zeros((self.ncells, 2), np.int32)
         self.need = cp.zeros(1, np.uint32)
         # the error record (32 words) and the path maximum (the low half of word 32) share one buffer, so
         # that one copy reads both at a check (each read waits for the device)
@@ -373,25 +381,33 @@ class CudaBackend(CudaStateIO):
         self._listed(perm)
 
     def _listed(self, perm):
-        """The re-sort's end: cell ranges and the list for the rows in their new order."""
-        self.cells.fill(0)
-        self.k_ranges(*self._grid(), (self.X[self.cur], self.cells, np.int32(self.n)))
+        """The re-sort's end: cell ranges and the list for the rows in their new order. The ranges are
+        read only here, so they live in the dead X[nxt] buffer where they fit (the next step writes it),
+        else in a buffer of their own for this re-sort."""
+        if self._cells_fit_spare():
+            spare = self.X[1 - self.cur].view(np.uint8).ravel()
+            cells = spare[:8 * self.ncells].view(np.int32).reshape(self.ncells, 2)
+        else:
+            cells = self.cp.empty((self.ncells, 2), np.int32)
+        cells.fill(0)
+        self.k_ranges(*self._grid(), (self.X[self.cur], cells, np.int32(self.n)))
         self._mark("cell ranges")
-        self._build(perm)
+        self._build(perm, cells)
+        del cells
         self._mark("list build")
         self.VH[:, 3] = 0
         self.maxpath.fill(0)
         self.n_rebuilds += 1
         self._path_prev, self._since_check = 0.0, 0
 
-    def _build_args(self, perm, mode):
-        return (self.X[self.cur], self.rad, self.cells, perm, self.hcount, self.hidx, self.hxi, self.need,
+    def _build_args(self, perm, cells, mode):
+        return (self.X[self.cur], self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
                 self.err, np.int32(self.n), np.int32(mode))
 
-    def _build(self, perm):
+    def _build(self, perm, cells):
         """Count the list, size it (first build) or grow it (later builds; an error when fixed), write it."""
         self.need.fill(0)
-        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 0)))
+        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, cells, 0)))
         need = int(self.need.get()[0])
         if self.hidx is None:
             if self.fixed_slots and need > self.fixed_slots:
@@ -406,7 +422,7 @@ class CudaBackend(CudaStateIO):
             if self.fixed_slots:
                 raise CapacityError(self._overflow_message(need))
             self._resize(max(need + 2, int(math.ceil(self.slots * 1.25))), need)
-        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, 1)))
+        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, cells, 1)))
 
     def _overflow_message(self, need):
         return (f"neighbour list overflow: a particle has {need} partners within the contact distance plus "

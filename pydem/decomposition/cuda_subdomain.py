@@ -270,7 +270,7 @@ class CudaSubdomainBackend(CudaBackend):
     def _release_buffers(self):
         for name in ("X", "V", "W"):
             setattr(self, name, [None, None])
-        for name in ("VH", "WH", "AP", "ALP", "rad", "mass", "mat", "ids", "hcount", "hidx", "hxi", "cells"):
+        for name in ("VH", "WH", "AP", "ALP", "rad", "mass", "mat", "ids", "hcount", "hidx", "hxi"):
             setattr(self, name, None)
 
     def local_index(self, ids) -> np.ndarray:
