@@ -327,7 +327,10 @@ class CudaBackend(CudaStateIO):
         c, nx = self.cur, 1 - self.cur
         self._mark("start")
         if n == 0:                     # (a subdomain that holds no rows: nothing to carry, an empty list)
-            return self._listed(cp.empty(0, np.int32))
+            return self._listed(None, self._null)
+        # cell ranges that do not fit the dead X buffer get their own buffer before the list goes, so
+        # that the list comes back into the memory it left (a pool would not fit it beside the ranges)
+        cells = None if self._cells_fit_spare() else cp.empty((self.ncells, 2), np.int32)
         if not f.friction and self.hidx is not None:
             # a frictionless list carries nothing through a re-sort (it is rebuilt whole): let it go, so
             # that its memory holds the sort's temporary and the permutation instead of the peak growing
@@ -378,17 +381,15 @@ class CudaBackend(CudaStateIO):
         self._mark("carry rows")
         if not f.friction:
             perm = None                # (the frictionless list build reads no old rows: free it first)
-        self._listed(perm)
+        self._listed(perm, cells)
 
-    def _listed(self, perm):
+    def _listed(self, perm, cells=None):
         """The re-sort's end: cell ranges and the list for the rows in their new order. The ranges are
-        read only here, so they live in the dead X[nxt] buffer where they fit (the next step writes it),
-        else in a buffer of their own for this re-sort."""
-        if self._cells_fit_spare():
+        read only here, so they live in the dead X[nxt] buffer where they fit (`cells` None; the next
+        step writes that buffer), else in the re-sort's own buffer `cells`."""
+        if cells is None:
             spare = self.X[1 - self.cur].view(np.uint8).ravel()
             cells = spare[:8 * self.ncells].view(np.int32).reshape(self.ncells, 2)
-        else:
-            cells = self.cp.empty((self.ncells, 2), np.int32)
         cells.fill(0)
         self.k_ranges(*self._grid(), (self.X[self.cur], cells, np.int32(self.n)))
         self._mark("cell ranges")
