@@ -147,10 +147,12 @@ def row_count(path: str | Path) -> int:
         with h5py.File(path, "r") as f:
             return int(f["x"].shape[0])
     with open(path, newline="", encoding="utf-8-sig") as fh:
-        rows = [row for row in csv.reader(fh) if row]
-    if len(rows) < 2:
-        raise ValueError(f"{path}: no rows")
-    return len(rows) - 1
+        reader = csv.reader(fh)
+        header = next(reader, [])                  # (the first line, as _csv_columns takes it)
+        rows = sum(1 for row in reader if row)
+    if not header or not rows:
+        raise ValueError(f"{path}: no header line or no rows")
+    return rows
 
 
 def _csv_columns(path: Path, bad) -> tuple[dict, list]:

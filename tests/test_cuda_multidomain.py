@@ -143,7 +143,7 @@ def test_errors_at_ghost_rows_are_left_to_their_owners(gpu):
     assert info.value.step == 7 and info.value.ids == [int(b.id[own])]
 
 
-def _drifting_cluster():
+def _drifting_cluster(friction=True):
     """27 frictional spheres bunched in a corner of a box periodic in x, drifting along x at 3 m/s with
     a little random motion between walls in y and z: on 4 slice subdomains some hold no particle at the start, and each empties
     and fills again as the cluster crosses it."""
@@ -152,7 +152,8 @@ def _drifting_cluster():
     g = (np.arange(3) + 0.5) * 1.0e-3
     pos = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     vel = np.array([3.0, 0.0, 0.0]) + rng.normal(0, 0.1, pos.shape)
-    mat = Material(density=2500.0, k=1000.0, gamma=0.0131, kt=2000.0 / 7, mu=0.5)
+    mat = Material(density=2500.0, k=1000.0, gamma=0.0131, kt=2000.0 / 7 if friction else 0.0,
+                   mu=0.5 if friction else 0.0)
     hi = (0.012, 0.0034, 0.0034)
     walls = tuple(Wall(tuple(p), tuple(n)) for ax in (1, 2) for p, n in
                   (((0, 0, 0), np.eye(3)[ax]), (hi, -np.eye(3)[ax])))
@@ -161,11 +162,13 @@ def _drifting_cluster():
                  options=Options(precision="float64"), name="cluster")
 
 
-def test_cuda_subdomains_empty_and_fill_again(gpu):
+@pytest.mark.parametrize("friction", [True, False])
+def test_cuda_subdomains_empty_and_fill_again(gpu, friction):
     """A CUDA subdomain that owns no particle (and holds no ghost) launches nothing and steps on: the
     drifting cluster runs on 4 slices against the NumPy reference (positions to 1e-9, equal contact
-    sets), with ids checked every step, while subdomains empty and fill again."""
-    scene = _drifting_cluster()
+    sets), with ids checked every step, while subdomains empty and fill again; frictional and
+    frictionless (whose empty subdomain's contact rows once failed to be read)."""
+    scene = _drifting_cluster(friction)
     md = MultiDomainSimulation(scene, 4, partitioner="slice", backend="cuda", check_ownership=True,
                                rebalance_threshold=1e9)              # (never rebalance: the slices stay put)
     held = [np.array(md.stats()["owned"])]

@@ -464,3 +464,32 @@ def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     assert (be._sort_scratch_bytes() == 0) is (not friction)
     assert be.cell_table_bytes() == 0               # (0.74 cells a particle: the ranges fit the dead X buffer)
     assert expect - 16384 <= peak <= expect + 16384, (peak / n, expect / n, be.slots)
+
+
+def test_a_failed_frictionless_resort_gives_the_list_back(gpu, monkeypatch):
+    """A frictionless list is let go for the re-sort's sort. When the re-sort then runs out of memory
+    (here: at the permutation), the backend gets a list back and re-sorts before its next step, so a
+    caller that frees memory and goes on continues the run: positions to 1e-9 of the NumPy reference."""
+    from pydem.errors import CapacityError
+    scene = sc_dense(8, friction=False, precision="float64")
+    sn, sc = Simulation(scene, backend="numpy"), Simulation(scene, backend="cuda")
+    sn.run(steps=40)
+    sc.run(steps=40)
+    be, cp = sc.backend, gpu
+    real_empty = cp.empty
+
+    def oom_at_perm(shape, dtype=float, *a, **k):
+        if np.dtype(dtype) == np.int32 and tuple(np.atleast_1d(shape)) == (be.n,):
+            raise cp.cuda.memory.OutOfMemoryError(0, 0)
+        return real_empty(shape, dtype, *a, **k)
+    monkeypatch.setattr(cp, "empty", oom_at_perm)
+    with pytest.raises(CapacityError, match="re-sort"):
+        be._resort()
+    monkeypatch.setattr(cp, "empty", real_empty)
+    assert be.hidx is not None and be.hidx.shape == (be.slots, be.n)
+    rebuilds = be.n_rebuilds
+    sn.run(steps=40)
+    sc.run(steps=40)
+    assert be.n_rebuilds > rebuilds                       # (it re-sorted before stepping on)
+    assert _rel(sc.state()["position"], sn.state()["position"]) < 1e-9
+

@@ -470,7 +470,7 @@ def test_h5py_release_errors_are_left_out_and_others_kept(monkeypatch):
                 sys.unraisablehook(types.SimpleNamespace(exc_type=type(exc), exc_value=exc,
                                                          exc_traceback=exc.__traceback__))
         """)
-    h5py_like, ours = {}, {}
+    h5py_like, ours = {"__name__": "h5py._objects"}, {"__name__": __name__}
     exec(compile(report, "h5py/_objects.pyx", "exec"), h5py_like)
     exec(compile(report, __file__, "exec"), ours)
 

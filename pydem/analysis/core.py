@@ -84,17 +84,20 @@ def box(s) -> tuple[np.ndarray, np.ndarray]:
 
 def default_region(s, margin: float = 2.0):
     s = _snap(s, False)
-    lo, hi = box(s)
+    blo, bhi = box(s)
+    if len(s["radius"]) == 0:
+        raise ValueError("the snapshot holds no particles; give a region")
     r = s["radius"][:, None]
-    lo = np.maximum(lo, (s["position"] - r).min(0))          # where the spheres are, within the box
-    hi = np.minimum(hi, (s["position"] + r).max(0))
+    lo = np.maximum(blo, (s["position"] - r).min(0))          # where the spheres are, within the box
+    hi = np.minimum(bhi, (s["position"] + r).max(0))
     per = s.get("periodic", (False,) * 3)
     m = margin * 2 * float(s["radius"].max())
-    blo, bhi = box(s)
     lo = np.where(per, blo, lo + m)
     hi = np.where(per, bhi, hi - m)
     if np.any(hi <= lo):
-        raise ValueError(f"the box is too small for a margin of {margin} diameters; give a region")
+        raise ValueError(f"the spheres fill too thin a layer of the box for a margin of {margin} diameters "
+                         f"({np.round(lo, 6).tolist()} .. {np.round(hi, 6).tolist()}); give a region or a "
+                         "smaller margin")
     return lo, hi
 
 

@@ -150,7 +150,8 @@ class CudaBackend(CudaStateIO):
         self.ncells = int(np.prod(self.grid.ncell))
         # the monodisperse build's constants (a subdomain that holds no rows: the scene's, which a
         # monodisperse pack that arrives later leaves out)
-        self._r0, self._m0 = (float(rad[0]), float(mass[0])) if n else (model.r_max, model.mass0)
+        self._r0, self._m0 = (float(rad[0]), float(mass[0])) if n else \
+            (float(self.rdt(model.r_max)), float(self.rdt(model.mass0)))
         self._compile()
         self._check_memory()
         try:
@@ -315,8 +316,24 @@ class CudaBackend(CudaStateIO):
         """_sort_and_list, with out of memory (the sort's temporary, a grown list) as a clear error."""
         try:
             self._sort_and_list()
-        except self.cp.cuda.memory.OutOfMemoryError as e:
-            raise CapacityError(f"re-sort at step {self.step}: {self._oom_message()}") from e
+        except BaseException as e:
+            self._list_back()
+            if isinstance(e, self.cp.cuda.memory.OutOfMemoryError):
+                raise CapacityError(f"re-sort at step {self.step}: {self._oom_message()}") from e
+            raise
+
+    def _list_back(self):
+        """After a failed re-sort: a frictionless list let go for the sort gets its memory back (as far as
+        it fits), empty, and the path is set past the limit, so that the next step re-sorts first instead
+        of stepping with no list."""
+        if self.hidx is not None or not self._kept_slots:
+            return
+        try:
+            self.hidx = self.cp.zeros((self._kept_slots, self.n), np.uint32)
+        except self.cp.cuda.memory.OutOfMemoryError:
+            return                               # (the error raised says how many particles fit)
+        self.hcount.fill(0)
+        self.maxpath[...] = np.float32(np.inf).view(np.uint32)
 
     def _sort_and_list(self):
         """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges and
@@ -413,9 +430,12 @@ class CudaBackend(CudaStateIO):
         if self.hidx is None:
             if self.fixed_slots and need > self.fixed_slots:
                 raise CapacityError(self._overflow_message(need))
-            cap = self.fixed_slots or max(1, need + 1)
-            # a list rebuilt (a subdomain's, a frictionless one let go for the sort) keeps its capacity
-            keep = self.slots_floor or self._kept_slots
+            # the list is written only here, at a re-sort, after this count: it can hold exactly what the
+            # build needs (a later build that needs more grows it by the rule below)
+            cap = self.fixed_slots or max(1, need)
+            # a list rebuilt (a subdomain's, a frictionless one let go for the sort) keeps its capacity;
+            # so does one over no rows (its build needs nothing: no kernels for a capacity no row uses)
+            keep = self.slots_floor or self._kept_slots or (self.slots if self.n == 0 else 0)
             if keep and not self.fixed_slots:
                 cap = keep if need <= keep else max(need + 2, int(math.ceil(keep * 1.25)))
             self._resize(cap, need)

@@ -185,7 +185,7 @@ class CudaStateIO:
         """(id, partner, xi) of every live contact, each particle's own copy."""
         ids = self.ids.get().astype(np.int64)
         S = self.slots
-        if not self._stepped:
+        if not self._stepped or self.n == 0:
             return ids, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
         if self.f.friction:
             cnt = self.hcount.get().astype(np.int64)

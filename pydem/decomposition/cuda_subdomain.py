@@ -254,7 +254,7 @@ class CudaSubdomainBackend(CudaBackend):
         raw.update({f"history_{k}": np.asarray(v)[keep] for k, v in rows.items()})
         self._owned_ids = np.sort(owned["id"])
         step = self.step
-        if not self.fixed_slots:
+        if not self.fixed_slots and self.n:      # (an empty subdomain's capacity says nothing of its rows)
             self.slots_floor = self.slots
         # snapshot copies still reading staging arrays: let them finish before those go back to the pool
         # (the buffers made next would reuse the memory on the compute stream, which does not wait for them)

@@ -73,11 +73,11 @@ def _h5py_release_error(exc_type, exc, tb) -> bool:
     failed ("file write failed ... No space left on device") as it lets the object go."""
     if exc_type is None or not issubclass(exc_type, RuntimeError) or "file write failed" not in str(exc):
         return False
-    frames = []
+    modules = []
     while tb is not None:
-        frames.append(tb.tb_frame.f_code.co_filename)
+        modules.append(tb.tb_frame.f_globals.get("__name__", ""))
         tb = tb.tb_next
-    return bool(frames) and all("h5py" in f for f in frames)
+    return bool(modules) and all(m == "h5py" or m.startswith("h5py.") for m in modules)
 
 
 def quiet_h5py_release_errors():
