@@ -466,7 +466,7 @@ def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     assert expect - 16384 <= peak <= expect + 16384, (peak / n, expect / n, be.slots)
 
 
-def test_a_failed_frictionless_resort_gives_the_list_back(gpu, monkeypatch):
+def test_a_failed_resort_without_friction_gives_the_list_back(gpu, monkeypatch):
     """A frictionless list is let go for the re-sort's sort. When the re-sort then runs out of memory
     (here: at the permutation), the backend gets a list back and re-sorts before its next step, so a
     caller that frees memory and goes on continues the run: positions to 1e-9 of the NumPy reference."""
