@@ -15,12 +15,17 @@ import warnings
 from .errors import ConfigError
 
 
+def _names_a_file(scene_arg: str) -> bool:
+    """A scene argument is a file when it ends in .toml or exists; else it names a built-in scene."""
+    from pathlib import Path
+    return scene_arg.endswith(".toml") or Path(scene_arg).exists()
+
+
 def _load(scene_arg: str | None):
     from .scene_file import load_builtin, load_scene_file
-    from pathlib import Path
     if scene_arg is None:
         return load_builtin("settle")
-    if scene_arg.endswith(".toml") or Path(scene_arg).exists():
+    if _names_a_file(scene_arg):
         return load_scene_file(scene_arg)
     return load_builtin(scene_arg)
 
@@ -28,8 +33,7 @@ def _load(scene_arg: str | None):
 def _identity(scene_arg: str) -> tuple[str, int]:
     """(name, particle count) of the scene `_load` would load, without generating its particles."""
     from .scene_file import builtin_path, scene_identity
-    from pathlib import Path
-    if scene_arg.endswith(".toml") or Path(scene_arg).exists():
+    if _names_a_file(scene_arg):
         return scene_identity(scene_arg)
     with builtin_path(scene_arg) as p:
         return scene_identity(p)
