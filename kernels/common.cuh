@@ -158,7 +158,7 @@ __device__ __forceinline__ void report(unsigned long long* err, unsigned long lo
 #define WALL_CODE(w) (SLOT_MASK - (unsigned)(w))
 #define IS_WALL(code) ((code) > SLOT_MASK - 64u)
 
-// ---- tuning variants of the contact math and the loads (PYDEM_KERNEL_DEFINES, notes/gpu.md) ----
+// ---- tuning variants of the contact math and the loads (PYDEM_KERNEL_DEFINES, docs/gpu.md) ----
 // FAST_MATH: float32 contact math takes 1/|d| from the hardware's reciprocal square root (rsqrtf,
 // about 2 ulp) instead of an IEEE square root and a division, whose slow-path branches are a sixth of
 // the frictional step kernel's instructions; the Coulomb test compares squares, so a sticking contact

@@ -1,4 +1,4 @@
-// contact_laws.cuh: the force laws as pure __device__ functions of ONE contact (DESIGN.md sec. 1),
+// contact_laws.cuh: the force laws as pure __device__ functions of ONE contact (docs/physics.md),
 // written term by term as pydem/backends/numpy_backend.py `_forces` / `_coulomb` do them.
 // Reads/writes no buffers: inputs in, force/history out. Used by step.cu (pairs) and walls.cuh.
 #pragma once

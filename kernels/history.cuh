@@ -1,4 +1,4 @@
-// history.cuh: per-particle neighbour-list slots with contact history (DESIGN.md section 2).
+// history.cuh: per-particle neighbour-list slots with contact history (docs/gpu.md).
 // Buffers (slot-major so a warp's accesses coalesce; N particles, S = SLOTS):
 //   hcount[N] uint8   listed partners of each particle (all within r_i + r_j + skin at the last build,
 //                     walls within r + skin in frictional builds)

@@ -1,4 +1,4 @@
-// integrate.cuh: leapfrog of one particle (DESIGN.md section 1), as numpy_backend `advance`:
+// integrate.cuh: leapfrog of one particle (docs/physics.md), as numpy_backend `advance`:
 //   a = F/m + g;  v_half += dt a;  x += dt v_half;  then the estimate of v at the next step:
 //   EXTRAP2 (extrapolated2): v_est = v_half + dt a - dt/2 a_prev   (= v_half + dt/2 (2 a(t) - a(t-dt)))
 //   EXTRAP  (extrapolated):  v_est = v_half + dt/2 a

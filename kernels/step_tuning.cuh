@@ -1,5 +1,5 @@
 // step_tuning.cuh: the step kernel's tuning knobs and its optional ways of staging partner data in
-// shared memory (notes/gpu.md has what each measured). Every knob has a default; PYDEM_KERNEL_DEFINES
+// shared memory (docs/gpu.md has what each measured). Every knob has a default; PYDEM_KERNEL_DEFINES
 // sets others (kernel_loader.py reads STEP_BLOCK and STEP_LANES from the flags for its launches).
 #pragma once
 #include "common.cuh"
@@ -22,7 +22,7 @@
 #endif
 static_assert(STEP_BLOCK % 32 == 0, "STEP_BLOCK must be a multiple of 32 (whole warps)");
 
-// STAGE_PARTNERS (a tuning variant, off by default; notes/gpu.md): every listed partner's data is
+// STAGE_PARTNERS (a tuning variant, off by default; docs/gpu.md): every listed partner's data is
 // copied into shared memory with cp.async before any slot is computed, so all slots' loads are in
 // flight at once without holding registers (the pipelined default keeps two slots in flight).
 // Shared memory: SLOTS x STEP_BLOCK x (sizeof real4 + real2 [+ real4 with ROTATION]) per block.
@@ -66,7 +66,7 @@ __device__ __forceinline__ void copy_async_wait_all()
 }
 #endif
 
-// STAGE_WINDOW=H (a tuning variant, off by default; notes/gpu.md): the block's particles and H more on
+// STAGE_WINDOW=H (a tuning variant, off by default; docs/gpu.md): the block's particles and H more on
 // each side (in sorted order) are copied into shared memory with coalesced loads before any slot is
 // computed; a listed partner inside that window is read from shared memory, one outside it from
 // global memory. Particles are sorted along a Hilbert curve, so most partners are near in the order

@@ -1,4 +1,4 @@
-// walls.cuh: plane walls (point p, unit normal n into the domain), DESIGN.md section 1, as
+// walls.cuh: plane walls (point p, unit normal n into the domain), docs/physics.md, as
 // numpy_backend `_wall_forces`: delta = r - (x - p).n in double, N = -n, m_eff = m_i, law from
 // the (wall material, particle material) entry, history under partner id -1 - wall.
 // Reads/writes no buffers itself (history through history.cuh in the caller's slots).

@@ -142,7 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(fn=cmd_scenes)
 
-    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (DESIGN.md section 6)")
+    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (docs/gpu.md)")
     from .bench import add_arguments as bench_args
     bench_args(b)
     b.set_defaults(fn=cmd_bench)

@@ -32,7 +32,7 @@ def _flag_sets():
         from pydem.scene_file import load_scene_file
         m = Model.from_scene(load_scene_file(p)[0])
         sets[f"scene-{p.stem}"] = kl.defines(m, m.r_max, 1.0)
-    # the tuning variants of the step kernel (PYDEM_KERNEL_DEFINES, notes/gpu.md): STAGE_PARTNERS
+    # the tuning variants of the step kernel (PYDEM_KERNEL_DEFINES, docs/gpu.md): STAGE_PARTNERS
     # only where kernel_loader.build_tuning keeps it (it fits the shared memory), STEP_LANES threads
     # per particle
     variants = {"staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "lanes4": ["-DSTEP_LANES=4"],

@@ -233,7 +233,7 @@ def test_mass_ratio_1000_guard_uses_lightest_contact(backend):
     with pytest.raises(ConfigError):
         Scene(parts, materials=(mat,), domain=Domain((-0.01,) * 3, (0.01,) * 3), dt=tc_hl / 5)
     # the light particle rebounds off the heavy one with e relative to m_eff, momentum conserved
-    # (at dt = t_c(heavy-light)/50; see notes/accuracy.md for a start phase with a larger error)
+    # (at dt = t_c(heavy-light)/50; see docs/accuracy.md for a start phase with a larger error)
     scene = Scene(parts, materials=(mat,), domain=Domain((-0.01,) * 3, (0.01,) * 3), dt=tc_hl / 50)
     sim = Simulation(scene, backend=backend)
     sim.run(until=R / 1.0 + 2 * tc_hl)

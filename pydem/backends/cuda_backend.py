@@ -20,7 +20,7 @@ Re-sort (cells.cu, permute.cu, nlist.cu): when the largest path length since the
 the kernels flag (ERR_STALE) any particle whose path exceeds skin/2 (where the list could miss a
 contact), so a late check can never go unnoticed. The sort scratch reuses the dead ping-pong buffers.
 Precision: float32 (all float), float64 (all double), mixed (state in double, contact math in
-float32 on double differences, as the NumPy reference's "mixed"; notes/gpu.md).
+float32 on double differences, as the NumPy reference's "mixed"; docs/gpu.md).
 """
 from __future__ import annotations
 

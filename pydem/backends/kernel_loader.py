@@ -165,7 +165,7 @@ INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS", "STEP_LANES")
 
 def tuning_defines() -> tuple:
     """Extra -D flags from PYDEM_KERNEL_DEFINES (tuning knobs such as -DSTEP_MINBLOCKS=8; see
-    notes/gpu.md). Only -D flags are accepted; the integer knobs need a value the launch can use."""
+    docs/gpu.md). Only -D flags are accepted; the integer knobs need a value the launch can use."""
     import os
     env = os.environ.get("PYDEM_KERNEL_DEFINES", "")
     extra = tuple(env.split())
@@ -228,7 +228,7 @@ def window_bytes(flags) -> tuple[int, int]:
 
 
 # Tuning flags a build takes by default, by kind of build: a variant is adopted here only after the GPU
-# parity tests pass under it and it is faster in the same call (notes/gpu.md). PYDEM_KERNEL_DEFINES
+# parity tests pass under it and it is faster in the same call (docs/gpu.md). PYDEM_KERNEL_DEFINES
 # overrides them flag by flag, and -DNO_DEFAULT_TUNING leaves them all out (the A/B's baseline).
 DEFAULT_TUNING = {"frictional": (), "frictionless": ()}
 STAGING = ("STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST")

@@ -1,9 +1,9 @@
-"""NumPy reference backend: the physics contract of DESIGN.md section 1, vectorised over pairs.
+"""NumPy reference backend: the physics contract of docs/physics.md, vectorised over pairs.
 
 State (sorted by the Hilbert key of each particle's cell, ties by id, at every pair-list rebuild):
   x (positions at t), v (velocities at t - dt/2), a_prev (accelerations at t - dt), and, with
   rotation, w / alpha_prev the same for angular velocity.
-Step (leapfrog, DESIGN.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
+Step (leapfrog, docs/physics.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
   order; "half_step" uses v itself; "extrapolated2" extrapolates a linearly to t from the last two
   steps, v_est = v + dt/2 (2 a_prev - a_prev2), which keeps a_prev2 = a(t - 2 dt) too),
   F = F(x, v_est), a = F/m + g, v += dt a, x += dt v.

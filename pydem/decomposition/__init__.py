@@ -1,6 +1,6 @@
 """Many subdomains: partitioners (Hilbert SFC, slice grid), halo and migration, transports, driver.
 
-See notes/decomposition.md for the design; each module's docstring documents its own stage.
+See docs/decomposition.md for the design; each module's docstring documents its own stage.
 """
 from .partition import (HilbertPartitioner, Partitioner, SliceGridPartitioner, contiguous_split, imbalance,
                         make_partitioner)

@@ -4,7 +4,7 @@
     snap = read_snapshot("runs/settle/snap_0000002000.h5")   # arrays ordered by id, step, time, ...
 
 File layout: pydem/io/h5md.py (snapshots), pydem/io/checkpoint.py (checkpoints); design choices in
-notes/io.md.
+docs/io.md.
 """
 from pathlib import Path
 

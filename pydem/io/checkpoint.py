@@ -10,7 +10,7 @@
     /scene                     attrs json (the Scene without particles, dt resolved); datasets: the
                                initial particle arrays (position, radius, velocity, ...)
     /decomposition             attrs nranks, partitioner, layout: a single-rank run writes nranks=1;
-                               multi-rank runs add per-rank key ranges here (DESIGN.md section 3)
+                               multi-rank runs add per-rank key ranges here (docs/decomposition.md)
 
 Under MPI each rank writes its own particles to a part file and this file joins them (/checkpoint
 attribute parts = P; pydem/io/checkpoint_parts.py); read_checkpoint joins the parts' raw arrays.

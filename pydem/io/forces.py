@@ -2,7 +2,7 @@
 and the force on every wall, evaluated from a backend's public output (state, contacts, raw_state).
 
 They are evaluated at the snapshot's step exactly as the backend's next force evaluation does
-(DESIGN.md section 1): contacts are the touching pairs at the current positions, v(t) is the same
+(docs/physics.md): contacts are the touching pairs at the current positions, v(t) is the same
 velocity estimate the backend uses, and xi is the stored history projected onto the current tangent
 plane plus v_t dt, then limited by Coulomb. So the reported xi is the one that goes with the reported
 tangential force (the backend's stored history is one increment behind; checkpoints keep that one).

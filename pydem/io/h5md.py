@@ -26,7 +26,7 @@ a virtual dataset); /particles/all/id says who is who and `read_snapshot` return
 
 Compression: gzip (deflate) level 1 with the shuffle filter, chunks of up to 65,536 particles.
 Deflate ships with every HDF5 build, so ParaView, h5py and any HDF5 tool read the files without
-plugins; level 1 gets most of the gain of higher levels at a fraction of the time (notes/io.md).
+plugins; level 1 gets most of the gain of higher levels at a fraction of the time (docs/io.md).
 Datasets of several chunks are deflated on a thread pool (pydem/io/deflate.py), same bytes format.
 """
 from __future__ import annotations

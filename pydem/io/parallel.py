@@ -1,6 +1,6 @@
 """Many ranks, one logical snapshot: per-rank part files joined by HDF5 virtual datasets (VDS).
 
-Choice (notes/io.md has the reasoning): each rank writes its own particles, in the same H5MD layout
+Choice (docs/io.md has the reasoning): each rank writes its own particles, in the same H5MD layout
 as a single-writer snapshot, to `NAME.np<P>.rank<r>.h5`, e.g. `snap_0000000300.np00004.rank00003.h5`
 (atomically, in parallel, compressing on its own cores); then rank 0 writes `NAME.h5`, whose every
 /particles/all/<q>/value is a virtual dataset concatenating the ranks' parts along the particle axis.
