@@ -1,7 +1,7 @@
 #!/bin/bash
 # Everything a GPU machine should check, in one device call of at most 10 minutes (device time is
 # scarce; each piece has its own time limit, and what matters most goes first): the benchmarks of
-# DESIGN.md section 6, then the GPU tests in three groups of their own time limit (the backend's parity,
+# pydem/bench/scenes.py, then the GPU tests in three groups of their own time limit (the backend's parity,
 # the rest, then the subdomains), so that a slow group cannot keep the others from running (the limits
 # add up to 560 s; on the H200 of 2026-12-17 the one 180 s pytest stopped at the 36th of 48 tests).
 # PEER=1 adds DEM-Engine side by side when its bundle is there: it compiles for ~2 minutes, so that

@@ -108,7 +108,7 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import main as bench_main
+    from .bench.cli import main as bench_main
     return bench_main(args)
 
 
@@ -142,8 +142,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(fn=cmd_scenes)
 
-    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (DESIGN.md section 6)")
-    from .bench import add_arguments as bench_args
+    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (pydem.bench.scenes)")
+    from .bench.cli import add_arguments as bench_args
     bench_args(b)
     b.set_defaults(fn=cmd_bench)
 

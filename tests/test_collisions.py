@@ -75,7 +75,7 @@ def test_restitution_is_second_order_when_tc_over_dt_is_not_whole():
     1e-3 at t_c/50.37 and more than 10 times less at 4 times the steps (second order)."""
     import sys
     from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).parent.parent / "notes" / "probes"))
+    sys.path.insert(0, str(Path(__file__).parent.parent / "pydem" / "bench" / "probes"))
     from restitution_phase import restitution
     err = {div: np.mean(np.abs([restitution(0.5, div, g, "extrapolated2") for g in np.linspace(2e-5, 2.6e-5, 6)]))
            for div in (50.37, 200.37, 800.37)}

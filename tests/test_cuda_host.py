@@ -3,7 +3,7 @@ monodisperse radius/mass from the build flags. The device half is plain copies, 
 import numpy as np
 
 from pydem.backends.cuda_backend import CudaBackend
-from pydem.bench_scenes import sc_dense
+from pydem.bench.scenes import sc_dense
 from pydem.model import Model
 
 

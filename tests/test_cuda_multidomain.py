@@ -21,7 +21,7 @@ from gpu_util import gpu  # noqa: F401  (fixture)
 
 from pydem import Simulation
 from pydem.decomposition import MultiDomainSimulation
-from pydem.decomposition.mpi_check import gas_scene
+from pydem.bench.mpi_check import gas_scene
 from pydem.neighbors import min_image
 from parity_scenes import dense_frictional, poly_periodic, rel, same_bits
 
@@ -316,7 +316,7 @@ def _ranks(n, module, args, cwd):
 def test_mpi_ranks_sharing_one_gpu(gpu):
     """Two MPI ranks on CUDA subdomains of the one GPU (device_for: node rank mod device count) against
     the single-domain NumPy run: ownership checked every step, equal contact sets, positions to 1e-9."""
-    res = _ranks(2, "pydem.decomposition.mpi_check", ["--steps", "150", "--backend", "cuda"], ROOT)
+    res = _ranks(2, "pydem.bench.mpi_check", ["--steps", "150", "--backend", "cuda"], ROOT)
     lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
     assert lines, f"no report (rc {res.returncode}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
     rep = json.loads(lines[-1])

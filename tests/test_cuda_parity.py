@@ -12,7 +12,7 @@ from gpu_util import gpu  # noqa: F401  (fixture)
 
 import pydem
 from pydem import Domain, Options, Particles, Scene, Simulation
-from pydem.bench_scenes import sc_dense
+from pydem.bench.scenes import sc_dense
 from parity_scenes import _box, dense_frictional, poly_periodic
 from parity_scenes import contact_pairs as _pairs, rel as _rel, same_bits
 
@@ -392,7 +392,7 @@ def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
     """bench's window_share (the share of STAGE_WINDOW's shared-memory reads) against a brute-force
     count over the backend's sorted positions: every pair within r_i + r_j + skin (the list's rule)."""
     from pydem.backends.cuda_backend import CudaBackend
-    from pydem.bench_gpu import build, window_share
+    from pydem.bench.gpu import build, window_share
     model, arrays = build("sc-dense", 10, "float64", True)
     be = CudaBackend(model, arrays)
     be.prime()
@@ -420,7 +420,7 @@ def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
         assert window_share(be, halo, rest, chunk=77) == pytest.approx(staged / len(i), abs=1e-12)   # in pieces
         assert window_share(be, halo, rest) > window_share(be, halo)
     # the bench's touching-entry count, whole and in pieces, against the list's own bits
-    from pydem.bench_gpu import live_contacts
+    from pydem.bench.gpu import live_contacts
     be.advance(3, 0)                                   # (the step sets the touching bits; the prime does not)
     raw, cnt = be.hidx.get(), be.hcount.get().astype(int)
     touching = sum(int((raw[:cnt[p], p] >> 31).sum()) for p in range(be.n)) / be.n
@@ -445,7 +445,7 @@ def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     for the sort), so a sort adds nothing; the test fails with the list kept (12 B a particle more).
     On the CPU stand-in the pool counts every buffer from its first device array to its last view."""
     from pydem.backends.cuda_backend import CudaBackend
-    from pydem.bench_gpu import build
+    from pydem.bench.gpu import build
     cp = gpu
     pool = cp.get_default_memory_pool()
     model, arrays = build("sc-dense", 30, "float32", friction)

@@ -1,4 +1,4 @@
-"""Real MPI ranks: `mpiexec -n 2 python -m pydem.decomposition.mpi_check`, from pytest by subprocess.
+"""Real MPI ranks: `mpiexec -n 2 python -m pydem.bench.mpi_check`, from pytest by subprocess.
 
 Skips when mpi4py or mpiexec is missing (`pip install mpich mpi4py` provides both).
 """
@@ -29,7 +29,7 @@ def _mpiexec():
 def test_mpi_ranks_match_single_domain(ranks, part):
     exe = _mpiexec()
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    cmd = [exe, "-n", str(ranks), sys.executable, "-m", "pydem.decomposition.mpi_check",
+    cmd = [exe, "-n", str(ranks), sys.executable, "-m", "pydem.bench.mpi_check",
            "--steps", "150", "--partitioner", part]
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env, cwd=ROOT)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from pydem import Simulation
-from pydem.bench_scenes import sc_dense
+from pydem.bench.scenes import sc_dense
 from pydem.decomposition import MultiDomainSimulation
-from pydem.decomposition.mpi_check import gas_scene
+from pydem.bench.mpi_check import gas_scene
 
 RTOL = 1e-9
 

@@ -3,7 +3,7 @@ import csv
 
 import numpy as np
 
-from pydem.workprecision import run_work_precision
+from pydem.bench.work_precision import run_work_precision
 
 
 def test_work_precision_quick(tmp_path):

@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Domain, Material, Options, Particles, Scene, Wall
-from .errors import InstabilityError
-from .physics import beta_from_restitution, clamped_restitution, contact_time, min_contact_time, contact_tables
-from .simulation import Simulation
+from ..config import Domain, Material, Options, Particles, Scene, Wall
+from ..errors import InstabilityError
+from ..physics import beta_from_restitution, clamped_restitution, contact_time, min_contact_time, contact_tables
+from ..simulation import Simulation
 
 DIVISIONS = (10, 20, 50, 100, 200, 400)
 PRECISIONS = ("float64", "float32", "mixed")
@@ -367,7 +367,7 @@ def _dense(div, backend, precision, estimate, ref: _DenseRef):
 
 # ---- the sweep ----------------------------------------------------------------------------------------
 def _available_backends(backends):
-    from .backends import backend_class
+    from ..backends import backend_class
     ok = []
     for b in backends:
         try:

@@ -1,11 +1,11 @@
 """Peak device memory per particle of sc-dense float32 on the CPU stand-in of CuPy (tests/fake_cupy.py, whose
 pool counts every device buffer): construction, priming, 5 steps, then three re-sorts with 2 steps each.
-Run from the repository root:  PYTHONPATH=. python notes/probes/peak_memory_standin.py [N_SIDE]"""
-import sys; sys.path.insert(0, "tests")
+Run from the repository root:  PYTHONPATH=. python pydem/bench/probes/peak_memory_standin.py [N_SIDE]"""
+import sys; from pathlib import Path; sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "tests"))
 import fake_cupy; fake_cupy.install()
 import cupy as cp
 from pydem.backends.cuda_backend import CudaBackend
-from pydem.bench_gpu import build
+from pydem.bench.gpu import build
 for fr in (False, True):
     pool = cp.get_default_memory_pool()
     model, arrays = build("sc-dense", int(sys.argv[1]) if len(sys.argv) > 1 else 30, "float32", fr)

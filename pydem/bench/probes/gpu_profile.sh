@@ -3,10 +3,11 @@
 # of the staging variants, sc-dense frictional float32 N = 1M, to see whether staging moved the wait off
 # L1TEX (v3: 53% L1 hits, 30.6 of 36 cycles between a warp's instructions on L1TEX, 37.5% occupancy).
 # Writes one text report per build (the device tool returns 8 files).
-#   bash notes/probes/gpu_profile.sh RESULTS_DIR
+#   bash pydem/bench/probes/gpu_profile.sh RESULTS_DIR
 set -uo pipefail
-RES=${1:?results folder}; WORK=$(mktemp -d)
+RES=$(realpath -m "${1:?results folder}"); WORK=$(mktemp -d)
 mkdir -p "$RES"
+cd "$(dirname "$0")/../../.."     # the repository root (this script is pydem/bench/probes/gpu_profile.sh)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/card.txt" 2>&1
 prof() {   # $1 = name, $2 = variant flags

@@ -1,14 +1,14 @@
 """Snapshot overhead: a run writing a snapshot every `every` steps against the same run writing none.
 
-    from pydem.io.bench import snapshot_overhead_bench
-    from pydem.bench_scenes import sc_dense
+    from pydem.bench.snapshot_overhead import snapshot_overhead_bench
+    from pydem.bench.scenes import sc_dense
     from pydem import Simulation
     r = snapshot_overhead_bench(lambda: Simulation(sc_dense(100, backend="cuda")), every=1000, steps=2000)
 
 The run without snapshots goes first and again last; `seconds_without` is their mean and
 `baseline_spread` their difference over it, the drift of the machine within the bench, to hold a
 stall against. Each run starts from a fresh simulation built by `sim_factory` and takes 200 warm-up steps first
-(DESIGN.md section 6 timing rule); the runs with snapshots also take one snapshot in their warm-up,
+(the timing rule of pydem.bench.scenes); the runs with snapshots also take one snapshot in their warm-up,
 whose time on the stepping thread is reported as `first_snapshot_stepping_seconds` (a run pays it
 once). Two figures: `stall`, the stepping time added by taking the
 snapshots (host copies and queueing on the stepping thread, and any wait for a full queue), and
@@ -27,7 +27,7 @@ import shutil
 import tempfile
 import time
 
-from .writer import RunWriter
+from ..io.writer import RunWriter
 
 
 def _timed(sim, steps, observers, writer=None):

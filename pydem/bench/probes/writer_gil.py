@@ -7,7 +7,7 @@ a thread waiting on the GPU) runs while 1M-particle snapshots in the CUDA backen
 GIL back + its Python), without and with the writer. Periods far over the 5 ms switch interval
 would mean the writer kept the GIL.
 
-    PYDEM_WRITER_THREADS=1 python notes/probes/writer_gil.py [N]
+    PYDEM_WRITER_THREADS=1 python pydem/bench/probes/writer_gil.py [N]
 """
 import os
 import sys

@@ -1,6 +1,6 @@
 """Run a small scene over MPI ranks and compare with the single-domain run (rank 0 reports).
 
-    mpiexec -n 2 python -m pydem.decomposition.mpi_check [--steps 200] [--partitioner hilbert] [--backend cuda]
+    mpiexec -n 2 python -m pydem.bench.mpi_check [--steps 200] [--partitioner hilbert] [--backend cuda]
 
 Prints one JSON line on rank 0 (max relative position error, contact sets equal, max xi error,
 migrations, ghosts per rank) and exits 1 when the runs differ or ownership breaks. The reference is
@@ -41,9 +41,9 @@ def main(argv=None):
     ap.add_argument("--backend", default="numpy", choices=("numpy", "cuda"))
     args = ap.parse_args(argv)
     from mpi4py import MPI
+    from ..decomposition.driver import MultiDomainSimulation
+    from ..decomposition.transport import MPITransport
     from ..simulation import Simulation
-    from .driver import MultiDomainSimulation
-    from .transport import MPITransport
 
     comm = MPI.COMM_WORLD
     scene = gas_scene()

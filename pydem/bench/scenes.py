@@ -1,4 +1,4 @@
-"""Benchmark scenes of DESIGN.md section 6, built through the public API.
+"""The benchmark scenes (shared with the peer comparisons of pydem.bench.peers), built through the public API.
 
     sc_dense(n_side, friction=True, precision="float32", backend="cuda") -> Scene
     pour(n_side, friction=True, precision="float32", backend="cuda", seed=1) -> Scene
@@ -8,13 +8,18 @@ centres at (i + 1/2) a, six closed walls at 0 and n a, gravity 9.81 m/s^2 along 
 gamma = 0.0131 kg/s, kt = 2/7 k, gamma_t = 0, mu = 0.5 (frictionless variant: mu = 0, kt = 0, no
 rotation), dt = 1.6 us.
 pour: the same spheres and material on a lattice of spacing 1.1 d with uniform jitter +-0.05 d
-(seed 1), in a closed box n 1.1 d wide and 2 n 1.1 d high; the lattice fills the lower half.
+(seed 1), in a closed box n 1.1 d wide and 2 n 1.1 d high; the lattice fills the lower half. Timed
+twice: steps 0-2,000, and 2,000 steps after step 20,000 (`pydem bench --scene pour --after 20000`).
+
+Timing rule, for pydem and the peers alike: 200 warm-up steps, then 2,000 timed steps, re-sorts and
+re-binning included; particle-steps per second = N x 2,000 / wall time. GPU memory per particle = peak
+device memory while stepping, minus the memory in use before the state was allocated, over N.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .config import Domain, Material, Options, Particles, Scene, Wall
+from ..config import Domain, Material, Options, Particles, Scene, Wall
 
 D = 1e-3
 RHO = 2500.0

@@ -3,9 +3,9 @@
     run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False) -> dict
 
-scene_name: "sc-dense" or "pour" (DESIGN.md section 6); n_side: particles per lattice edge (N = n^3);
+scene_name: "sc-dense" or "pour" (pydem.bench.scenes); n_side: particles per lattice edge (N = n^3);
 precision: "float32" | "float64" | "mixed"; friction: mu = 0.5 (else the frictionless variant);
-steps/warmup: timed and warm-up steps (DESIGN.md timing rule: 200 then 2000, re-sorts included);
+steps/warmup: timed and warm-up steps (the timing rule of pydem.bench.scenes: 200 then 2000, re-sorts included);
 out_dir: where a JSON record is written (None: not written); all_features: run the same scene
 through the all-features build (the cost of not specialising).
 Returns: scene, n, precision, friction, card, particle_steps_per_s, seconds, bytes_per_particle
@@ -15,7 +15,7 @@ resort_ms, n_rebuilds, min_bytes_per_step, achieved_bw (min bytes over time), co
 Large lattices are built from a small validated scene of the same kind (its Model, materials and
 tables), scaled to n_side: the scene validation's O(27 N) overlap scan on the CPU would otherwise
 cost minutes of GPU-machine time at N = 16M, and a regular lattice's overlaps do not depend on n.
-Run as a script: python -m pydem.bench_gpu --out DIR [--sizes 100,160,...] [--quick].
+Run as a script: python -m pydem.bench.gpu --out DIR [--sizes 100,160,...] [--quick].
 """
 from __future__ import annotations
 
@@ -27,10 +27,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import bench_scenes
-from .backends import kernel_loader as kl
-from .model import Model
-from .physics import particle_masses
+from . import scenes as bench_scenes
+from ..backends import kernel_loader as kl
+from ..model import Model
+from ..physics import particle_masses
 
 
 def build(scene_name, n_side, precision, friction):
@@ -144,8 +144,8 @@ def issue_min_bytes(be) -> float:
 def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False, pre_steps=0) -> dict:
     import cupy as cp
-    from .backends.cuda_backend import CudaBackend
-    from .backends.kernel_loader import all_on_features
+    from ..backends.cuda_backend import CudaBackend
+    from ..backends.kernel_loader import all_on_features
     pool = cp.get_default_memory_pool()
     pool.free_all_blocks()
     model, arrays = build(scene_name, n_side, precision, friction)
@@ -252,7 +252,7 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     """The largest lattice edge whose N fits this GPU's free memory, from the state's bytes per particle
     (a small probe build of the same scene) plus the re-sort's scratch and the cells, with a margin."""
     import cupy as cp
-    from .backends.cuda_backend import CudaBackend, history_capacity
+    from ..backends.cuda_backend import CudaBackend, history_capacity
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
     stepping = probe.bytes_per_particle() + probe._sort_scratch_bytes() + 4    # (+ the permutation, the sort)

@@ -1,4 +1,4 @@
-"""`pydem bench`: particle-steps per second on the benchmark scenes (DESIGN.md section 6).
+"""`pydem bench`: particle-steps per second on the benchmark scenes (pydem.bench.scenes).
 
 Timing rule (the same for pydem and the peers): 200 warm-up steps, then 2,000 timed steps with
 re-sorts and re-binning included; particle-steps/s = N x steps / wall time. Results go to stdout as a
@@ -12,7 +12,7 @@ import platform
 import time
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 SCENES = ("sc-dense", "pour")
 
@@ -43,9 +43,9 @@ def add_arguments(p):
 
 def bench_numpy(scene_name: str, n_side: int, precision: str, friction: bool, steps: int, warmup: int,
                 after: int = 0) -> dict:
-    from . import bench_scenes
-    from .simulation import Simulation
-    build = bench_scenes.sc_dense if scene_name == "sc-dense" else bench_scenes.pour
+    from . import scenes
+    from ..simulation import Simulation
+    build = scenes.sc_dense if scene_name == "sc-dense" else scenes.pour
     scene = build(n_side, friction=friction, precision=precision, backend="numpy")
     sim = Simulation(scene)
     if after:
@@ -63,12 +63,12 @@ def bench_numpy(scene_name: str, n_side: int, precision: str, friction: bool, st
 
 def main(args) -> int:
     if args.backend == "cuda":
-        from .backends import cuda_available
+        from ..backends import cuda_available
         cuda_available()                      # a clear error before any work when CuPy or a GPU is missing
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.work_precision:
-        from .workprecision import run_work_precision
+        from .work_precision import run_work_precision
         backends = ("numpy",) if args.backend == "numpy" else ("numpy", "cuda")
         run_work_precision(str(out), backends=backends, quick=args.quick)
         return 0
@@ -82,7 +82,7 @@ def main(args) -> int:
         raise ConfigError("--largest", True, "needs --backend cuda (it sizes N by the GPU's free memory)")
     copy_bw = None
     if args.backend == "cuda":
-        from .bench_gpu import copy_bandwidth, describe, largest_side
+        from .gpu import copy_bandwidth, describe, largest_side
         copy_bw = copy_bandwidth()
         if args.largest:
             sides.append(largest_side(args.scene, args.precision, not args.frictionless))
@@ -93,7 +93,7 @@ def main(args) -> int:
             res = bench_numpy(args.scene, n_side, args.precision, not args.frictionless, args.steps, args.warmup,
                               args.after)
         else:
-            from .bench_gpu import run_gpu_bench
+            from .gpu import run_gpu_bench
             res = run_gpu_bench(args.scene, n_side, args.precision, not args.frictionless, args.steps,
                                 args.warmup, str(out), all_features=args.all_features, pre_steps=args.after)
             res.setdefault("backend", "cuda")
@@ -106,7 +106,7 @@ def main(args) -> int:
         if args.backend == "cuda":
             print(describe(res), flush=True)
         if args.peer_bundle:
-            from .bench_peers import run_deme
+            from .peers import run_deme
             peer = run_deme(args.peer_bundle, n_side, args.steps)
             res["peer"] = peer
             if "particle_steps_per_s" in peer:
@@ -124,19 +124,19 @@ def _card(backend: str):
     """The GPU's name on the CUDA backend (None on the CPU)."""
     if backend != "cuda":
         return None
-    from .bench_gpu import card_name
+    from .gpu import card_name
     return card_name()
 
 
 def _snapshot_overhead(args, out: Path) -> int:
     """Snapshot every 1,000 steps against none, sc-dense at each --n, the chosen backend (issue 5)."""
-    from . import bench_scenes
-    from .io.bench import snapshot_overhead_bench
-    from .simulation import Simulation
+    from . import scenes
+    from ..simulation import Simulation
+    from .snapshot_overhead import snapshot_overhead_bench
     results = []
     for n_side in args.n:
-        factory = lambda: Simulation(bench_scenes.sc_dense(n_side, friction=not args.frictionless,
-                                                           precision=args.precision, backend=args.backend))
+        factory = lambda: Simulation(scenes.sc_dense(n_side, friction=not args.frictionless,
+                                                     precision=args.precision, backend=args.backend))
         r = snapshot_overhead_bench(factory, every=1000, steps=args.steps, warmup=args.warmup,
                                     out_dir=str(out / f"snapshots_{n_side}"))
         card = _card(args.backend)
@@ -160,8 +160,8 @@ def _snapshot_overhead(args, out: Path) -> int:
 
 def _domains(args, out: Path) -> int:
     """sc-dense at each --n on K subdomains (--domains) against one domain, the chosen backend."""
-    from . import bench_scenes
-    from .decomposition.bench import domains_bench
+    from . import scenes
+    from .domains import domains_bench
     if min(args.domains) < 1:
         raise ConfigError("--domains", min(args.domains), "must be >= 1")
     results = []
@@ -169,8 +169,8 @@ def _domains(args, out: Path) -> int:
     if card:
         print(f"card: {card}", flush=True)
     for n_side in args.n:
-        scene = bench_scenes.sc_dense(n_side, friction=not args.frictionless, precision=args.precision,
-                                      backend=args.backend)
+        scene = scenes.sc_dense(n_side, friction=not args.frictionless, precision=args.precision,
+                                backend=args.backend)
         for r in domains_bench(scene, args.domains, args.backend, args.steps, args.warmup):
             if card:
                 r["card"] = card

@@ -6,10 +6,11 @@
 # deme_sc_dense.py beside it).
 # The pieces run in the order they matter (the call's 10-minute limit may cut the last ones; what was
 # printed comes back).
-#   bash notes/probes/gpu_peer_sizes.sh RESULTS_DIR
+#   bash pydem/bench/probes/gpu_peer_sizes.sh RESULTS_DIR
 set -uo pipefail
-RES=${1:?results folder}; WORK=$(mktemp -d)
+RES=$(realpath -m "${1:?results folder}"); WORK=$(mktemp -d)
 mkdir -p "$RES"
+cd "$(dirname "$0")/../../.."     # the repository root (this script is pydem/bench/probes/gpu_peer_sizes.sh)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv; python -c "import cupy; print('cupy', cupy.__version__)"; } \
   > "$RES/card.txt" 2>&1

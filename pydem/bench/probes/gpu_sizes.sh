@@ -1,13 +1,14 @@
 #!/bin/bash
 # One GPU call (<= 10 min) of issue 3's size sweep and the subdomain cost, written as text and one
 # merged JSON (the device tool returns at most 8 files):
-#   bash notes/probes/gpu_sizes.sh RESULTS_DIR
+#   bash pydem/bench/probes/gpu_sizes.sh RESULTS_DIR
 # sc-dense frictional and frictionless over N = 47^3 (1.0e5) .. 160^3 (4.1M), frictionless through
 # the all-features build, pour at 1M, the largest frictional lattice (sc-dense, then pour) that fits (200 timed steps after 20: at
-# ~3e8 particles the DESIGN.md count of 2000 would take minutes), and --domains 2 4 at 1M.
+# ~3e8 particles the timing rule's count of 2000 would take minutes), and --domains 2 4 at 1M.
 set -uo pipefail
-RES=${1:?results folder}; WORK=$(mktemp -d)
+RES=$(realpath -m "${1:?results folder}"); WORK=$(mktemp -d)
 mkdir -p "$RES"
+cd "$(dirname "$0")/../../.."     # the repository root (this script is pydem/bench/probes/gpu_sizes.sh)
 export PYTHONPATH=$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
 b() { local t=$1; shift; timeout "$t" python -m pydem bench --backend cuda "$@" 2>&1 | grep -v Warning; }
 {

@@ -22,8 +22,8 @@ def _timed(sim, steps: int, warmup: int) -> float:
 def domains_bench(scene, domains, backend: str, steps: int, warmup: int) -> list:
     """[{domains, particle_steps_per_s, ratio_to_single, redistributions, ghosts}] for each K in
     `domains` (0 = the single-domain Simulation, the reference of the ratios)."""
+    from ..decomposition.driver import MultiDomainSimulation
     from ..simulation import Simulation
-    from .driver import MultiDomainSimulation
     n = len(scene.particles)
     out = []
     wall0 = _timed(Simulation(scene, backend=backend), steps, warmup)
