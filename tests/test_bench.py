@@ -95,3 +95,39 @@ def test_domains_bench_times_subdomains_against_one_domain(tmp_path):
     res = subprocess.run([sys.executable, "-m", "pydem", "bench", "--domains", "0", "--out", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode != 0 and "--domains" in res.stderr
+
+
+def test_peer_scripts_ship_in_the_package(tmp_path):
+    """The peers' scripts are the package's own (pydem/bench/peers/), and `--peer-bundle` runs that
+    folder's deme-run.sh: a bundle that is not there is an error naming it, not a search elsewhere."""
+    from pydem.bench import peers
+    for f in ("deme-bundle.sh", "deme-run.sh", "deme_sc_dense.py", "lammps_sc_dense.in", "lammps_sc_dense.py"):
+        assert (peers.HERE / f).is_file(), f
+    assert peers.DEME_RUN == peers.HERE / "deme-run.sh"
+    r = peers.run_deme(str(tmp_path / "none.tar.xz"), 4, steps=10)
+    assert r["peer"] == "DEM-Engine" and "none.tar.xz" in r["error"]
+
+
+def test_product_modules_do_not_import_the_benchmarks():
+    """Only pydem/cli.py (which dispatches `pydem bench`) imports pydem.bench; the rest of the product
+    stands without it."""
+    import ast
+    pkg = ROOT / "pydem"
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg)
+        if rel.parts[0] == "bench" or rel == Path("cli.py"):
+            continue
+        package = ["pydem", *rel.parts[:-1]]            # the package a relative import starts from
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(package[:len(package) - node.level + 1] + ([base] if base else []))
+                names = [base] + [f"{base}.{a.name}" for a in node.names]
+            if any(n == "pydem.bench" or n.startswith("pydem.bench.") for n in names):
+                offenders.append(f"{rel}:{node.lineno}")
+    assert not offenders

@@ -1,9 +1,13 @@
-"""Peers on the same benchmark scene, in the same call on the same card (DESIGN.md section 6).
+"""Peers on the same benchmark scene, in the same call on the same card (the scenes of pydem.bench.scenes).
 
-DEM-Engine comes as a carryable bundle (../shared/tools/deme-bundle.sh makes it; its run script and
-scene script sit beside the bundle). It compiles its kernels for ~2 minutes at each start, so one size
-a call. Its law is Hertz-Mindlin on the same lattice: the same contacts and work per step, not the same
-trajectories.
+The scripts that prepare and run them ship in this folder:
+    deme-bundle.sh       makes a carryable DEM-Engine bundle (.peer/deme-site.tar.xz by default) where
+                         the package registry can be reached
+    deme-run.sh          unpacks a bundle on the GPU machine and runs deme_sc_dense.py (beside it here)
+    deme_sc_dense.py     DEM-Engine on sc-dense, one JSON line of particle-steps/s
+    lammps_sc_dense.py   LAMMPS GRANULAR (CPU) on sc-dense, reading lammps_sc_dense.in (beside it here)
+DEM-Engine compiles its kernels for ~2 minutes at each start, so one size a call. Its law is
+Hertz-Mindlin on the same lattice: the same contacts and work per step, not the same trajectories.
 """
 from __future__ import annotations
 
@@ -13,11 +17,15 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+HERE = Path(__file__).resolve().parent
+DEME_RUN = HERE / "deme-run.sh"
+
 
 def run_deme(bundle: str, n_side: int, steps: int = 2000, timeout: float = 540.0) -> dict:
-    """Run DEM-Engine's sc-dense script from `bundle` (a .tar.xz with deme-run.sh beside it)."""
+    """Run DEM-Engine's sc-dense script (this folder's deme-run.sh) from `bundle` (a .tar.xz made by
+    deme-bundle.sh)."""
     bundle = Path(bundle).resolve()
-    script = bundle.with_name("deme-run.sh")
+    script = DEME_RUN
     if not bundle.exists() or not script.exists():
         return dict(peer="DEM-Engine", error=f"bundle {bundle} or {script} missing")
     out = Path(tempfile.mkdtemp(prefix="deme-"))

@@ -2,8 +2,8 @@
 # One GPU call (<= 10 min): a bench-only A/B of the STAGE_WINDOW (+ STAGE_REST) / STEP_LANES / STAGE_PARTNERS / FAST_MATH / PREFETCH_ALWAYS / STREAM_LOADS step-kernel variants (default first
 # and last) at N = 160^3 (4.1M); the CUDA parity tests under the fastest of them; DEM-Engine beside pydem on
 # sc-dense at the same N in the same call; the staging under compute-sanitizer; the parity tests under a combination; 2 and 4 subdomains on the one GPU at 1M; then the sweep from N = 1e5 to the largest frictional lattice
-# that fits. Carry .peer (the bundle from ../shared/tools/deme-bundle.sh with deme-run.sh and
-# deme_sc_dense.py beside it).
+# that fits. Carry .peer (the bundle pydem/bench/peers/deme-bundle.sh makes; `pydem bench --peer-bundle` runs it
+# with pydem/bench/peers/deme-run.sh and deme_sc_dense.py).
 # The pieces run in the order they matter (the call's 10-minute limit may cut the last ones; what was
 # printed comes back).
 #   bash pydem/bench/probes/gpu_peer_sizes.sh RESULTS_DIR
