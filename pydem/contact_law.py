@@ -1,4 +1,4 @@
-"""The contact law of DESIGN.md section 1 as vectorised pure functions of many contacts at once.
+"""The contact law (the physics every backend implements) as vectorised pure functions of many contacts at once.
 
 The NumPy backend's force loop and the snapshot's contact-force output (`pydem.io.forces`) both call
 these, so the host has one copy of the law; `kernels/contact_laws.cuh` is its CUDA twin.

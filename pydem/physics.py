@@ -2,7 +2,7 @@
 
 Damping per contact is gamma_ij + 2 beta_ij sqrt(m_eff k_ij): a pair that gives gamma has beta = 0,
 one that gives a restitution e has gamma = 0 and beta = -ln e / sqrt(pi^2 + ln^2 e), so the unclamped
-linear law restores exactly e for an isolated binary collision (DESIGN.md section 1).
+linear law restores exactly e for an isolated binary collision.
 """
 from __future__ import annotations
 
@@ -184,7 +184,7 @@ def min_contact_time(scene, tables: ContactTables) -> float:
     return best
 
 
-# A dense packing's collective modes reach ~1.77 omega0 (simple cubic lattice, DESIGN.md section 1).
+# A dense packing's collective modes reach ~1.77 omega0 (simple cubic lattice).
 COLLECTIVE_MODE_FACTOR = 1.77
 
 

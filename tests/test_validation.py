@@ -129,7 +129,7 @@ def test_cli_error_is_one_line_exit_2(tmp_path):
 
 
 def test_stability_limit_matches_analytic_half_step():
-    """Plain scheme: omega0 dt < 2 (sqrt(1 + zeta^2) - zeta) (DESIGN.md section 1)."""
+    """Plain scheme: omega0 dt < 2 (sqrt(1 + zeta^2) - zeta), the leapfrog's limit with damping."""
     from pydem.physics import stable_step_limit
     for zeta in (0.0, 0.1, 0.3, 0.6):
         assert stable_step_limit(zeta, "half_step") == pytest.approx(2 * (np.sqrt(1 + zeta ** 2) - zeta), abs=1e-6)
