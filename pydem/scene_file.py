@@ -109,6 +109,9 @@ def load_scene_file(path: str | Path) -> tuple[Scene, RunSpec]:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("scene", str(path), f"is not valid TOML ({exc})") from None
+    if not data:                    # 0 bytes, or only whitespace and comments: say so, not "domain = {}"
+        raise ConfigError("scene", str(path), "the file is empty (no keys, only whitespace or comments); a scene "
+                                              "needs at least [domain] (lo, hi) and one [[particles]] group")
     return scene_from_dict(data, base=path.parent)
 
 

@@ -106,6 +106,22 @@ def test_restart_from_a_missing_truncated_or_foreign_file_exits_2(first_run, tmp
         one_line_error(err, "--restart", str(path), why)
 
 
+def test_empty_scene_file_says_it_is_empty(tmp_path, capsys):
+    """A scene file of 0 bytes, or of only whitespace and comments, is named as empty in one line (exit 2),
+    not reported by the first section it lacks; `--expect-scene` (the job scripts) says the same."""
+    from pydem.scene_file import scene_identity
+    for name, text in (("zero.toml", ""), ("blank.toml", "\n  \n\t\n"), ("comments.toml", "# a scene\n\n  # soon\n")):
+        path = tmp_path / name
+        path.write_text(text)
+        rc, out, err = run(capsys, path, "--steps", 5, "--out", tmp_path / "out")
+        assert rc == 2, err
+        line = one_line_error(err, str(path), "empty")
+        assert "domain = " not in line
+        with pytest.raises(ConfigError, match="empty"):
+            scene_identity(path)
+    assert not (tmp_path / "out").exists()
+
+
 def test_output_folder_that_cannot_be_created_exits_74(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     rc, out, err = run(capsys, "bounce", "--steps", 5, "--out", tmp_path / "file" / "sub")
