@@ -136,7 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "scene is not SCENE (another name or particle count); the job scripts pass their scene")
     r.add_argument("--overwrite", action="store_true",
                    help="a fresh run replaces another run's snapshots and checkpoints in the output folder")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="no progress (a bar on a terminal; elsewhere a plain "
+                   "line every PYDEM_PROGRESS_INTERVAL seconds, default 10)")
     r.set_defaults(fn=cmd_run)
 
     s = sub.add_parser("scenes", help="list the built-in scenes")

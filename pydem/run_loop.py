@@ -269,7 +269,8 @@ def _steps(sim, spec, writer, observers, restart, end, every, caught, ranks, sta
     try:
         check_signal(sim)                   # a signal during the setup: checkpoint this step and stop
         if end > sim.step:
-            sim.run(steps=end - sim.step, observers=observers, progress=progress)
+            # progress (a tqdm bar on a terminal, else a plain line every few seconds) from rank 0 only
+            sim.run(steps=end - sim.step, observers=observers, progress=progress and ranks.root)
     except _Stop:
         path = writer.checkpoint(sim, spec, wait=True)
         writer.close()

@@ -1,9 +1,14 @@
 """`pydem run` / `pydem analyze` on bad input: one line naming the option (or field) and the value, exit 2;
 an output folder that cannot be made: exit 74; a folder holding another run: refused unless --overwrite;
 a restart applies --steps/--duration/--every and refuses what it cannot continue; a signal during the
-startup: exit 75. Tiny runs of the built-in 'bounce' scene (one sphere), in process."""
+startup: exit 75; an empty scene file says so; without a terminal, progress comes as plain lines. Tiny
+runs of the built-in 'bounce' scene (one sphere), in process (the progress lines by subprocess)."""
 import os
+import re
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -232,3 +237,41 @@ file = "b.h5"
     monkeypatch.setattr(generators, "lattice", lambda *a, **k: 1 / 0)
     monkeypatch.setattr(generators, "random_fill", lambda *a, **k: 1 / 0)
     assert scene_identity(tmp_path / "mixed.toml") == ("mixed", 34)
+
+
+def test_progress_shows_as_plain_lines_without_a_terminal(tmp_path):
+    """A batch job (stdout and stderr piped, no TTY) gets a plain progress line every
+    PYDEM_PROGRESS_INTERVAL seconds (0 here: at every update) on stderr: steps done/total, simulated
+    time, particle-steps/s, ETA; --quiet gets none. No tqdm bar (no carriage returns) in a log."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYDEM_PROGRESS_INTERVAL="0",
+               PYTHONPATH=str(root) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    pattern = re.compile(r"^pydem: steps (\d+)/600 \(\d+%\), t = \S+ s, \S+ particle-steps/s, ETA \d+:\d\d:\d\d$")
+    for quiet in (False, True):
+        cmd = [sys.executable, "-m", "pydem", "run", "bounce", "--steps", "600", "--out", str(tmp_path / f"o{quiet}")]
+        res = subprocess.run(cmd + (["--quiet"] if quiet else []), cwd=tmp_path, env=env, capture_output=True,
+                             text=True, timeout=120)
+        assert res.returncode == 0, res.stderr
+        steps = [int(m.group(1)) for m in map(pattern.match, res.stderr.splitlines()) if m]
+        if quiet:
+            assert not steps and "ETA" not in res.stderr
+        else:
+            assert steps and steps == sorted(steps) and steps[-1] == 600, res.stderr
+            assert "\r" not in res.stderr
+        assert "ETA" not in res.stdout               # stdout keeps the run's own report
+
+
+def test_progress_line_reads_steps_time_rate_and_eta():
+    import io
+    from pydem.progress import ProgressBar
+    buf = io.StringIO()
+    bar = ProgressBar(1000, 50, 1e-6, terminal=False, interval=0.0, stream=buf)
+    bar.update(250, 2.5e-4)
+    bar.close()
+    assert re.match(r"pydem: steps 250/1000 \(25%\), t = 0.00025 s, \S+ particle-steps/s, ETA \d+:\d\d:\d\d$",
+                    buf.getvalue().strip())
+    assert bar.line(2.5e-4, 10.0) == "pydem: steps 250/1000 (25%), t = 0.00025 s, 1.25e+03 particle-steps/s, ETA 0:00:30"
+    quiet = io.StringIO()
+    bar = ProgressBar(1000, 50, 1e-6, terminal=False, interval=3600.0, stream=quiet)
+    bar.update(500, 5e-4)
+    assert quiet.getvalue() == ""                     # not before the interval has passed
