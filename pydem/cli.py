@@ -108,7 +108,7 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import main as bench_main
+    from .bench.cli import main as bench_main
     return bench_main(args)
 
 
@@ -136,14 +136,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "scene is not SCENE (another name or particle count); the job scripts pass their scene")
     r.add_argument("--overwrite", action="store_true",
                    help="a fresh run replaces another run's snapshots and checkpoints in the output folder")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="no progress (a bar on a terminal; elsewhere a plain "
+                   "line every PYDEM_PROGRESS_INTERVAL seconds, default 10)")
     r.set_defaults(fn=cmd_run)
 
     s = sub.add_parser("scenes", help="list the built-in scenes")
     s.set_defaults(fn=cmd_scenes)
 
-    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (docs/gpu.md)")
-    from .bench import add_arguments as bench_args
+    b = sub.add_parser("bench", help="particle-steps per second on the benchmark scenes (pydem.bench.scenes)")
+    from .bench.cli import add_arguments as bench_args
     bench_args(b)
     b.set_defaults(fn=cmd_bench)
 
