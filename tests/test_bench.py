@@ -63,7 +63,7 @@ def test_cuda_bench_description_splits_the_step_time():
     r = dict(card="X", particle_steps_per_s=2.0e9, n=1000, steps=2000, warmup=200, velocity_estimate="extrapolated2",
              bytes_per_particle=123.4, state_bytes_per_particle=109, mean_listed=6.0, slots=7, seconds=4.0,
              step_kernel_ms=1.5, resort_ms=10.0, n_rebuilds=40, resort_phases_ms={"sort": 6.0, "list build": 4.0},
-             achieved_bw=1.5e12, min_bytes_per_step=300, issue_bw=0.6e12, issue_min_bytes=120, copy_bw=3.0e12,
+             achieved_bw=1.5e12, min_bytes_per_step=300, roofline_bw=0.6e12, roofline_bytes=120, copy_bw=3.0e12,
              window_share=0.84, window_halo=64, window_rest_share=0.97, window_rest=2,
              tuning=["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"])
     text = describe(r)

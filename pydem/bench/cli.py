@@ -31,10 +31,10 @@ def add_arguments(p):
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--after", type=int, default=0, help="run this many steps before the warm-up (pour: 20000)")
     p.add_argument("--out", default="bench-out")
-    p.add_argument("--work-precision", action="store_true", help="run time against error study (issue 4)")
+    p.add_argument("--work-precision", action="store_true", help="run time against error study")
     p.add_argument("--quick", action="store_true", help="work-precision: a reduced sweep")
     p.add_argument("--snapshot-overhead", action="store_true",
-                   help="time a run writing a snapshot every 1,000 steps against one writing none (issue 5)")
+                   help="time a run writing a snapshot every 1,000 steps against one writing none")
     p.add_argument("--domains", type=int, nargs="+", metavar="K",
                    help="time sc-dense on K subdomains of one process against the single-domain run")
     p.add_argument("--peer-bundle", metavar="TAR_XZ",
@@ -129,7 +129,7 @@ def _card(backend: str):
 
 
 def _snapshot_overhead(args, out: Path) -> int:
-    """Snapshot every 1,000 steps against none, sc-dense at each --n, the chosen backend (issue 5)."""
+    """Snapshot every 1,000 steps against none, sc-dense at each --n, the chosen backend."""
     from . import scenes
     from ..simulation import Simulation
     from .snapshot_overhead import snapshot_overhead_bench

@@ -132,8 +132,8 @@ def min_bytes_per_step(be) -> float:
     return b
 
 
-def issue_min_bytes(be) -> float:
-    """The issue's count: own state read and written, six history slots read and written (friction)."""
+def roofline_bytes(be) -> float:
+    """The byte roofline: own state read and written, six history slots read and written (friction)."""
     r = np.dtype(be.rdt).itemsize
     b = 2 * (6 * r) + 2 * (3 * r) + 2 * r  # x, v_est read + written, v_half read + written, path
     if be.f.friction:
@@ -210,7 +210,7 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                window_halo=halo, window_share=window_share(be, halo), window_rest=rest,
                window_rest_share=window_share(be, halo, rest),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
-               issue_min_bytes=issue_min_bytes(be), issue_bw=issue_min_bytes(be) * n * steps / wall,
+               roofline_bytes=roofline_bytes(be), roofline_bw=roofline_bytes(be) * n * steps / wall,
                velocity_estimate=model.features.extrapolate_linear and "extrapolated2" or
                ("extrapolated" if model.features.extrapolate_velocity else "half_step"))
     del be
@@ -243,8 +243,8 @@ def describe(r: dict) -> str:
         f"  per step {per_step:.3f} ms: step kernel {r['step_kernel_ms']:.3f} ms, re-sorts {sort_share:.3f} ms "
         f"({r['n_rebuilds']} of {r['resort_ms']:.2f} ms: {phases} ms), the rest {max(rest, 0.0):.3f} ms",
         f"  bandwidth: {r['achieved_bw'] / 1e12:.2f} TB/s of this design's {r['min_bytes_per_step']:.0f} B per "
-        f"particle-step{pct(r['achieved_bw'])}; {r['issue_bw'] / 1e12:.2f} TB/s of the issue's "
-        f"{r['issue_min_bytes']:.0f} B{pct(r['issue_bw'])}",
+        f"particle-step{pct(r['achieved_bw'])}; {r['roofline_bw'] / 1e12:.2f} TB/s of the roofline's "
+        f"{r['roofline_bytes']:.0f} B{pct(r['roofline_bw'])}",
     ])
 
 

@@ -1,4 +1,4 @@
-"""Work-precision benchmark (issue 4): run time against error for the knobs that trade speed for accuracy.
+"""Work-precision benchmark: run time against error for the knobs that trade speed for accuracy.
 
     rows = run_work_precision("runs/wp", backends=("numpy",), quick=False)
 

@@ -1,5 +1,5 @@
 #!/bin/bash
-# One GPU call (<= 10 min) of issue 3's size sweep and the subdomain cost, written as text and one
+# One GPU call (<= 10 min) of the size sweep and the subdomain cost, written as text and one
 # merged JSON (the device tool returns at most 8 files):
 #   bash pydem/bench/probes/gpu_sizes.sh RESULTS_DIR
 # sc-dense frictional and frictionless over N = 47^3 (1.0e5) .. 160^3 (4.1M), frictionless through

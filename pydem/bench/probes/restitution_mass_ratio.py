@@ -1,5 +1,5 @@
 """Binary collision at mass ratio 1000 (radius ratio 10, e = 0.5), 9 start phases around gap = r: the
-"known open finding" of notes/accuracy.md. PYTHONPATH=. python pydem/bench/probes/restitution_mass_ratio.py"""
+known open finding (docs/accuracy.md). PYTHONPATH=. python pydem/bench/probes/restitution_mass_ratio.py"""
 import math, warnings
 import numpy as np
 from pydem import Domain, Material, Particles, Scene, Simulation

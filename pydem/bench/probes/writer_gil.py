@@ -1,4 +1,4 @@
-"""Does the snapshot writer thread hold the GIL in long stretches? (notes/io.md, issue 5)
+"""Does the snapshot writer thread hold the GIL in long stretches? (docs/io.md)
 
 A stand-in for the stepping thread (a little Python per "launch", then a GIL-free 0.5 ms wait, as
 a thread waiting on the GPU) runs while 1M-particle snapshots in the CUDA backend's host layout
