@@ -158,54 +158,6 @@ __device__ __forceinline__ void report(unsigned long long* err, unsigned long lo
 #define WALL_CODE(w) (SLOT_MASK - (unsigned)(w))
 #define IS_WALL(code) ((code) > SLOT_MASK - 64u)
 
-// ---- tuning variants of the contact math and the loads (PYDEM_KERNEL_DEFINES, notes/gpu.md) ----
-// FAST_MATH: float32 contact math takes 1/|d| from the hardware's reciprocal square root (rsqrtf,
-// about 2 ulp) instead of an IEEE square root and a division, whose slow-path branches are a sixth of
-// the frictional step kernel's instructions; the Coulomb test compares squares, so a sticking contact
-// takes no square root. Contact math in double (mixed and float64 builds) is unchanged by it.
-#if defined(FAST_MATH) && !defined(CREAL_DOUBLE)
-#define FAST_CONTACT_MATH 1
-#endif
-
-// ld_once: a load of a row that only its own thread reads, once a step (its list entries, history,
-// v_half, a(t-dt)). With STREAM_LOADS it bypasses L1 (ld.global.nc.L1::no_allocate), so that L1 keeps
-// the partner rows the neighbouring threads gather; the read-only path is right because each such
-// element is read by its owner before the owner writes it, and by no other thread. Without
-// STREAM_LOADS it is a plain load. The asm clobbers "memory": without it the compiler sees a load that
-// reads no memory and may move it after the owner's store to the same row (a(t-dt) is overwritten by
-// a(t), whose value does not depend on the load, so nothing else orders the two).
-template <typename T>
-__device__ __forceinline__ T ld_once(const T* p) { return *p; }
-#if defined(STREAM_LOADS) && !defined(PYDEM_CPU_EMULATION)
-__device__ __forceinline__ float ld_once(const float* p)
-{
-    float r;
-    asm("ld.global.nc.L1::no_allocate.f32 %0, [%1];" : "=f"(r) : "l"(p) : "memory");
-    return r;
-}
-__device__ __forceinline__ double ld_once(const double* p)
-{
-    double r;
-    asm("ld.global.nc.L1::no_allocate.f64 %0, [%1];" : "=d"(r) : "l"(p) : "memory");
-    return r;
-}
-__device__ __forceinline__ unsigned int ld_once(const unsigned int* p)
-{
-    unsigned int r;
-    asm("ld.global.nc.L1::no_allocate.u32 %0, [%1];" : "=r"(r) : "l"(p) : "memory");
-    return r;
-}
-#ifndef REAL_DOUBLE
-__device__ __forceinline__ float4 ld_once(const float4* p)
-{
-    float4 r;
-    asm("ld.global.nc.L1::no_allocate.v4.f32 {%0,%1,%2,%3}, [%4];"
-        : "=f"(r.x), "=f"(r.y), "=f"(r.z), "=f"(r.w) : "l"(p) : "memory");
-    return r;
-}
-#endif
-#endif
-
 struct c3 { creal x, y, z; };
 struct r3 { real x, y, z; };
 __device__ __forceinline__ c3 mk3(creal x, creal y, creal z) { c3 r; r.x = x; r.y = y; r.z = z; return r; }

@@ -12,10 +12,8 @@ struct Law { creal k, gamma, two_beta, kt, gamma_t, mu; };
 // gam (ddot / 2 + sign(ddot) delta / dt), no division (pydem/contact_law.py dashpot says why).
 __device__ __forceinline__ creal dashpot(creal gam, creal delta, creal ddot)
 {
-#ifndef DASHPOT_SAMPLED       // -DDASHPOT_SAMPLED: the plain point sample, for a bench A/B of the weight's
-    if (delta < fabs(ddot) * (creal)P_DT)   // cost only (not the reference's law: parity fails under it)
+    if (delta < fabs(ddot) * (creal)P_DT)
         return gam * ((creal)0.5 * ddot + copysign(delta, ddot) * (creal)(1.0 / P_DT));
-#endif
     return gam * ddot;
 }
 #endif
@@ -52,15 +50,9 @@ __device__ __forceinline__ c3 coulomb(const Law& L, c3& xi, c3 vt, creal fn)
 {
     c3 ft = sub(scale(xi, -L.kt), scale(vt, L.gamma_t));
     creal cap = L.mu * (fn > (creal)0 ? fn : (creal)0);
-#ifdef FAST_CONTACT_MATH
-    const creal mag2 = dot(ft, ft);
-    if (mag2 > cap * cap) {                  // mag2 > 0 here
-        creal s = cap * rsqrtf(mag2);
-#else
     creal mag = sqrt(dot(ft, ft));
     if (mag > cap) {
         creal s = cap / (mag > (creal)0 ? mag : (creal)1);
-#endif
         ft = scale(ft, s);
         if (L.kt > (creal)0) {
             c3 num = add(ft, scale(vt, L.gamma_t));

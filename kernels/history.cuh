@@ -34,11 +34,7 @@ __device__ __forceinline__ size_t xi_at(int c, int s, int i, int n) { return ((s
 // pass a store that could alias it), which takes the history's latency off the per-slot chain.
 __device__ __forceinline__ c3 xi_load(const creal* __restrict__ hxi, int s, int i, int n)
 {
-#ifdef STREAM_LOADS
-    return mk3(ld_once(hxi + xi_at(0, s, i, n)), ld_once(hxi + xi_at(1, s, i, n)), ld_once(hxi + xi_at(2, s, i, n)));
-#else
     return mk3(__ldg(hxi + xi_at(0, s, i, n)), __ldg(hxi + xi_at(1, s, i, n)), __ldg(hxi + xi_at(2, s, i, n)));
-#endif
 }
 __device__ __forceinline__ void xi_store(creal* __restrict__ hxi, int s, int i, int n, c3 xi)
 {

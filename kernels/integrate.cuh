@@ -5,43 +5,25 @@
 //   neither (half_step):     v_est = v_half
 // prime: v_half = v0 - (dt/2) a, x unchanged (and a_prev := a, so extrapolated2's first estimate is v0).
 // Also the per-step checks (finite, inside the box, path length since the last list build < P_STALE).
-// Reads (given by the caller, `OwnRows`): vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA);
-// rotation: wh[i], alp[3N]. Writes: xn[i], vn[i] (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation:
+// Reads: vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA); rotation: wh[i], alp[3N]. Writes: xn[i], vn[i] (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation:
 // wn, wh, alp; maxpath, err.
 #pragma once
 #include "common.cuh"
 
-// What integration reads of a particle's own rows (the caller loads them, from global memory or, with
-// STAGE_REST, from the copies staged with the step's other loads): v_half with the path length and,
-// with EXTRAP2 outside the prime, a(t - dt); the same for the rotation (omega_half, alpha(t - dt)).
-struct OwnRows { real4 vh; real ap[3]; real4 wh; real alp[3]; };
-
-// Load the translational (part 0) or rotational (part 1) rows of particle i from global memory.
-template <int part>
-__device__ __forceinline__ void load_own_rows(OwnRows& o, int i, int n, bool prime, const real4* __restrict__ vh,
-                                              const real* __restrict__ ap, const real4* __restrict__ wh,
-                                              const real* __restrict__ alp)
-{
-    const real4* row = part == 0 ? vh : wh;
-    const real* prev = part == 0 ? ap : alp;
-    real4& r = part == 0 ? o.vh : o.wh;
-    real* p = part == 0 ? o.ap : o.alp;
-    r = ld_once(row + i);
-#if defined(EXTRAP2)
-    if (!prime) { p[0] = ld_once(prev + i); p[1] = ld_once(prev + n + i); p[2] = ld_once(prev + 2 * (size_t)n + i); }
-#endif
-}
-
 __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2 v2, c3 F, real inv_m,
-        const OwnRows& own, real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, real* __restrict__ ap, bool prime,
+        real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, real* __restrict__ ap, bool prime,
         unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err, long long step)
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
+    real4 v = vh[i];
+#if defined(EXTRAP2)
+    real prev[3];                                   // a(t - dt) (the prime has none)
+    if (!prime) { prev[0] = ap[i]; prev[1] = ap[(size_t)n + i]; prev[2] = ap[2 * (size_t)n + i]; }
+#endif
     real ax = (real)F.x * inv_m, ay = (real)F.y * inv_m, az = (real)F.z * inv_m;
 #ifdef GRAVITY
     ax += (real)P_GX; ay += (real)P_GY; az += (real)P_GZ;
 #endif
-    real4 v = own.vh;
     real4 x = x4;
     if (prime) {
         const real ph = (real)P_PRIME_HALF;
@@ -54,7 +36,7 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
     }
 #if defined(EXTRAP2)
     real px = ax, py = ay, pz = az;
-    if (!prime) { px = own.ap[0]; py = own.ap[1]; pz = own.ap[2]; }
+    if (!prime) { px = prev[0]; py = prev[1]; pz = prev[2]; }
     x.w = (v.x + dt * ax) - half * px;
     const real2 ve = {(v.y + dt * ay) - half * py, (v.z + dt * az) - half * pz};
     ap[i] = ax; ap[(size_t)n + i] = ay; ap[2 * (size_t)n + i] = az;
@@ -92,12 +74,16 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
 }
 
 #ifdef ROTATION
-__device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 T, real inv_I, const OwnRows& own,
+__device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 T, real inv_I,
         real4* __restrict__ wn, real4* __restrict__ wh, real* __restrict__ alp, bool prime)
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
+    real4 w = wh[i];
+#if defined(EXTRAP2)
+    real prev[3];                                   // alpha(t - dt) (the prime has none)
+    if (!prime) { prev[0] = alp[i]; prev[1] = alp[(size_t)n + i]; prev[2] = alp[2 * (size_t)n + i]; }
+#endif
     const real ax = (real)T.x * inv_I, ay = (real)T.y * inv_I, az = (real)T.z * inv_I;
-    real4 w = own.wh;
     if (prime) {
         const real ph = (real)P_PRIME_HALF;
         w.x = west.x - ph * ax; w.y = west.y - ph * ay; w.z = west.z - ph * az;
@@ -107,7 +93,7 @@ __device__ __forceinline__ void integrate_rotation(int i, int n, real4 west, c3 
     real4 e;
 #if defined(EXTRAP2)
     real px = ax, py = ay, pz = az;
-    if (!prime) { px = own.alp[0]; py = own.alp[1]; pz = own.alp[2]; }
+    if (!prime) { px = prev[0]; py = prev[1]; pz = prev[2]; }
     e.x = (w.x + dt * ax) - half * px; e.y = (w.y + dt * ay) - half * py; e.z = (w.z + dt * az) - half * pz;
     alp[i] = ax; alp[(size_t)n + i] = ay; alp[2 * (size_t)n + i] = az;
 #elif defined(EXTRAP)

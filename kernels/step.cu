@@ -21,7 +21,19 @@
 #include "history.cuh"
 #include "walls.cuh"
 #include "integrate.cuh"
-#include "step_tuning.cuh"
+
+// launch knobs (PYDEM_KERNEL_DEFINES may set them; kernel_loader reads STEP_BLOCK for the launches)
+#ifndef STEP_BLOCK
+#define STEP_BLOCK 128
+#endif
+#ifndef STEP_MINBLOCKS
+#ifdef FRICTION
+#define STEP_MINBLOCKS 4
+#else
+#define STEP_MINBLOCKS 8
+#endif
+#endif
+static_assert(STEP_BLOCK % 32 == 0, "STEP_BLOCK must be a multiple of 32 (whole warps)");
 
 #define LSLOTS (SLOTS + NWALLS)   // capacity of the mode-2 contact listing (pairs + walls)
 
@@ -45,22 +57,16 @@ struct Partner { real4 x; real2 v; real4 w; c3 xi; };
 template <int mode>
 __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n,
                                               const real4* __restrict__ xc, const real2* __restrict__ vc,
-                                              const real4* __restrict__ wc, const creal* __restrict__ hxi,
-                                              Window& win)
+                                              const real4* __restrict__ wc, const creal* __restrict__ hxi)
 {
     const int j = partner_row(e, i);
-#ifdef STAGE_WINDOW
-    if (!staged_rows<mode>(p.x, p.v, p.w, j, win))      // from shared memory when the block staged them
-#endif
-    {
-        p.x = xc[j];
-        p.v = vc[j];
+    p.x = xc[j];
+    p.v = vc[j];
 #ifdef ROTATION
-        p.w = wc[j];
+    p.w = wc[j];
 #endif
-    }
 #ifdef FRICTION
-    p.xi = (mode != 1 && (e & SLOT_TOUCH)) ? slot_xi<mode>(hxi, s, i, n, win) : mk3(0, 0, 0);   // (prime: zero)
+    p.xi = (mode != 1 && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);   // (prime: zero)
 #endif
 }
 
@@ -155,13 +161,8 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
         ++listed;
         return;
     }
-#ifdef FAST_CONTACT_MATH
-    const creal inv_dist = rsqrtf(dist2);
-    const creal dist = dist2 * inv_dist;
-#else
     const creal dist = sqrt(dist2);
     const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
-#endif
     const c3 nrm = scale(d, inv_dist);
     const creal delta = rsum - dist;
     const real rmin = me.r < r_j ? me.r : r_j;
@@ -204,45 +205,14 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
     F = add(F, f);
 }
 
-// Sum of c over the `lanes` threads of a particle's group (a fixed butterfly: every lane gets the same
-// bits, run to run).
-template <int lanes>
-__device__ __forceinline__ c3 group_sum(c3 c, unsigned int mask)
-{
-#pragma unroll
-    for (int o = lanes / 2; o > 0; o /= 2) {
-        c.x += __shfl_xor_sync(mask, c.x, o);
-        c.y += __shfl_xor_sync(mask, c.y, o);
-        c.z += __shfl_xor_sync(mask, c.z, o);
-    }
-    return c;
-}
-
-// The body of the three kernels. `lanes` threads share particle i = thread / lanes: lane l computes
-// slots l, l + lanes, l + 2 lanes, ... (so more slots' loads are in flight per particle: the step is
-// bound by load latency), the group sums its forces with shuffles, and lane 0 adds the walls and
-// integrates. lanes = 1 is one thread per particle. The listing mode (2) runs with lanes = 1 only.
-template <int mode, int lanes>
+// The body of the three kernels: one thread per particle i (sorted order).
+template <int mode>
 __device__ __forceinline__ void step_body(STEP_PARAMS)
 {
-    static_assert(lanes == 1 || lanes == 2 || lanes == 4 || lanes == 8 || lanes == 16 || lanes == 32,
-                  "STEP_LANES must be a power of two up to 32");
-    static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
-    // n * lanes threads may pass 2^31: the lanes build counts threads in 64 bits
     // the listing runs over particles lfirst .. lfirst + lrows - 1 (a chunk: its buffers are lrows wide)
-    const int i_at = lanes == 1 ? (mode == 2 ? lfirst : 0) + (int)(blockIdx.x * blockDim.x + threadIdx.x)
-                                : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
+    const int i = (mode == 2 ? lfirst : 0) + (int)(blockIdx.x * blockDim.x + threadIdx.x);
     const int i_end = mode == 2 ? lfirst + lrows : n;    // (the host keeps lfirst + lrows <= n)
-    const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
-#ifdef STAGE_WINDOW
-    // every thread of the block takes part in staging the window: one past the end loads the last
-    // row's data (never used) and leaves after the barrier (a block exists only where n >= 1)
-    const bool live = i_at < i_end;
-    const int i = live ? i_at : i_end - 1;
-#else
-    if (i_at >= i_end) return;                       // a group's lanes leave together (STEP_BLOCK % lanes == 0)
-    const int i = i_at;
-#endif
+    if (i >= i_end) return;
     constexpr bool prime = mode == 1;
     Own me;
     me.x = xc[i];
@@ -268,109 +238,20 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
-#ifdef STAGE_WINDOW
-    const int cnt = live ? (int)hcount[i] : 0;   // (a thread past the end stages no column of its own)
-#else
     const int cnt = hcount[i];
-#endif
-    constexpr int PER = (SLOTS + lanes - 1) / lanes;      // slots of one lane: k-th is slot lane + k * lanes
-    unsigned int ent[PER];
+    unsigned int ent[SLOTS];
 #pragma unroll
-    for (int k = 0; k < PER; ++k) {
-        const int s = lane + k * lanes;
-#ifdef PREFETCH_ALWAYS
-        // (the entry is loaded whether or not the slot is listed, in flight with the count: every slot's
-        // row exists; an unlisted one reads as 0)
-        const unsigned int raw = ld_once(hidx + slot_at(s < SLOTS ? s : SLOTS - 1, i, n));
-        ent[k] = (s < cnt) ? raw : 0u;
-#else
-        ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
-#endif
-    }
-    Window win = stage_window<mode, lanes>(xc, vc, wc, hxi, vh, ap, wh, alp, ent, cnt, lane, i, n);
-#ifdef STAGE_WINDOW
-    if (!live) return;
-#endif
+    for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
 
-#ifdef STAGE_PARTNERS
-    // every slot's partner data goes to shared memory first (all in flight at once); each thread stages
-    // and later reads only its own column, so no barrier is needed. The listing (mode 2: one thread
-    // per particle, run only for contact output) loads as the default does.
-    constexpr bool stage = mode != 2;
-    __shared__ real4 s_x[stage ? PER : 1][STEP_BLOCK];
-    __shared__ real2 s_v[stage ? PER : 1][STEP_BLOCK];
-#ifdef ROTATION
-    __shared__ real4 s_w[stage ? PER : 1][STEP_BLOCK];
-#endif
-    const int t = threadIdx.x;
-    if constexpr (stage) {
-#pragma unroll
-        for (int k = 0; k < PER; ++k) {
-            if (lane + k * lanes >= cnt) break;
-            const int j = partner_row(ent[k], i);
-            copy_async(&s_x[k][t], xc + j);
-            copy_async(&s_v[k][t], vc + j);
-#ifdef ROTATION
-            copy_async(&s_w[k][t], wc + j);
-#endif
-        }
-        copy_async_wait_all();
-    }
-#else
-    constexpr bool stage = false;
-#endif
-    // the default keeps the next slot's loads in flight while it computes this one; STAGE_REST's slots
-    // read shared memory (all staged at once), where that only holds registers (8 more)
-#ifdef STAGE_REST
-    constexpr bool pipelined = false;
-#else
-    constexpr bool pipelined = !stage;
-#endif
+    // the next slot's loads are in flight while this one computes
     Partner next;
-    if constexpr (pipelined) {
-        if (lane < cnt) fetch_partner<mode>(next, ent[0], lane, i, n, xc, vc, wc, hxi, win);
-    }
+    if (cnt > 0) fetch_partner<mode>(next, ent[0], 0, i, n, xc, vc, wc, hxi);
 #pragma unroll
-    for (int k = 0; k < PER; ++k) {
-        const int s = lane + k * lanes;
+    for (int s = 0; s < SLOTS; ++s) {
         if (s >= cnt) break;
-        Partner cur;
-#ifdef STAGE_PARTNERS
-        if constexpr (stage) {
-            cur.x = s_x[k][t];
-            cur.v = s_v[k][t];
-#ifdef ROTATION
-            cur.w = s_w[k][t];
-#endif
-#ifdef FRICTION
-            cur.xi = (!prime && (ent[k] & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
-#endif
-        }
-#endif
-        if constexpr (!stage && !pipelined) fetch_partner<mode>(cur, ent[k], s, i, n, xc, vc, wc, hxi, win);
-        if constexpr (pipelined) {
-            cur = next;
-#ifdef PREFETCH_ALWAYS
-            // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a
-            // slot past the count has entry 0, so row 0 is read and never used, and the loads and the
-            // copy into `cur` need no predicate: fewer moves and branches a slot)
-            if (k + 1 < PER) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
-#else
-            if (k + 1 < PER && s + lanes < cnt) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
-#endif
-        }
-        slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);
-    }
-
-    if (lanes > 1) {
-        // the group's lanes: `lanes` consecutive lanes of one warp (STEP_BLOCK is a multiple of 32)
-        const unsigned int group = (lanes == 32 ? 0xFFFFFFFFu : ((1u << lanes) - 1u))
-                                   << ((threadIdx.x & 31) & ~(unsigned)(lanes - 1));
-        F = group_sum<lanes>(F, group);
-#ifdef ROTATION
-        T = group_sum<lanes>(T, group);
-#endif
-        if (lane != 0) return;
+        const Partner cur = next;
+        if (s + 1 < SLOTS && s + 1 < cnt) fetch_partner<mode>(next, ent[s + 1], s + 1, i, n, xc, vc, wc, hxi);
+        slot_contact<mode>(me, cur, ent[s], s, i, F, T, listed, overflow, STEP_ARGS);
     }
 
 #if NWALLS > 0 && !defined(FRICTION)
@@ -403,31 +284,26 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    OwnRows own;
-    own_rows<mode, 0>(own, i, n, vh, ap, wh, alp, win);
-    integrate_particle(i, n, me.x, me.v, F, inv_m, own, xn, vn, vh, ap, prime, maxpath, err, step);
+    integrate_particle(i, n, me.x, me.v, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
     const real inv_I = (real)1 / ((real)0.4 * me.m * me.r * me.r);
 #else
     const real inv_I = (real)P_INVI;
 #endif
-    own_rows<mode, 1>(own, i, n, vh, ap, wh, alp, win);
-    integrate_rotation(i, n, me.w4, T, inv_I, own, wn, wh, alp, prime);
+    integrate_rotation(i, n, me.w4, T, inv_I, wn, wh, alp, prime);
 #endif
 }
 
-// dem_step and dem_prime run STEP_LANES threads per particle (the host launches n * STEP_LANES
-// threads for them), dem_contacts one.
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS)
 {
-    step_body<0, STEP_LANES>(STEP_ARGS);
+    step_body<0>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS)
 {
-    step_body<1, STEP_LANES>(STEP_ARGS);
+    step_body<1>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS)
 {
-    step_body<2, 1>(STEP_ARGS);
+    step_body<2>(STEP_ARGS);
 }

@@ -28,7 +28,6 @@ from dataclasses import replace
 import numpy as np
 
 from . import bench_scenes
-from .backends import kernel_loader as kl
 from .model import Model
 from .physics import particle_masses
 
@@ -89,31 +88,6 @@ def live_contacts(be, chunk: int = CHUNK) -> float:
     live = sum(int((listed_slots(be, c0, c0 + chunk) & ((be.hidx[:, c0:c0 + chunk] >> 31) != 0)).sum().get())
                for c0 in range(0, be.n, chunk))
     return live / be.n
-
-
-def window_share(be, halo: int = 64, rest: int = 0, chunk: int = CHUNK) -> float:
-    """Share of listed partners whose sorted index lies within `halo` rows of their particle's step
-    block (its first row - halo .. its last row + halo): what the STAGE_WINDOW variant reads from
-    shared memory instead of global memory. With `rest` (STAGE_REST) also the first `rest` partners
-    outside it of each thread (a lane's slots, in slot order), which that variant stages too. Walls and a
-    slot past the count do not count."""
-    cp, n = be.cp, be.n
-    per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
-    staged = listed = 0
-    for c0 in range(0, n, chunk):
-        c1 = min(n, c0 + chunk)
-        first = (cp.arange(c0, c1, dtype=np.int64) // per_block) * per_block
-        j = (be.hidx[:, c0:c1] & 0x7FFFFFFF).astype(np.int64)
-        pair = listed_slots(be, c0, c1) & (j < n)               # wall codes lie above every index
-        near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
-        staged += int(near.sum().get())
-        listed += int(pair.sum().get())
-        if rest:
-            outside = pair & ~near
-            for lane in range(be.step_lanes):                   # lane l computes slots l, l + lanes, ...
-                rank = outside[lane::be.step_lanes].astype(np.int32).cumsum(axis=0)
-                staged += int((outside[lane::be.step_lanes] & (rank <= rest)).sum().get())
-    return float(staged) / listed if listed else 0.0
 
 
 def min_bytes_per_step(be) -> float:
@@ -195,8 +169,6 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
     resort_ms = cp.cuda.get_elapsed_time(marks[0][1], marks[-1][1])
     be._raise_errors()
     mb = min_bytes_per_step(be)
-    halo = kl.define_value(be.built_flags, "STAGE_WINDOW", 64)     # (the build's, else what it would be)
-    rest = kl.define_value(be.built_flags, "STAGE_REST", 2)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
                all_features=all_features, pre_steps=pre_steps,
                card=card_name(), steps=steps, warmup=warmup,
@@ -207,8 +179,6 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                slots=be.slots,
                mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
                tuning=[f for f in be.built_flags if f not in be.flags],
-               window_halo=halo, window_share=window_share(be, halo), window_rest=rest,
-               window_rest_share=window_share(be, halo, rest),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
                issue_min_bytes=issue_min_bytes(be), issue_bw=issue_min_bytes(be) * n * steps / wall,
                velocity_estimate=model.features.extrapolate_linear and "extrapolated2" or
@@ -237,9 +207,7 @@ def describe(r: dict) -> str:
         f"after {r['warmup']} warm-up, {r['velocity_estimate']}, tuning {' '.join(r.get('tuning') or ['none'])}",
         f"  memory: {r['bytes_per_particle']:.0f} B per particle at the peak while stepping "
         f"(state {r['state_bytes_per_particle']:.0f} B; list {r['mean_listed']:.1f} partners of "
-        f"{r['slots']} slots; {r.get('window_share', 0) * 100:.0f}% of partners within "
-        f"{r.get('window_halo', 64)} rows of their step block, {r.get('window_rest_share', 0) * 100:.0f}% with "
-        f"{r.get('window_rest', 2)} more a thread)",
+        f"{r['slots']} slots)",
         f"  per step {per_step:.3f} ms: step kernel {r['step_kernel_ms']:.3f} ms, re-sorts {sort_share:.3f} ms "
         f"({r['n_rebuilds']} of {r['resort_ms']:.2f} ms: {phases} ms), the rest {max(rest, 0.0):.3f} ms",
         f"  bandwidth: {r['achieved_bw'] / 1e12:.2f} TB/s of this design's {r['min_bytes_per_step']:.0f} B per "

@@ -1,9 +1,8 @@
 """The step kernels of kernels/step.cu run on the CPU: compiled as C++ with g++ through
 tests/emu/cuda_shim.h (warps as fibers, real shuffles) and driven by tests/emu/step_driver.h.
 
-CI has no GPU. This lets it check what the kernels compute: against the NumPy reference, and the
-tuning variants (STEP_LANES, STAGE_PARTNERS) against the default build. It cannot check what only a
-GPU shows: the memory model, nvcc's code, speed. The inputs are built as CudaBackend builds them:
+CI has no GPU. This lets it check what the kernels compute, against the NumPy reference. It cannot
+check what only a GPU shows: the memory model, nvcc's code, speed. The inputs are built as CudaBackend builds them:
 particles in id order, the list by brute force (every pair within r_i + r_j + skin; in frictional
 builds every wall too), no history, and the scene's own -D flags from kernel_loader.defines.
 

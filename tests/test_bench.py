@@ -64,16 +64,15 @@ def test_cuda_bench_description_splits_the_step_time():
              bytes_per_particle=123.4, state_bytes_per_particle=109, mean_listed=6.0, slots=7, seconds=4.0,
              step_kernel_ms=1.5, resort_ms=10.0, n_rebuilds=40, resort_phases_ms={"sort": 6.0, "list build": 4.0},
              achieved_bw=1.5e12, min_bytes_per_step=300, issue_bw=0.6e12, issue_min_bytes=120, copy_bw=3.0e12,
-             window_share=0.84, window_halo=64, window_rest_share=0.97, window_rest=2,
-             tuning=["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"])
+             tuning=["-DSTEP_BLOCK=256", "-DSTEP_MINBLOCKS=8"])
     text = describe(r)
     # 4 s / 2000 = 2 ms a step; 40 x 10 ms / 2000 = 0.2 ms of re-sorts; 2 - 1.5 - 0.2 = 0.3 ms left
     assert "per step 2.000 ms: step kernel 1.500 ms, re-sorts 0.200 ms" in text
     assert "the rest 0.300 ms" in text and "sort 6.00, list build 4.00 ms" in text
     assert "= 50% of the card's copy bandwidth (3.00 TB/s)" in text and "= 20% of" in text
     assert "123 B per particle at the peak" in text
-    assert "extrapolated2, tuning -DSTAGE_WINDOW=64 -DSTAGE_REST=2\n" in text
-    assert "84% of partners within 64 rows of their step block, 97% with 2 more a thread" in text
+    assert "extrapolated2, tuning -DSTEP_BLOCK=256 -DSTEP_MINBLOCKS=8\n" in text
+    assert "list 6.0 partners of 7 slots)\n" in text
 
 
 def test_largest_needs_the_cuda_backend(tmp_path):

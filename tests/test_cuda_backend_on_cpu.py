@@ -36,25 +36,6 @@ def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
     assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 22
 
 
-def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
-    """The tuning build that launches 4 threads a particle (CudaBackend._launch's n x lanes grid) and
-    stages partners in shared memory, through the backend: re-sorts, restart, reproducibility."""
-    k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
-    # 7: float64 dense, poly periodic, the three restarts (raw state; checkpoint bit for bit, float32 and
-    # float64), frictionless, bit-reproducible
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
-                      PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 7
-
-
-def test_gpu_parity_tests_pass_with_a_window_of_partners(tmp_path):
-    """The STAGE_WINDOW build through the backend (blocks of 32 with 8 rows each side, so that partners
-    fall inside and outside the window), with one partner outside it staged a thread (STAGE_REST: a
-    second one is read from global memory) and the next slot always prefetched."""
-    k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
-                      PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS") == 7
-
-
 def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
     """CudaSubdomainBackend: several subdomains of one process, and two MPI ranks, on one (stand-in) GPU."""
     assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "not two_gpus") >= 5

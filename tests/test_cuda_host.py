@@ -115,93 +115,25 @@ def test_state_from_copies_already_in_id_order_equals_the_sorting_path():
 
 def test_step_block_size_follows_the_kernel_flags(monkeypatch):
     """The host launches the step kernels with the block size the kernels were built for
-    (STEP_BLOCK, 128 unless a tuning flag sets it), and refuses tuning input that is not -D."""
+    (STEP_BLOCK, 128 unless a launch knob sets it), and refuses tuning input that is not a launch knob."""
     import pytest
     from pydem.backends import kernel_loader as kl
     assert kl.define_value(["-DFRICTION", "-DSLOTS=10"], "STEP_BLOCK", 128) == 128
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64")
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTEP_BLOCK=64")
     assert kl.define_value(["-DSLOTS=10"] + list(kl.tuning_defines()), "STEP_BLOCK", 128) == 64
     monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-O3")
     with pytest.raises(ValueError, match="only -D flags"):
         kl.tuning_defines()
-    # the integer knobs need values the launch can use (a bare -DSTEP_BLOCK would build 1-thread blocks)
-    for bad, why in (("-DSTEP_BLOCK", "STEP_BLOCK needs a positive integer"), ("-DSTEP_LANES=x", "STEP_LANES needs"),
-                     ("-DSTEP_BLOCK=48", "multiple of 32"), ("-DSTEP_LANES=3", "power of two"),
+    # the integer knobs need values the launch can use (a bare -DSTEP_BLOCK would build 1-thread blocks);
+    # a name no kernel reads is refused rather than passed on to do nothing
+    for bad, why in (("-DSTEP_BLOCK", "STEP_BLOCK needs a positive integer"), ("-DSTEP_BLOCK=x", "STEP_BLOCK needs"),
+                     ("-DSTEP_BLOCK=48", "multiple of 32"), ("-DSTEP_BLOCK=2048", "at most 1024"),
                      ("-DSTEP_MINBLOCKS=0", "STEP_MINBLOCKS needs"), ("-DSLOTS=32", "set by the scene"),
-                     ("-DFRICTION", "set by the scene"), ("-DP_DT=1e-9", "set by the scene")):
+                     ("-DFRICTION", "set by the scene"), ("-DP_DT=1e-9", "set by the scene"),
+                     ("-DSTEP_THREADS=4", "not a tuning knob")):
         monkeypatch.setenv("PYDEM_KERNEL_DEFINES", bad)
         with pytest.raises(ValueError, match=why):
             kl.tuning_defines()
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTEP_LANES=4 -DSTEP_BLOCK=256")
+    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTEP_MINBLOCKS=6 -DSTEP_BLOCK=256")
     fl = ["-DSLOTS=10"] + list(kl.tuning_defines())
-    assert (kl.define_value(fl, "STEP_LANES", 1), kl.define_value(fl, "STEP_BLOCK", 128)) == (4, 256)
-
-
-def test_stage_partners_is_left_out_where_the_build_cannot_take_it(monkeypatch):
-    """STAGE_PARTNERS stays where it fits 48 KB of shared memory on sm_80 or newer; elsewhere the
-    build goes on without it and says why (a mixed-precision run with rotation and 12 slots, or
-    history slots grown during a run, would otherwise stop with a compile error)."""
-    import pytest
-    from pydem.backends import kernel_loader as kl
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64")
-    f32 = ["-DFRICTION", "-DROTATION", "-DSLOTS=10"]                   # 10 x 64 x 40 B = 25.6 KB
-    assert "-DSTAGE_PARTNERS" in kl.build_tuning(f32, 90)
-    with pytest.warns(RuntimeWarning, match="no cp.async"):
-        assert "-DSTAGE_PARTNERS" not in kl.build_tuning(f32, 75)
-    f64 = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DSLOTS=12"]   # 12 x 64 x 80 B = 61 KB
-    assert kl.stage_bytes(f64 + ["-DSTEP_BLOCK=64"]) == 12 * 64 * 80
-    with pytest.warns(RuntimeWarning, match="61440 B of shared memory"):
-        kept = kl.build_tuning(f64, 90)
-    assert "-DSTAGE_PARTNERS" not in kept and "-DSTEP_BLOCK=64" in kept
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_PARTNERS -DSTEP_BLOCK=64 -DSTEP_LANES=4")
-    assert "-DSTAGE_PARTNERS" in kl.build_tuning(f64, 90)               # 3 slots a lane: 15 KB
-
-
-def test_window_columns_are_left_out_where_the_build_cannot_take_them(monkeypatch):
-    """STAGE_REST goes first (the window stays) when the window and the columns pass 48 KB of shared
-    memory; both go on a GPU without cp.async. Each time the build says why."""
-    import pytest
-    from pydem.backends import kernel_loader as kl
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_WINDOW=64 -DSTAGE_REST=2")
-    f32 = ["-DFRICTION", "-DROTATION", "-DSLOTS=12"]                    # 10,240 + 128 x (80 + 144 + 32) B
-    assert set(kl.build_tuning(f32, 90)) == {"-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"}
-    with pytest.warns(RuntimeWarning, match="no cp.async"):
-        assert kl.build_tuning(f32, 75) == ()
-    f64 = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DCREAL_DOUBLE", "-DSLOTS=12"]   # 20 KB + 32 KB
-    assert kl.window_bytes(f64 + ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]) == (256 * 80, 128 * (160 + 12 * 24 + 64))
-    with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build: the window and columns"):
-        assert kl.build_tuning(f64, 90) == ("-DSTAGE_WINDOW=64",)
-
-
-def test_default_tuning_is_overridden_flag_by_flag(monkeypatch):
-    """A build takes DEFAULT_TUNING for its kind (frictional or not) unless PYDEM_KERNEL_DEFINES sets the
-    same name, names another staging flag (the staging flags are one choice), or says -DNO_DEFAULT_TUNING;
-    the defaults pass the same shared-memory checks as the variables' flags."""
-    import pytest
-    from pydem.backends import kernel_loader as kl
-    monkeypatch.setattr(kl, "DEFAULT_TUNING", {"frictional": ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"),
-                                               "frictionless": ("-DSTEP_MINBLOCKS=12",)})
-    fr, nf = ["-DFRICTION", "-DROTATION", "-DSLOTS=7"], ["-DSLOTS=7"]
-    for env, want_fr, want_nf in (
-            ("", ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"), ("-DSTEP_MINBLOCKS=12",)),
-            ("-DFAST_MATH", ("-DSTAGE_WINDOW=64", "-DSTAGE_REST=2", "-DFAST_MATH"), ("-DSTEP_MINBLOCKS=12", "-DFAST_MATH")),
-            ("-DSTAGE_WINDOW=32", ("-DSTAGE_WINDOW=32",), ("-DSTEP_MINBLOCKS=12", "-DSTAGE_WINDOW=32")),
-            ("-DSTAGE_PARTNERS -DSTEP_MINBLOCKS=6", ("-DSTAGE_PARTNERS", "-DSTEP_MINBLOCKS=6"),
-             ("-DSTAGE_PARTNERS", "-DSTEP_MINBLOCKS=6")),
-            ("-DNO_DEFAULT_TUNING", (), ()),
-            ("-DNO_DEFAULT_TUNING -DSTEP_LANES=4", ("-DSTEP_LANES=4",), ("-DSTEP_LANES=4",))):
-        monkeypatch.setenv("PYDEM_KERNEL_DEFINES", env)
-        assert kl.build_tuning(fr, 90) == want_fr, env
-        assert kl.build_tuning(nf, 90) == want_nf, env
-    # a default this build can't take goes quietly (the build's own choice); the same flag set by the
-    # user warns with the reason
-    import warnings
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "")
-    big = ["-DFRICTION", "-DROTATION", "-DREAL_DOUBLE", "-DCREAL_DOUBLE", "-DSLOTS=12"]
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        assert kl.build_tuning(big, 90) == ("-DSTAGE_WINDOW=64",)
-        assert kl.build_tuning(fr, 75) == ()
-    monkeypatch.setenv("PYDEM_KERNEL_DEFINES", "-DSTAGE_WINDOW=64 -DSTAGE_REST=2")
-    with pytest.warns(RuntimeWarning, match="STAGE_REST left out of this build"):
-        assert kl.build_tuning(big, 90) == ("-DSTAGE_WINDOW=64",)
+    assert (kl.define_value(fl, "STEP_MINBLOCKS", 4), kl.define_value(fl, "STEP_BLOCK", 128)) == (6, 256)

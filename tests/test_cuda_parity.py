@@ -387,40 +387,22 @@ def test_sc_dense_smoke_float32(gpu):
     assert len(c["wall_particle"]) == 6 * 12 * 12
 
 
-@pytest.mark.parametrize("halo", [0, 16])
-def test_window_share_counts_listed_partners_near_their_block(gpu, halo):
-    """bench's window_share (the share of STAGE_WINDOW's shared-memory reads) against a brute-force
-    count over the backend's sorted positions: every pair within r_i + r_j + skin (the list's rule)."""
+def test_list_holds_every_partner_and_bench_counts_its_touching_entries(gpu):
+    """The list's partners against a brute-force count over the backend's sorted positions (every pair
+    within r_i + r_j + skin, the list's rule), and bench's touching-entry count, whole and in pieces,
+    against the list's own bits."""
     from pydem.backends.cuda_backend import CudaBackend
-    from pydem.bench_gpu import build, window_share
+    from pydem.bench_gpu import build, live_contacts
     model, arrays = build("sc-dense", 10, "float64", True)
     be = CudaBackend(model, arrays)
     be.prime()
     x = be.X[be.cur].get()[:, :3]
     d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=2)
     i, j = np.nonzero((d < 2 * model.r_max + model.skin) & ~np.eye(len(x), dtype=bool))
-    per_block = be.step_block // be.step_lanes
-    first = i // per_block * per_block
-    want = np.mean((j >= first - halo) & (j < first + per_block + halo))
     assert len(i) == int(be.hcount.get().astype(int).sum() - _wall_entries(be))
-    assert 0.5 < want < 0.95                           # (10^3 lattice: 0.80 at halo 0, 0.83 at 16)
-    assert window_share(be, halo) == pytest.approx(want, abs=1e-12)
-    # STAGE_REST: also the first `rest` partners outside the window of each thread (lane l of a particle
-    # computes its slots l, l + lanes, ...), in slot order
-    cnt, idx, lanes = be.hcount.get().astype(int), be.hidx.get() & 0x7FFFFFFF, be.step_lanes
-    for rest in (1, 2):
-        staged = 0
-        for p in range(be.n):
-            lo, hi = p // per_block * per_block - halo, p // per_block * per_block + per_block + halo
-            for lane in range(lanes):
-                partners = [int(q) for q in idx[lane:cnt[p]:lanes, p] if q < be.n]
-                outside = [q for q in partners if not lo <= q < hi]
-                staged += len(partners) - len(outside) + min(rest, len(outside))
-        assert window_share(be, halo, rest) == pytest.approx(staged / len(i), abs=1e-12)
-        assert window_share(be, halo, rest, chunk=77) == pytest.approx(staged / len(i), abs=1e-12)   # in pieces
-        assert window_share(be, halo, rest) > window_share(be, halo)
-    # the bench's touching-entry count, whole and in pieces, against the list's own bits
-    from pydem.bench_gpu import live_contacts
+    cnt, idx = be.hcount.get().astype(int), be.hidx.get() & 0x7FFFFFFF
+    assert {(int(p), int(q)) for p, q in zip(i, j)} == {(p, int(q)) for p in range(be.n) for q in idx[:cnt[p], p]
+                                                        if q < be.n}
     be.advance(3, 0)                                   # (the step sets the touching bits; the prime does not)
     raw, cnt = be.hidx.get(), be.hcount.get().astype(int)
     touching = sum(int((raw[:cnt[p], p] >> 31).sum()) for p in range(be.n)) / be.n

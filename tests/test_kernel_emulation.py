@@ -3,9 +3,7 @@ shim, a block's threads as fibers), so CI, which has no GPU, checks what the ker
 - against the NumPy reference (an independent implementation of the same physics): the states
   after prime + N steps, and the contact pair sets, under the scenes' own -D flags, with the list
   rebuilt by brute force or by the device's own re-sort pipeline;
-- the tuning variants (STEP_LANES threads per particle, STAGE_PARTNERS and STAGE_WINDOW staging,
-  FAST_MATH, PREFETCH_ALWAYS, STREAM_LOADS) against the
-  default build: the same list, touch bits, contacts and error flags, states equal to rounding.
+- the emulator itself: its shuffles check their masks and its __syncthreads holds a block together.
 The GPU runs the same comparisons for real (tests/test_cuda_parity.py); this catches a wrong
 kernel before a GPU is lent."""
 from __future__ import annotations
@@ -20,7 +18,6 @@ from kernel_emu import EMU, contact_sets, emulate, touching_sets
 from parity_scenes import contact_pairs, dense_frictional, poly_periodic
 from parity_scenes import rel as _rel
 from pydem import Simulation
-from pydem.backends import kernel_loader as kl
 
 pytestmark = pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
 
@@ -102,54 +99,9 @@ def test_emulated_resort_pipeline_matches_the_reference(case, every, workdir):
         assert touching_sets(out) == (pairs, walls)
 
 
-VARIANTS = {"lanes4": ["-DSTEP_LANES=4"], "lanes32": ["-DSTEP_LANES=32"],
-            "staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "staged-lanes8": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
-            "prefetch-always-stream": ["-DPREFETCH_ALWAYS", "-DSTREAM_LOADS"],
-            "prefetch-always-lanes4": ["-DPREFETCH_ALWAYS", "-DSTEP_LANES=4"],
-            # a small block and halo, so that the emulated scenes have partners outside the window too
-            "window": ["-DSTAGE_WINDOW=8", "-DSTEP_BLOCK=32"], "window-lanes2": ["-DSTAGE_WINDOW=16", "-DSTEP_LANES=2"],
-            # one staged partner outside the window, so that the second outside one is read from global memory
-            "window-rest": ["-DSTAGE_WINDOW=8", "-DSTEP_BLOCK=32", "-DSTAGE_REST=1"],
-            "window-rest-lanes2": ["-DSTAGE_WINDOW=4", "-DSTEP_LANES=2", "-DSTAGE_REST=2", "-DSTEP_BLOCK=64",
-                                   "-DPREFETCH_ALWAYS"]}
-
-
-@pytest.mark.parametrize("case", ["dense-frictional-mixed", "dense-frictionless-float32"])
-def test_fast_math_matches_the_reference(case, workdir):
-    """FAST_MATH changes float32 contact math (rsqrtf for 1/|d|, squares in the Coulomb test) by
-    rounding, which the dense packing amplifies past the other variants' 1e-5 against the default
-    build: it must meet the NumPy reference within the case's own float32 tolerances, with the same
-    contacts. (STREAM_LOADS is a plain load here; its asm runs only on a GPU.)"""
-    make, steps, relist, tol_x, tol_v, velocity = CASES[case]
-    scene = make()
-    out = emulate(scene, steps, workdir, ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"], relist_every=relist)
-    ref, (pairs, walls) = _reference(scene, steps)
-    assert int(out["err"][0]) == 0
-    assert _rel_wrapped(out["state"]["position"], ref["position"], scene) < tol_x
-    assert _rel(out["state"]["velocity"], ref["velocity"]) < tol_v
-    assert pairs and contact_sets(out) == (pairs, walls)
-
-
-@pytest.mark.parametrize("scene", ["dense-frictional-float64", "poly-periodic-materials-float64",
-                                   "dense-frictionless-float32"])
-def test_tuning_variants_compute_what_the_default_computes(scene, workdir):
-    make, steps, relist, _, _, _ = CASES[scene]
-    steps = min(steps, 60)
-    base = emulate(make(), steps, workdir, relist_every=relist)
-    tol = 1e-5 if base["X"].dtype == np.float32 else 1e-12
-    for name, extra in VARIANTS.items():
-        if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(base["flags"] + extra) > kl.STATIC_SHARED_BYTES:
-            extra = extra + ["-DSTEP_BLOCK=32"]     # as small a block as it takes (the host would drop it)
-        got = emulate(make(), steps, workdir, extra, relist_every=relist)
-        for k in ("hidx", "lcount", "lpart", "err"):
-            assert np.array_equal(got[k], base[k]), (name, k)         # same list, touch bits, contacts
-        for k in ("position", "velocity", "angular_velocity"):
-            assert _rel(got["state"][k], base["state"][k]) <= tol, (name, k)
-
-
 def test_the_emulator_catches_a_wrong_shuffle_mask(tmp_path):
-    """The shim's shuffles check their masks, so a variant with a wrong group mask fails the tests
-    above instead of passing by luck."""
+    """The shim's shuffles check their masks, so a kernel with a wrong mask fails under emulation
+    instead of passing by luck."""
     src = tmp_path / "bad.cpp"
     src.write_text((EMU / "cuda_shim.h").read_text() + """
 #include <functional>
@@ -196,9 +148,9 @@ int main(int argc, char** argv)
 
 
 def test_the_emulator_runs_a_block_with_syncthreads(tmp_path):
-    """STAGE_WINDOW's threads read what other warps of the block wrote before a __syncthreads: the
-    shim runs a block's threads together and holds each at the barrier until all have reached it, and
-    fails a block in which a thread leaves without reaching it."""
+    """A thread may read what other warps of its block wrote before a __syncthreads: the shim runs a
+    block's threads together and holds each at the barrier until all have reached it, and fails a
+    block in which a thread leaves without reaching it."""
     src = tmp_path / "barrier.cpp"
     src.write_text(f'#include "{EMU / "cuda_shim.h"}"\n' + BARRIER_PROBE)
     exe = tmp_path / "barrier"

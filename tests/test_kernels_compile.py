@@ -17,7 +17,7 @@ from pydem.bench_scenes import pour, sc_dense
 from pydem.model import Model
 
 NVCC = shutil.which("nvcc")
-TUNED = "-tuned"          # a step-kernel tuning variant: only step.cu reads those knobs, so only it is built
+KNOBS = "-knobs"          # a set with the launch knobs: only step.cu reads them, so only it is built
 
 
 def _flag_sets():
@@ -32,25 +32,6 @@ def _flag_sets():
         from pydem.scene_file import load_scene_file
         m = Model.from_scene(load_scene_file(p)[0])
         sets[f"scene-{p.stem}"] = kl.defines(m, m.r_max, 1.0)
-    # the tuning variants of the step kernel (PYDEM_KERNEL_DEFINES, notes/gpu.md): STAGE_PARTNERS
-    # only where kernel_loader.build_tuning keeps it (it fits the shared memory), STEP_LANES threads
-    # per particle
-    variants = {"staged": ["-DSTAGE_PARTNERS", "-DSTEP_BLOCK=64"], "lanes4": ["-DSTEP_LANES=4"],
-                "lanes8-staged": ["-DSTAGE_PARTNERS", "-DSTEP_LANES=8"],
-                "fast-stream": ["-DFAST_MATH", "-DSTREAM_LOADS", "-DPREFETCH_ALWAYS"],
-                "window64": ["-DSTAGE_WINDOW=64"], "window32-lanes4": ["-DSTAGE_WINDOW=32", "-DSTEP_LANES=4"],
-                "window64-rest2": ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"],
-                "window32-rest2-lanes4": ["-DSTAGE_WINDOW=32", "-DSTAGE_REST=2", "-DSTEP_LANES=4"]}
-    for fr in (True, False):
-        for prec in ("float32", "mixed"):
-            m = Model.from_scene(sc_dense(4, friction=fr, precision=prec))
-            for vname, extra in variants.items():
-                fl = kl.defines(m, 5e-4, 1.3e-6, slots=10) + extra
-                if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(fl) > kl.STATIC_SHARED_BYTES:
-                    continue
-                if "-DSTAGE_REST=2" in extra and sum(kl.window_bytes(fl)) > kl.STATIC_SHARED_BYTES:
-                    continue
-                sets[f"sc-dense-{'fric' if fr else 'nofric'}-{prec}-{vname}{TUNED}"] = fl
     on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
                  periodic=(True, True, True), gravity=True, damping=True, materials=3, clamp_normal=True,
                  extrapolate_velocity=False, extrapolate_linear=True)
@@ -60,7 +41,7 @@ def _flag_sets():
     for prec in ("float32", "float64", "mixed"):
         m = replace(base, precision=prec)
         sets[f"all-on-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=on, id64=True, slots=24)
-        sets[f"all-on-{prec}-lanes4{TUNED}"] = sets[f"all-on-{prec}"] + ["-DSTEP_LANES=4"]
+        sets[f"all-on-{prec}-block256{KNOBS}"] = sets[f"all-on-{prec}"] + ["-DSTEP_BLOCK=256", "-DSTEP_MINBLOCKS=2"]
         sets[f"all-off-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, features=off)
         # the one-step "extrapolated" estimate (the scenes default to "extrapolated2", all-off is "half_step")
         sets[f"all-on-extrapolated-{prec}"] = kl.defines(m, 5e-4, 1.3e-6, id64=True, slots=24,
@@ -101,7 +82,7 @@ def _compile(args):
 @pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
 def test_every_kernel_compiles(tmp_path):
     jobs = [(n, f, fl, tmp_path) for n, fl in FLAG_SETS.items() for f in kl.kernel_files()
-            if f == "step.cu" or not n.endswith(TUNED)]
+            if f == "step.cu" or not n.endswith(KNOBS)]
     with ThreadPoolExecutor(8) as ex:
         bad = [(n, f, err) for n, f, rc, err in ex.map(_compile, jobs) if rc != 0]
     assert not bad, "\n".join(f"{n} {f}:\n{e}" for n, f, e in bad[:3])
@@ -133,36 +114,3 @@ def test_kernel_sources_found_in_an_installed_layout(tmp_path):
                        text=True, env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(tmp_path / "pydem" / "kernels")
-
-
-@pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
-def test_host_stage_bytes_is_the_kernels(tmp_path):
-    """kernel_loader.stage_bytes (which decides whether a build keeps STAGE_PARTNERS) counts what
-    step_tuning.cuh's STAGE_BYTES counts: 9 slots x 128 threads x 40 B (float32 with rotation) = 45 KB
-    builds, 10 slots (50 KB) hits the kernel's own 48 KB check."""
-    m = Model.from_scene(sc_dense(4, friction=True, precision="float32"))
-    fits = kl.defines(m, 5e-4, 1.3e-6, slots=9) + ["-DSTAGE_PARTNERS"]
-    over = kl.defines(m, 5e-4, 1.3e-6, slots=10) + ["-DSTAGE_PARTNERS"]
-    assert kl.stage_bytes(fits) == 9 * 128 * 40 <= kl.STATIC_SHARED_BYTES < kl.stage_bytes(over) == 10 * 128 * 40
-    name_ok, _, rc_ok, err_ok = _compile(("fits", "step.cu", fits, tmp_path))
-    name_over, _, rc_over, err_over = _compile(("over", "step.cu", over, tmp_path))
-    assert rc_ok == 0, err_ok
-    assert rc_over != 0 and "too large for 48 KB" in err_over
-
-
-@pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
-def test_host_window_bytes_are_the_kernels(tmp_path):
-    """kernel_loader.window_bytes (which decides whether a build keeps STAGE_WINDOW and STAGE_REST)
-    counts what step_tuning.cuh counts: float32 with rotation and extrapolated2 (40 B a partner row, 56 B
-    of own rows), a window of 128 + 2 x 64 rows, 2 partners and the own rows a thread beside 14 slots' xi
-    builds (49,152 B: all of the 48 KB); 15 slots (50,688 B) hit the kernel's own 48 KB check."""
-    m = Model.from_scene(sc_dense(4, friction=True, precision="float32"))
-    flags = ["-DSTAGE_WINDOW=64", "-DSTAGE_REST=2"]
-    fits = kl.defines(m, 5e-4, 1.3e-6, slots=14) + flags
-    over = kl.defines(m, 5e-4, 1.3e-6, slots=15) + flags
-    assert kl.window_bytes(fits) == (256 * 40, 128 * (2 * 40 + 14 * 12 + 2 * (16 + 12)))
-    assert sum(kl.window_bytes(fits)) == 49152 == kl.STATIC_SHARED_BYTES < sum(kl.window_bytes(over)) == 50688
-    _, _, rc_ok, err_ok = _compile(("fits", "step.cu", fits, tmp_path))
-    _, _, rc_over, err_over = _compile(("over", "step.cu", over, tmp_path))
-    assert rc_ok == 0, err_ok
-    assert rc_over != 0 and "do not fit 48 KB" in err_over

@@ -168,15 +168,13 @@ class CudaBackend(CudaStateIO):
     def _compile(self):
         """Kernels for the current list capacity (memoised per flag set by the loader)."""
         self.flags = kl.defines(self.model, self._r0, self._m0, self.slots, self.id64, self.f)
-        cc = int(self.cp.cuda.Device().compute_capability)
-        built = self.flags + list(kl.build_tuning(self.flags, cc))     # the scene's flags + tuning knobs
+        built = self.flags + list(kl.tuning_defines())     # the scene's flags + the launch knobs
         self.built_flags = built
         step_mod = _Module(kl.module("step.cu", built))
         cells_mod = _Module(kl.module("cells.cu", built))
         perm_mod = _Module(kl.module("permute.cu", built))
         self.k_step = {m: step_mod.get_function(k) for m, k in enumerate(("dem_step", "dem_prime", "dem_contacts"))}
         self.step_block = kl.define_value(built, "STEP_BLOCK", BLOCK)
-        self.step_lanes = kl.define_value(built, "STEP_LANES", 1)      # threads per particle (step, prime)
         self.k_build = _Module(kl.module("nlist.cu", built)).get_function("build_list")
         self.k_keys = cells_mod.get_function("cell_keys")
         self.k_ranges = cells_mod.get_function("cell_ranges")
@@ -488,7 +486,7 @@ class CudaBackend(CudaStateIO):
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(first), np.int32(rows))
         b = self.step_block
-        threads = rows if mode == 2 else self.n * self.step_lanes        # the listing runs one per particle
+        threads = rows if mode == 2 else self.n                          # one thread per particle
         self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):

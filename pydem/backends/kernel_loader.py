@@ -131,7 +131,7 @@ def _module_cached(device_id: int, name: str, flags: tuple, text: str):
 
 
 def module(name: str, flags):
-    """Compiled RawModule of kernels/<name> with -D flags (the scene's and the tuning ones, as given),
+    """Compiled RawModule of kernels/<name> with -D flags (the scene's and the launch knobs, as given),
     memoised per device."""
     import cupy as cp
     dev = cp.cuda.Device().id
@@ -159,13 +159,13 @@ def define_value(flags, name: str, default: int) -> int:
 # switches that defines() sets from the scene (with P_*, NC*, PERIODIC_*): not tuning knobs
 SCENE_KEYS = ("FRICTION", "ROTATION", "POLY", "NWALLS", "GRAVITY", "DAMPING", "MATERIALS", "CLAMP", "EXTRAP",
               "EXTRAP2", "HAS_BETA", "REAL_DOUBLE", "CREAL_DOUBLE", "ID64", "SLOTS", "HBITS", "WALLS_INIT")
-# tuning knobs that take a positive integer; the host reads STEP_BLOCK and STEP_LANES for its launches
-INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS", "STEP_LANES")
+# the step kernels' launch knobs, each a positive integer; the host reads STEP_BLOCK for its launches
+INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS")
 
 
 def tuning_defines() -> tuple:
-    """Extra -D flags from PYDEM_KERNEL_DEFINES (tuning knobs such as -DSTEP_MINBLOCKS=8; see
-    notes/gpu.md). Only -D flags are accepted; the integer knobs need a value the launch can use."""
+    """Extra -D flags from PYDEM_KERNEL_DEFINES: the launch knobs, e.g. -DSTEP_MINBLOCKS=8 or
+    -DSTEP_BLOCK=256. Anything else is refused: a flag no kernel reads would pass for a measured change."""
     import os
     env = os.environ.get("PYDEM_KERNEL_DEFINES", "")
     extra = tuple(env.split())
@@ -178,109 +178,15 @@ def tuning_defines() -> tuple:
             raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is set by the scene (kernel_loader.defines); "
                              "a tuning flag may not change it (the host's buffers follow the scene's value)")
         if key not in INTEGER_KNOBS:
-            continue
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is not a tuning knob of the kernels "
+                             f"(they are {', '.join(INTEGER_KNOBS)})")
         if not (v.isdigit() and int(v) >= 1):
             raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} needs a positive integer value "
                              f"(-D{key}=N), not {f!r}")
-        val = int(v)
-        if key == "STEP_BLOCK" and not (val % 32 == 0 and val <= 1024):
-            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: STEP_BLOCK = {val} must be a multiple of 32 "
+        if key == "STEP_BLOCK" and not (int(v) % 32 == 0 and int(v) <= 1024):
+            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: STEP_BLOCK = {int(v)} must be a multiple of 32 "
                              "(whole warps) and at most 1024")
-        if key == "STEP_LANES" and val not in (1, 2, 4, 8, 16, 32):
-            raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: STEP_LANES = {val} must be a power of two "
-                             "up to 32 (a particle's threads lie in one warp)")
     return extra
-
-
-STATIC_SHARED_BYTES = 48 * 1024
-
-
-def _row_bytes(names) -> int:
-    """A partner's staged rows (X, V and W with ROTATION), as step_tuning.cuh's ROW_BYTES."""
-    real = 8 if "REAL_DOUBLE" in names else 4
-    return 4 * real + 2 * real + (4 * real if "ROTATION" in names else 0)
-
-
-def stage_bytes(flags) -> int:
-    """Shared memory a block of the STAGE_PARTNERS step variant needs (as step_tuning.cuh's STAGE_BYTES)."""
-    names = {split_define(f)[0] for f in flags}
-    lanes = define_value(flags, "STEP_LANES", 1)
-    per = -(-define_value(flags, "SLOTS", 12) // lanes)
-    return per * define_value(flags, "STEP_BLOCK", 128) * _row_bytes(names)
-
-
-def window_bytes(flags) -> tuple[int, int]:
-    """Shared memory a block of the STAGE_WINDOW step variant needs, as step_tuning.cuh's WINDOW_BYTES and
-    REST_BYTES: (the window's, STAGE_REST's columns' or 0: partners, xi, own rows)."""
-    names = {split_define(f)[0] for f in flags}
-    real = 8 if "REAL_DOUBLE" in names else 4
-    creal = 8 if "CREAL_DOUBLE" in names else 4
-    lanes = define_value(flags, "STEP_LANES", 1)
-    block = define_value(flags, "STEP_BLOCK", 128)
-    row = _row_bytes(names)
-    window = (block // lanes + 2 * define_value(flags, "STAGE_WINDOW", 0)) * row
-    rest = 0
-    if "STAGE_REST" in names:
-        per = -(-define_value(flags, "SLOTS", 12) // lanes)
-        own = (4 * real + (3 * real if "EXTRAP2" in names else 0)) * (2 if "ROTATION" in names else 1)
-        rest = block * (define_value(flags, "STAGE_REST", 1) * row + (per * 3 * creal if "FRICTION" in names else 0) + own)
-    return window, rest
-
-
-# Tuning flags a build takes by default, by kind of build: a variant is adopted here only after the GPU
-# parity tests pass under it and it is faster in the same call (notes/gpu.md). PYDEM_KERNEL_DEFINES
-# overrides them flag by flag, and -DNO_DEFAULT_TUNING leaves them all out (the A/B's baseline).
-DEFAULT_TUNING = {"frictional": (), "frictionless": ()}
-STAGING = ("STAGE_PARTNERS", "STAGE_WINDOW", "STAGE_REST")
-
-
-def default_tuning(flags, extra) -> tuple:
-    """DEFAULT_TUNING for this build (`flags`: the scene's), less what `extra` (PYDEM_KERNEL_DEFINES)
-    sets itself or turns off: a name it sets, every staging flag if it names one (they are one choice)."""
-    names = {split_define(f)[0] for f in extra}
-    if "NO_DEFAULT_TUNING" in names:
-        return ()
-    own = DEFAULT_TUNING["frictional" if "-DFRICTION" in flags else "frictionless"]
-    staged = bool(names & set(STAGING))
-    return tuple(f for f in own if split_define(f)[0] not in names and not (staged and split_define(f)[0] in STAGING))
-
-
-def build_tuning(flags, compute_capability: int) -> tuple:
-    """The tuning flags for one build: the defaults (DEFAULT_TUNING) and PYDEM_KERNEL_DEFINES, less the
-    staging variants where this build can't take them (a GPU before sm_80 has no cp.async; more history
-    slots or a wider real than 48 KB of static shared memory holds), with a warning saying so. The
-    history slots grow during a run, so this is asked again at every rebuild. STAGE_REST goes before
-    the window it extends."""
-    import warnings
-    env = tuning_defines()
-    extra = default_tuning(flags, env) + tuple(f for f in env if split_define(f)[0] != "NO_DEFAULT_TUNING")
-    names = {split_define(f)[0] for f in extra}
-    drop, why = set(), None
-    if compute_capability < 80 and names & set(STAGING):
-        drop = set(STAGING)
-        why = f"this GPU (sm_{compute_capability}) has no cp.async (sm_80 and newer)"
-    elif "STAGE_PARTNERS" in names:
-        need = stage_bytes(list(flags) + list(extra))
-        if need > STATIC_SHARED_BYTES:
-            drop = {"STAGE_PARTNERS"}
-            why = (f"it would need {need} B of shared memory a block (more than {STATIC_SHARED_BYTES}); a smaller "
-                   "-DSTEP_BLOCK or more -DSTEP_LANES fits")
-    elif "STAGE_WINDOW" in names:
-        window, rest = window_bytes(list(flags) + list(extra))
-        if window + rest > STATIC_SHARED_BYTES:
-            drop = {"STAGE_REST"} if window <= STATIC_SHARED_BYTES else {"STAGE_WINDOW", "STAGE_REST"}
-            why = (f"the window and columns would need {window + rest} B of shared memory a block (more than "
-                   f"{STATIC_SHARED_BYTES}); a smaller halo, -DSTAGE_REST or -DSTEP_BLOCK fits")
-    drop &= names
-    if not drop:
-        return extra
-    # a default that this build can't take goes quietly (it is the build's choice, not the user's); a flag
-    # the user set in PYDEM_KERNEL_DEFINES warns with the reason
-    asked = drop & {split_define(f)[0] for f in env}
-    if asked:
-        warnings.warn(f"tuning: {' and '.join(sorted(asked))} left out of this build: {why}",
-                      RuntimeWarning, stacklevel=2)
-    return tuple(f for f in extra if split_define(f)[0] not in drop)
 
 
 def defines_header(flags) -> str:

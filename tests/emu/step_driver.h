@@ -64,8 +64,7 @@ int main(int argc, char** argv)
     // emu_launch runs the whole grid before it returns, so the kernels may take the buffers by reference
     auto run = [&](int mode, long long step) {
         const int nx = 1 - cur;
-        const long long threads = (long long)n * (mode != 2 ? STEP_LANES : 1);   // as CudaBackend._launch
-        const int grid = (int)((threads + STEP_BLOCK - 1) / STEP_BLOCK);
+        const int grid = (n + STEP_BLOCK - 1) / STEP_BLOCK;        // one thread per particle, as CudaBackend._launch
         auto kernel = mode == 0 ? dem_step : mode == 1 ? dem_prime : dem_contacts;
         emu_launch(grid, STEP_BLOCK, [&]() {
             kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), W[cur].data(), W[nx].data(),
