@@ -1,20 +1,96 @@
 // common.cuh: types, compile-time scene switches and constants shared by every kernel.
-// Reads/writes no buffers. Every switch has a default so each file compiles alone (CI compiles
-// with nvcc under the -D sets of the shipped scenes; the loader passes the scene's own values).
+// Reads/writes no buffers. kernel_loader.defines passes the scene's switches and constants (-D, exact
+// literals); a constant it does not pass stops the build below, since a stand-in value would compile
+// some other scene than the one run.
 //
-// Feature switches (from pydem.model.Features):  FRICTION ROTATION POLY NWALLS=W PERIODIC_X/Y/Z
-//   GRAVITY DAMPING MATERIALS=M CLAMP EXTRAP EXTRAP2 HAS_BETA ; layout: REAL_DOUBLE (state in double),
-//   CREAL_DOUBLE (contact math in double), ID64 (64-bit ids on the device), SLOTS (history slots).
+// Feature switches (from pydem.model.Features), absent = off:  FRICTION ROTATION POLY PERIODIC_X/Y/Z
+//   GRAVITY DAMPING CLAMP EXTRAP EXTRAP2 HAS_BETA ; layout: REAL_DOUBLE (state in double),
+//   CREAL_DOUBLE (contact math in double), ID64 (64-bit ids on the device).
+// Scene constants (required): NWALLS=W MATERIALS=M SLOTS (history slots) and the P_* numbers, NC*, HBITS,
+//   WALLS_INIT (per wall: point xyz, normal xyz, material; with walls only).
 #pragma once
 
-#ifndef NWALLS
-#define NWALLS 0
-#endif
-#ifndef MATERIALS
-#define MATERIALS 1
-#endif
-#ifndef SLOTS
-#define SLOTS 12
+// the first scene constant missing, by name (kernel_loader.defines passes them all)
+#if !defined(NWALLS)
+#error "scene constant NWALLS is not defined"
+#elif !defined(MATERIALS)
+#error "scene constant MATERIALS is not defined"
+#elif !defined(SLOTS)
+#error "scene constant SLOTS is not defined"
+#elif !defined(P_DT)
+#error "scene constant P_DT is not defined"
+#elif !defined(P_HALF)
+#error "scene constant P_HALF is not defined"
+#elif !defined(P_PRIME_HALF)
+#error "scene constant P_PRIME_HALF is not defined"
+#elif !defined(P_R)
+#error "scene constant P_R is not defined"
+#elif !defined(P_M)
+#error "scene constant P_M is not defined"
+#elif !defined(P_INVM)
+#error "scene constant P_INVM is not defined"
+#elif !defined(P_INVI)
+#error "scene constant P_INVI is not defined"
+#elif !defined(P_MEFF)
+#error "scene constant P_MEFF is not defined"
+#elif !defined(P_K)
+#error "scene constant P_K is not defined"
+#elif !defined(P_GAMMA)
+#error "scene constant P_GAMMA is not defined"
+#elif !defined(P_2BETA)
+#error "scene constant P_2BETA is not defined"
+#elif !defined(P_KT)
+#error "scene constant P_KT is not defined"
+#elif !defined(P_GAMMAT)
+#error "scene constant P_GAMMAT is not defined"
+#elif !defined(P_MU)
+#error "scene constant P_MU is not defined"
+#elif !defined(P_GX)
+#error "scene constant P_GX is not defined"
+#elif !defined(P_GY)
+#error "scene constant P_GY is not defined"
+#elif !defined(P_GZ)
+#error "scene constant P_GZ is not defined"
+#elif !defined(P_LOX)
+#error "scene constant P_LOX is not defined"
+#elif !defined(P_LOY)
+#error "scene constant P_LOY is not defined"
+#elif !defined(P_LOZ)
+#error "scene constant P_LOZ is not defined"
+#elif !defined(P_HIX)
+#error "scene constant P_HIX is not defined"
+#elif !defined(P_HIY)
+#error "scene constant P_HIY is not defined"
+#elif !defined(P_HIZ)
+#error "scene constant P_HIZ is not defined"
+#elif !defined(P_LX)
+#error "scene constant P_LX is not defined"
+#elif !defined(P_LY)
+#error "scene constant P_LY is not defined"
+#elif !defined(P_LZ)
+#error "scene constant P_LZ is not defined"
+#elif !defined(P_CWX)
+#error "scene constant P_CWX is not defined"
+#elif !defined(P_CWY)
+#error "scene constant P_CWY is not defined"
+#elif !defined(P_CWZ)
+#error "scene constant P_CWZ is not defined"
+#elif !defined(NCX)
+#error "scene constant NCX is not defined"
+#elif !defined(NCY)
+#error "scene constant NCY is not defined"
+#elif !defined(NCZ)
+#error "scene constant NCZ is not defined"
+#elif !defined(HBITS)
+#error "scene constant HBITS is not defined"
+#elif !defined(P_SKIN)
+#error "scene constant P_SKIN is not defined"
+#elif !defined(P_STALE)
+#error "scene constant P_STALE is not defined"
+#elif !defined(P_MAXOV)
+#error "scene constant P_MAXOV is not defined"
+#elif NWALLS > 0 && !defined(WALLS_INIT)
+#error "scene constant WALLS_INIT is not defined"
 #endif
 
 #ifdef REAL_DOUBLE
@@ -35,99 +111,6 @@ typedef float creal;
 typedef long long pid_t_;
 #else
 typedef int pid_t_;
-#endif
-
-// ---- scene constants (the loader passes exact literals; defaults are sc-dense's) ----
-#ifndef P_DT
-#define P_DT 1.6e-6
-#endif
-#ifndef P_HALF
-#define P_HALF 8.0e-7
-#endif
-#ifndef P_PRIME_HALF          // 0.5*dt as numpy's prime uses it
-#define P_PRIME_HALF 8.0e-7
-#endif
-#ifndef P_R                   // monodisperse radius, mass, 1/m, 1/I
-#define P_R 5.0e-4
-#endif
-#ifndef P_M
-#define P_M 1.308996938995747e-06
-#endif
-#ifndef P_INVM
-#define P_INVM 763943.7268410976
-#endif
-#ifndef P_INVI
-#define P_INVI 7639437268.410976
-#endif
-#ifndef P_MEFF                // monodisperse m_eff = m*m/(m+m), computed as numpy does
-#define P_MEFF 6.544984694978735e-07
-#endif
-#ifndef P_K                   // one-material contact law
-#define P_K 1000.0
-#endif
-#ifndef P_GAMMA
-#define P_GAMMA 0.0131
-#endif
-#ifndef P_2BETA
-#define P_2BETA 0.0
-#endif
-#ifndef P_KT
-#define P_KT 285.7142857142857
-#endif
-#ifndef P_GAMMAT
-#define P_GAMMAT 0.0
-#endif
-#ifndef P_MU
-#define P_MU 0.5
-#endif
-#ifndef P_GX
-#define P_GX 0.0
-#endif
-#ifndef P_GY
-#define P_GY 0.0
-#endif
-#ifndef P_GZ
-#define P_GZ -9.81
-#endif
-#ifndef P_LOX
-#define P_LOX 0.0
-#define P_LOY 0.0
-#define P_LOZ 0.0
-#endif
-#ifndef P_HIX
-#define P_HIX 0.1
-#define P_HIY 0.1
-#define P_HIZ 0.1
-#endif
-#ifndef P_LX                  // box edges (periodic image shifts)
-#define P_LX 0.1
-#define P_LY 0.1
-#define P_LZ 0.1
-#endif
-#ifndef P_CWX                 // cell widths
-#define P_CWX 1.1e-3
-#define P_CWY 1.1e-3
-#define P_CWZ 1.1e-3
-#endif
-#ifndef NCX
-#define NCX 90
-#define NCY 90
-#define NCZ 90
-#endif
-#ifndef HBITS
-#define HBITS 7
-#endif
-#ifndef P_SKIN
-#define P_SKIN 1.0e-4
-#endif
-#ifndef P_STALE               // largest path since the list build that keeps the list valid (skin/2)
-#define P_STALE 5.0e-5
-#endif
-#ifndef P_MAXOV
-#define P_MAXOV 0.5
-#endif
-#ifndef WALLS_INIT            // per wall: point xyz, normal xyz, material
-#define WALLS_INIT {{0,0,0, 0,0,1, 0}}
 #endif
 
 // ---- error flags written by kernels (host raises at the end of advance) ----

@@ -64,7 +64,10 @@ def cp(monkeypatch):
 def test_launch_checks_scalar_sizes_and_contiguity(cp, tmp_path, monkeypatch):
     monkeypatch.setattr(fake_cupy, "_CACHE", tmp_path)
     from pydem.backends import kernel_loader as kl
-    k = fake_cupy.RawModule(code=kl.source("permute.cu"), options=("-std=c++17",)).get_function("gather_4")
+    from pydem.bench_scenes import sc_dense
+    from pydem.model import Model
+    flags = kl.defines(Model.from_scene(sc_dense(2)), 5e-4, 1.3e-6)        # (every kernel needs a scene's)
+    k = fake_cupy.RawModule(code=kl.source("permute.cu"), options=("-std=c++17", *flags)).get_function("gather_4")
     src = cp.asarray(np.arange(10, dtype=np.uint32))
     perm = cp.asarray(np.arange(10)[::-1].astype(np.int32))
     out = cp.empty(10, np.uint32)

@@ -4,6 +4,7 @@ compiles on the GPU), with the scene's -D flags as #define lines (nvcc splits -D
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -93,6 +94,30 @@ def test_source_inlines_headers_with_line_markers():
     assert '#include "' not in text
     assert 'kernels/contact_laws.cuh"' in text and 'kernels/step.cu"' in text
     assert text.count("struct Law {") == 1           # each header once
+
+
+GXX = shutil.which("g++")
+
+
+def _preprocess(flags, name="step.cu"):
+    return subprocess.run([GXX, "-E", "-P", "-x", "c++", "-o", os.devnull, "-"],
+                          input=kl.defines_header(flags) + kl.source(name), capture_output=True, text=True)
+
+
+@pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
+def test_a_scene_constant_the_loader_does_not_pass_stops_the_build():
+    """The kernels hold no stand-in scene: without kernel_loader.defines' flags, or with any one of its
+    constants left out, preprocessing step.cu stops with an #error naming that constant."""
+    bare = _preprocess([])
+    assert bare.returncode != 0 and "scene constant NWALLS is not defined" in bare.stderr
+    flags = kl.defines(Model.from_scene(sc_dense(4)), 5e-4, 1.3e-6)     # (it has walls: WALLS_INIT too)
+    assert _preprocess(flags).returncode == 0
+    constants = [f for f in flags if "=" in f]
+    assert len(constants) >= 30 and any(f.startswith("-DWALLS_INIT=") for f in constants)
+    for f in constants:
+        name = kl.split_define(f)[0]
+        r = _preprocess([g for g in flags if g != f])
+        assert r.returncode != 0 and f"scene constant {name} is not defined" in r.stderr, (name, r.stderr[-500:])
 
 
 def test_frictionless_build_has_no_friction_code():
