@@ -1,22 +1,30 @@
-// history.cuh: per-particle neighbour-list slots with contact history (DESIGN.md section 2).
+// history.cuh: per-particle neighbour-list slots with contact history, and their bookkeeping.
 // Buffers (slot-major so a warp's accesses coalesce; N particles, S = SLOTS):
 //   hcount[N] uint8   listed partners of each particle (all within r_i + r_j + skin at the last build,
 //                     walls within r + skin in frictional builds)
 //   hidx[S*N] uint32  entry s of particle i at [s*N + i]: SLOT_TOUCH | partner's sorted index (or WALL_CODE)
 //   hxi[3*S*N] creal  (FRICTION) xi of slot s, component c at [(c*S + s)*N + i]; zero while not touching
 // Built at each re-sort by nlist.cu (xi carried from the old rows, matched through the permutation);
-// the step kernel only reads the entries and updates xi / the touching bit of its own row.
+// the step kernel reads the entries and, through history_keep / history_end, updates xi and the
+// touching bit of its own row.
 #pragma once
 #include "common.cuh"
 
 __device__ __forceinline__ size_t slot_at(int s, int i, int n) { return (size_t)s * n + i; }
+
+// Whether list entries may be walls: frictional builds list the walls near a particle, to keep their history.
+#if defined(FRICTION) && NWALLS > 0
+#define LISTED_WALLS 1
+#else
+#define LISTED_WALLS 0
+#endif
 
 // The row whose partner data a list entry e of particle i reads: the partner's sorted index, or, for a
 // listed wall (frictional builds), the particle's own row (in cache, never used).
 __device__ __forceinline__ int partner_row(unsigned int e, int i)
 {
     const unsigned int code = e & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
+#if LISTED_WALLS
     return IS_WALL(code) ? i : (int)code;
 #else
     (void)i;
@@ -43,3 +51,41 @@ __device__ __forceinline__ void xi_store(creal* __restrict__ hxi, int s, int i, 
     hxi[xi_at(2, s, i, n)] = xi.z;
 }
 #endif
+
+// The history of slot s (entry e) of particle i entering a step: its xi while the touching bit is set,
+// else zero (frictionless builds keep none).
+__device__ __forceinline__ c3 history_in(const creal* __restrict__ hxi, unsigned int e, int s, int i, int n)
+{
+#ifdef FRICTION
+    return (e & SLOT_TOUCH) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
+#else
+    (void)hxi; (void)e; (void)s; (void)i; (void)n;
+    return mk3(0, 0, 0);
+#endif
+}
+
+// After a step in which slot s touches: its new xi, and the touching bit where it was not set.
+__device__ __forceinline__ void history_keep(unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
+                                             unsigned int e, int s, int i, int n, c3 xi)
+{
+#ifdef FRICTION
+    xi_store(hxi, s, i, n, xi);
+    if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+#else
+    (void)hidx; (void)hxi; (void)e; (void)s; (void)i; (void)n; (void)xi;
+#endif
+}
+
+// After a step in which slot s does not touch: a contact that ended loses its history and its bit.
+__device__ __forceinline__ void history_end(unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
+                                            unsigned int e, int s, int i, int n)
+{
+#ifdef FRICTION
+    if (e & SLOT_TOUCH) {
+        xi_store(hxi, s, i, n, mk3(0, 0, 0));
+        hidx[slot_at(s, i, n)] = e & SLOT_MASK;
+    }
+#else
+    (void)hidx; (void)hxi; (void)e; (void)s; (void)i; (void)n;
+#endif
+}

@@ -99,9 +99,7 @@ build_list(const real4* __restrict__ x, const real* __restrict__ rad, const int2
     }
 #if defined(FRICTION) && NWALLS > 0
     for (int w = 0; w < NWALLS; ++w) {
-        const double dist = ((double)xi4.x - WALLS[w][0]) * WALLS[w][3] + ((double)xi4.y - WALLS[w][1]) * WALLS[w][4]
-                          + ((double)xi4.z - WALLS[w][2]) * WALLS[w][5];
-        if (!((double)r_i - dist > -(double)P_SKIN)) continue;
+        if (!(wall_overlap(w, xi4.x, xi4.y, xi4.z, r_i) > -(double)P_SKIN)) continue;     // within r + skin
         if (mode == 1 && out < SLOTS) {
             unsigned int e = WALL_CODE(w);
             c3 xi = mk3(0, 0, 0);

@@ -1,7 +1,8 @@
-// step.cu: one thread per particle (sorted order), gather over the particle's neighbour list: each
-// thread sums the forces on its own particle over its listed partners (no atomics on forces:
-// bit-reproducible), adds walls and gravity, and integrates its own particle (leapfrog), writing the
-// next ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
+// step.cu: one thread per particle (sorted order). Each thread loops over its particle's contacts (its
+// listed partners, and the walls), sums the law's force and torque on its own particle from each (one
+// call, contact_force of contact_laws.cuh, pairs and walls alike; no atomics on forces:
+// bit-reproducible), adds gravity, and integrates its own particle (leapfrog), writing the next
+// ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
 // within r_i + r_j + skin, so it stays complete while no particle's path exceeds skin/2 (P_STALE).
 // Reads:  xc[N] real4 (x, y, z, v_est.x at t), vc[N] real2 (v_est.y, v_est.z),
 //         vh[N] real4 (v_half at t - dt/2, w = path length since the last build),
@@ -65,9 +66,7 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
 #ifdef ROTATION
     p.w = wc[j];
 #endif
-#ifdef FRICTION
-    p.xi = (mode != 1 && (e & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);   // (prime: zero)
-#endif
+    p.xi = mode == 1 ? mk3(0, 0, 0) : history_in(hxi, e, s, i, n);    // (the prime starts with none)
 }
 
 // The kernels' parameters, one list for the body and its three entry points (one body, three
@@ -87,46 +86,11 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
     xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, \
     step, lfirst, lrows
 
-// One listed slot s (entry e, partner data `cur`) of particle i: adds the pair's force and torque (in
-// frictional builds also a listed wall's) to F, T. Mode 0 keeps the history and the touching bit of
-// the slot; mode 2 lists the contact instead (lpart, listed, overflow) and changes nothing.
-template <int mode>
-__device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
-                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+// The contact of particle `me` with partner j (its data `cur`), or false where the two do not touch.
+__device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, int j, Contact& c,
+                                             const real* __restrict__ rad, const real* __restrict__ mass,
+                                             const int* __restrict__ mat, const creal* __restrict__ tab)
 {
-    const unsigned int code = e & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-    if (IS_WALL(code)) {
-        const int w = (int)(SLOT_MASK - code);
-        if (mode == 2) {
-            const bool touch = ((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
-                               + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
-                               + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
-            if (touch) {
-                if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
-                else overflow = true;
-                ++listed;
-            }
-            return;
-        }
-        c3 xi = cur.xi;
-        creal delta = 0;
-        const bool touch = wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m, me.vel, me.w,
-                                        F, T, delta, xi, 0);
-        if (touch && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
-        if (mode == 0) {
-            if (touch) {
-                xi_store(hxi, s, i, n, xi);
-                if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
-            } else if (e & SLOT_TOUCH) {
-                xi_store(hxi, s, i, n, mk3(0, 0, 0));
-                hidx[slot_at(s, i, n)] = code;
-            }
-        }
-        return;
-    }
-#endif
-    const int j = (int)code;
     const real4 xj4 = cur.x;
     real ddx = xj4.x - me.x.x, ddy = xj4.y - me.x.y, ddz = xj4.z - me.x.z;
 #ifdef PERIODIC_X
@@ -146,63 +110,95 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
     const real r_j = (real)P_R;
 #endif
     const creal rsum = (creal)(me.r + r_j);
-    if (!(dist2 < rsum * rsum)) {
-#ifdef FRICTION
-        if (mode == 0 && (e & SLOT_TOUCH)) {          // contact ended: its history goes
-            xi_store(hxi, s, i, n, mk3(0, 0, 0));
-            hidx[slot_at(s, i, n)] = code;
-        }
-#endif
-        return;
-    }
-    if (mode == 2) {
-        if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = ids[j];
-        else overflow = true;
-        ++listed;
-        return;
-    }
+    if (!(dist2 < rsum * rsum)) return false;
     const creal dist = sqrt(dist2);
     const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
-    const c3 nrm = scale(d, inv_dist);
-    const creal delta = rsum - dist;
-    const real rmin = me.r < r_j ? me.r : r_j;
-    if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
+    c.nrm = scale(d, inv_dist);
+    c.delta = rsum - dist;
+    c.rmin = me.r < r_j ? me.r : r_j;
     const real2 vj2 = cur.v;
     const c3 dv = mk3((creal)(me.x.w - xj4.w), (creal)(me.v.x - vj2.x), (creal)(me.v.y - vj2.y));
-    const creal ddot = dot(dv, nrm);
+    c.ddot = dot(dv, c.nrm);
 #if MATERIALS > 1
-    const Law L = law_for(tab, me.mat, mat[j]);
+    c.L = law_for(tab, me.mat, mat[j]);
 #else
-    const Law L = law_for(tab, 0, 0);
+    c.L = law_for(tab, 0, 0);
 #endif
 #ifdef POLY
     const real m_j = mass[j];
-    const creal m_eff = (creal)(me.m * m_j / (me.m + m_j));
+    c.m_eff = (creal)(me.m * m_j / (me.m + m_j));
 #else
-    const creal m_eff = (creal)P_MEFF;
+    c.m_eff = (creal)P_MEFF;
 #endif
-    const creal fn = normal_fn(L, delta, ddot, m_eff);
-    c3 f = scale(nrm, -push_part(fn));
-#ifdef FRICTION
-    c3 vcon = dv;
+    c.vc = dv;
 #ifdef ROTATION
     const real4 wj4 = cur.w;
     const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
-    vcon = add(dv, cross(add(scale(me.w, (creal)me.r), scale(w_j, (creal)r_j)), nrm));
+    c.vc = add(dv, cross(add(scale(me.w, (creal)me.r), scale(w_j, (creal)r_j)), c.nrm));
 #endif
-    const c3 vt = tangential_velocity(vcon, nrm);
-    c3 xi = advance_history(cur.xi, vt, nrm);
-    const c3 ft = coulomb(L, xi, vt, fn);
-    f = add(f, ft);
+    return true;
+}
+
+// The contact with wall w (false where the particle does not touch it).
+__device__ __forceinline__ bool wall_contact_of(const Own& me, int w, Contact& c, const creal* __restrict__ tab)
+{
+#if NWALLS > 0
+    const double overlap = wall_overlap(w, me.x.x, me.x.y, me.x.z, me.r);
+    if (!(overlap > 0.0)) return false;
+    c = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+    return true;
+#else
+    (void)me; (void)w; (void)c; (void)tab;
+    return false;
+#endif
+}
+
+// The listing (mode 2): partner id p (a wall: -1 - w) of a touching contact into particle i's row.
+__device__ __forceinline__ void list_contact(pid_t_ p, int i, int& listed, bool& overflow, pid_t_* __restrict__ lpart,
+                                             int lfirst, int lrows)
+{
+    if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = p;
+    else overflow = true;
+    ++listed;
+}
+
+// F, T += the law's force and torque on particle i from contact c, after the overlap check; xi: the
+// contact's history in and out.
+__device__ __forceinline__ void add_contact_force(const Own& me, const Contact& c, c3& xi, int i, c3& F, c3& T,
+                                                  unsigned long long* __restrict__ err, long long step)
+{
+    if (c.delta > (creal)((real)P_MAXOV * c.rmin)) report(err, ERR_OVERLAP, step, i);
+    const ContactForce r = contact_force(c.L, c.delta, c.nrm, c.ddot, c.vc, c.m_eff, (creal)me.r, xi);
+    F = add(F, r.f);
 #ifdef ROTATION
-    T = add(T, scale(cross(nrm, ft), (creal)me.r));
+    T = add(T, r.t);
 #endif
-    if (mode == 0) {
-        xi_store(hxi, s, i, n, xi);
-        if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
+}
+
+// One listed slot s (entry e, partner data `cur`) of particle i: a pair or, in frictional builds, a
+// wall. Mode 0 keeps the slot's history, mode 1 (prime) keeps none; mode 2 lists the contact instead
+// and changes nothing.
+template <int mode>
+__device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
+                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+{
+    const unsigned int code = e & SLOT_MASK;
+    const bool wall = LISTED_WALLS && IS_WALL(code);
+    Contact c;
+    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, tab)
+                            : pair_contact(me, cur, (int)code, c, rad, mass, mat, tab);
+    if (!touch) {
+        if (mode == 0) history_end(hidx, hxi, e, s, i, n);
+        return;
     }
-#endif
-    F = add(F, f);
+    if (mode == 2) {
+        list_contact(wall ? (pid_t_)(-1 - (int)(SLOT_MASK - code)) : ids[code], i, listed, overflow, lpart, lfirst,
+                     lrows);
+        return;
+    }
+    c3 xi = cur.xi;
+    add_contact_force(me, c, xi, i, F, T, err, step);
+    if (mode == 0) history_keep(hidx, hxi, e, s, i, n, xi);
 }
 
 // The body of the three kernels: one thread per particle i (sorted order).
@@ -254,22 +250,18 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
         slot_contact<mode>(me, cur, ent[s], s, i, F, T, listed, overflow, STEP_ARGS);
     }
 
-#if NWALLS > 0 && !defined(FRICTION)
+#if NWALLS > 0 && !LISTED_WALLS
     // frictionless builds list no walls: every wall is tested (no history to keep)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
-        creal delta = 0;
-        const bool touch = (mode == 2) ? (((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
-                                          + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
-                                          + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0)
-                                       : wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m,
-                                                      me.vel, me.w, F, T, delta, 0);
-        if (touch && mode == 2) {
-            if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
-            else overflow = true;
-            ++listed;
+        Contact c;
+        if (!wall_contact_of(me, w, c, tab)) continue;
+        if (mode == 2) {
+            list_contact((pid_t_)(-1 - w), i, listed, overflow, lpart, lfirst, lrows);
+            continue;
         }
-        if (touch && mode != 2 && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
+        c3 xi = mk3(0, 0, 0);
+        add_contact_force(me, c, xi, i, F, T, err, step);
     }
 #endif
 
