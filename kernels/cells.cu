@@ -1,4 +1,4 @@
-// cells.cu: linked cells in Hilbert order (DESIGN.md section 2).
+// cells.cu: linked cells in Hilbert order.
 // cell_keys   reads x[N] real4 (wraps periodic axes in place: writes x), writes packed[N] uint64 =
 //             (Hilbert key of the particle's cell << shift) | current index, for one cupy sort; the
 //             host picks shift (cuda_backend.sort_key_shift) so that the key's 3 HBITS bits and the index

@@ -7,7 +7,8 @@
 //   GRAVITY DAMPING CLAMP EXTRAP EXTRAP2 HAS_BETA ; layout: REAL_DOUBLE (state in double),
 //   CREAL_DOUBLE (contact math in double), ID64 (64-bit ids on the device).
 // Scene constants (required): NWALLS=W MATERIALS=M SLOTS (history slots) and the P_* numbers, NC*, HBITS,
-//   WALLS_INIT (per wall: point xyz, normal xyz, material; with walls only).
+//   WALLS_INIT (per wall: point xyz, normal xyz, material; with walls only); the contact law's LAW_<NAME>,
+//   LAW_PARAMS and P_LAW_<name> (contact_laws.cuh).
 #pragma once
 
 // the first scene constant missing, by name (kernel_loader.defines passes them all)
@@ -33,18 +34,8 @@
 #error "scene constant P_INVI is not defined"
 #elif !defined(P_MEFF)
 #error "scene constant P_MEFF is not defined"
-#elif !defined(P_K)
-#error "scene constant P_K is not defined"
-#elif !defined(P_GAMMA)
-#error "scene constant P_GAMMA is not defined"
-#elif !defined(P_2BETA)
-#error "scene constant P_2BETA is not defined"
-#elif !defined(P_KT)
-#error "scene constant P_KT is not defined"
-#elif !defined(P_GAMMAT)
-#error "scene constant P_GAMMAT is not defined"
-#elif !defined(P_MU)
-#error "scene constant P_MU is not defined"
+#elif !defined(LAW_PARAMS)
+#error "scene constant LAW_PARAMS is not defined"
 #elif !defined(P_GX)
 #error "scene constant P_GX is not defined"
 #elif !defined(P_GY)

@@ -7,7 +7,38 @@
 #pragma once
 #include "common.cuh"
 
-struct Law { creal k, gamma, two_beta, kt, gamma_t, mu; };
+// The law's parameters, in its declaration's order (pydem.laws): LAW_PARAMS is LAW_P(name) for each, so
+// that one list declares the struct, numbers the table's rows and names the one-material constants.
+struct Law {
+#define LAW_P(name) creal name;
+    LAW_PARAMS
+#undef LAW_P
+};
+enum LawRow {
+#define LAW_P(name) LAW_ROW_##name,
+    LAW_PARAMS
+#undef LAW_P
+    LAW_NPARAMS                                  // rows of the table (tab[LAW_NPARAMS * M * M])
+};
+
+// Parameters of the contact between materials a and b (walls: a = wall material, b = particle's): the
+// table's entries with several materials, else the constants P_LAW_<name> compiled in.
+__device__ __forceinline__ Law law_for(const creal* __restrict__ tab, int a, int b)
+{
+    Law L;
+#if MATERIALS > 1
+    const int mm = MATERIALS * MATERIALS, o = a * MATERIALS + b;
+#define LAW_P(name) L.name = tab[LAW_ROW_##name * mm + o];
+    LAW_PARAMS
+#undef LAW_P
+#else
+    (void)tab; (void)a; (void)b;
+#define LAW_P(name) L.name = (creal)P_LAW_##name;
+    LAW_PARAMS
+#undef LAW_P
+#endif
+    return L;
+}
 
 // A touching contact of particle i as the law sees it: delta > 0 the overlap, nrm the unit normal from i
 // towards the partner, ddot = (v_i - v_j).nrm, vc the relative velocity of the contact points (with the
@@ -17,20 +48,9 @@ struct Contact { Law L; creal delta; c3 nrm; creal ddot; c3 vc; creal m_eff; rea
 // Force and torque on particle i from one contact.
 struct ContactForce { c3 f; c3 t; };
 
-// Parameters of the contact between materials a and b (walls: a = wall material, b = particle's).
-__device__ __forceinline__ Law law_for(const creal* __restrict__ tab, int a, int b)
-{
-    Law L;
-#if MATERIALS > 1
-    const int mm = MATERIALS * MATERIALS, o = a * MATERIALS + b;
-    L.k = tab[o]; L.gamma = tab[mm + o]; L.two_beta = tab[2 * mm + o];
-    L.kt = tab[3 * mm + o]; L.gamma_t = tab[4 * mm + o]; L.mu = tab[5 * mm + o];
-#else
-    (void)tab; (void)a; (void)b;
-    L.k = (creal)P_K; L.gamma = (creal)P_GAMMA; L.two_beta = (creal)P_2BETA;
-    L.kt = (creal)P_KT; L.gamma_t = (creal)P_GAMMAT; L.mu = (creal)P_MU;
-#endif
-    return L;
-}
-
+// The law of this build: kernel_loader.defines passes its switch, LAW_<NAME> (pydem.laws).
+#if defined(LAW_LINEAR)
 #include "law_linear.cuh"
+#else
+#error "no contact law selected (kernel_loader.defines passes LAW_<NAME> of the scene's law)"
+#endif

@@ -1,12 +1,12 @@
-// integrate.cuh: leapfrog of one particle (DESIGN.md section 1), as numpy_backend `advance`:
+// integrate.cuh: leapfrog of one particle, as numpy_backend `advance`:
 //   a = F/m + g;  v_half += dt a;  x += dt v_half;  then the estimate of v at the next step:
 //   EXTRAP2 (extrapolated2): v_est = v_half + dt a - dt/2 a_prev   (= v_half + dt/2 (2 a(t) - a(t-dt)))
 //   EXTRAP  (extrapolated):  v_est = v_half + dt/2 a
 //   neither (half_step):     v_est = v_half
 // prime: v_half = v0 - (dt/2) a, x unchanged (and a_prev := a, so extrapolated2's first estimate is v0).
 // Also the per-step checks (finite, inside the box, path length since the last list build < P_STALE).
-// Reads: vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA); rotation: wh[i], alp[3N]. Writes: xn[i], vn[i] (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation:
-// wn, wh, alp; maxpath, err.
+// Reads: vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA); rotation: wh[i], alp[3N].
+// Writes: xn[i], vn[i] (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation: wn, wh, alp; maxpath, err.
 #pragma once
 #include "common.cuh"
 

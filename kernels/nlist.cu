@@ -1,4 +1,4 @@
-// nlist.cu: neighbour-list build at each re-sort (DESIGN.md section 2; layout in history.cuh).
+// nlist.cu: neighbour-list build at each re-sort (layout in history.cuh).
 // One thread per particle (new sorted order): a 27-cell search around its cell lists every partner j
 // with |x_j - x_i| < r_i + r_j + skin (and, in frictional builds, every wall within r + skin), so the
 // list stays complete until some particle's path exceeds skin/2. Frictional builds carry xi and the

@@ -7,7 +7,8 @@
 // Reads:  xc[N] real4 (x, y, z, v_est.x at t), vc[N] real2 (v_est.y, v_est.z),
 //         vh[N] real4 (v_half at t - dt/2, w = path length since the last build),
 //         hcount[N], hidx[S*N] (the list); ROTATION: wc[N] real4 (omega_est at t), wh[N] real4;
-//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[6*M*M] creal; mode 2: ids[N];
+//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[P*M*M] creal (the law's P parameters);
+//         mode 2: ids[N];
 //         EXTRAP2: ap[3N], alp[3N] (a and alpha at t - dt).
 // Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place), EXTRAP2: ap, alp,
 //         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);

@@ -3,9 +3,9 @@
     run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False) -> dict
 
-scene_name: "sc-dense" or "pour" (DESIGN.md section 6); n_side: particles per lattice edge (N = n^3);
+scene_name: "sc-dense" or "pour"; n_side: particles per lattice edge (N = n^3);
 precision: "float32" | "float64" | "mixed"; friction: mu = 0.5 (else the frictionless variant);
-steps/warmup: timed and warm-up steps (DESIGN.md timing rule: 200 then 2000, re-sorts included);
+steps/warmup: timed and warm-up steps (2000 and 200 by default, re-sorts included);
 out_dir: where a JSON record is written (None: not written); all_features: run the same scene
 through the all-features build (the cost of not specialising).
 Returns: scene, n, precision, friction, card, particle_steps_per_s, seconds, bytes_per_particle

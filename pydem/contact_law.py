@@ -1,12 +1,15 @@
-"""The contact law of DESIGN.md section 1 as vectorised pure functions of many contacts at once.
+"""The linear spring-dashpot law with Cundall-Strack friction, as vectorised pure functions of many
+contacts at once, and its declaration (LINEAR, at the end).
 
-The NumPy backend's force loop and the snapshot's contact-force output (`pydem.io.forces`) both call
-these, so the host has one copy of the law; `kernels/contact_laws.cuh` is its CUDA twin.
-Parameters may be scalars (one material) or per-contact arrays.
+The NumPy backend's force loop (through `contact_force`) and the snapshot's contact-force output
+(`pydem.io.forces`) both call these, so the host has one copy of the law; kernels/law_linear.cuh is
+its CUDA twin, with the same names. Parameters may be scalars (one material) or per-contact arrays.
 """
 from __future__ import annotations
 
 import numpy as np
+
+from .laws import LawDeclaration, Param
 
 
 def _col(a):
@@ -38,8 +41,14 @@ def cross_rows(a, b):
 
 
 def damping_coefficient(gamma, beta, m_eff, k):
-    """gamma_ij + 2 beta_ij sqrt(m_eff k): a pair gives either gamma or beta (from e)."""
-    return gamma + 2.0 * beta * np.sqrt(m_eff * k) if np.any(beta) else gamma
+    """gamma_ij + 2 beta_ij sqrt(m_eff k): a pair gives either gamma or beta (from e). From the material
+    tables' beta; the law's own parameter is two_beta (`law_damping`)."""
+    return law_damping(gamma, 2.0 * beta, m_eff, k)
+
+
+def law_damping(gamma, two_beta, m_eff, k):
+    """gamma + two_beta sqrt(m_eff k), as the device's damping_coefficient(L, m_eff)."""
+    return gamma + two_beta * np.sqrt(m_eff * k) if np.any(two_beta) else gamma
 
 
 def normal_magnitude(k, delta, gamma_eff=None, ddot=None, dt=None):
@@ -94,3 +103,34 @@ def coulomb(xi, vt, kt, gamma_t, mu, fn):
         safe_kt = np.where(np.asarray(kt) > 0, kt, np.inf)          # kt = 0 (no friction here): xi = 0
         xi = np.where(slip[:, None], -(ft + _col(gamma_t) * vt) / _col(safe_kt), xi).astype(xi.dtype)
     return ft, xi
+
+
+def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features):
+    """The law's force on i from touching contacts (rows), as kernels/law_linear.cuh contact_force.
+
+    L: the parameters (LINEAR.record of scalars or per-contact arrays); delta > 0 the overlaps; nrm the
+    unit normals from i towards the partner; ddot = (v_i - v_j).nrm (read with damping); vc the relative
+    velocities of the contact points and xi the histories (read with friction); m_eff the effective
+    masses; dt the step. Returns (force on i, n x F_t (i's torque per unit of its radius; None without
+    rotation or friction), the updated xi)."""
+    if features.damping:
+        fn = normal_magnitude(L.k, delta, law_damping(L.gamma, L.two_beta, m_eff, L.k), ddot, dt)
+    else:
+        fn = normal_magnitude(L.k, delta)
+    force = normal_force(nrm, fn, features.clamp_normal)
+    if not features.friction:
+        return force, None, xi
+    vt = tangential_velocity(vc, nrm)
+    xi = advance_history(xi, vt, nrm, np.asarray(delta).dtype.type(dt))
+    ft, xi = coulomb(xi, vt, L.kt, L.gamma_t, L.mu, fn)
+    return force + ft, (cross_rows(nrm, ft) if features.rotation else None), xi
+
+
+# The law's parameters, from the material tables (physics.ContactTables), in the order of the kernels'
+# table; the kernels use the damping's beta term only where some pair has one (HAS_BETA).
+LINEAR = LawDeclaration(
+    name="linear", header="law_linear.cuh",
+    params=(Param("k", lambda t: t.k), Param("gamma", lambda t: t.gamma), Param("two_beta", lambda t: 2.0 * t.beta),
+            Param("kt", lambda t: t.kt), Param("gamma_t", lambda t: t.gamma_t), Param("mu", lambda t: t.mu)),
+    contact_force=contact_force,
+    switches=lambda p: ("HAS_BETA",) if np.any(p.two_beta > 0) else ())

@@ -10,6 +10,8 @@ from dataclasses import dataclass, asdict
 
 import numpy as np
 
+from .contact_law import LINEAR
+from .laws import LawDeclaration
 from .physics import ContactTables, contact_tables, particle_masses, rotation_on
 
 
@@ -50,6 +52,11 @@ class Model:
     check_every: int
     precision: str
     mass0: float = 0.0         # the first particle's mass (every particle's in a monodisperse scene)
+    law: LawDeclaration = LINEAR   # the contact law (its parameters come from `tables`)
+
+    def law_table(self) -> np.ndarray:
+        """The law's (P, M, M) parameter table (pydem.laws)."""
+        return self.law.table(self.tables)
 
     @classmethod
     def from_scene(cls, scene) -> "Model":

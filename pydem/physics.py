@@ -1,4 +1,5 @@
 """Physics parameters: pair tables from materials, damping from restitution, contact time, dt guard.
+The contact law reads its parameters from the pair tables through its declaration (pydem.laws).
 
 Damping per contact is gamma_ij + 2 beta_ij sqrt(m_eff k_ij): a pair that gives gamma has beta = 0,
 one that gives a restitution e has gamma = 0 and beta = -ln e / sqrt(pi^2 + ln^2 e), so the unclamped
@@ -6,7 +7,7 @@ linear law restores exactly e for an isolated binary collision (DESIGN.md sectio
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 import math
 import warnings
 
@@ -78,7 +79,7 @@ class ContactTables:
 
     def uniform(self) -> bool:
         """One parameter set for every pair (the kernels can then use constants)."""
-        return all(np.all(t == t.flat[0]) for t in (self.k, self.gamma, self.beta, self.kt, self.gamma_t, self.mu))
+        return all(np.all(t == t.flat[0]) for t in (getattr(self, f.name) for f in fields(self)))
 
 
 def _normal_law(p):

@@ -136,7 +136,7 @@ def _emulate(scene, steps, workdir, extra_flags, relist_every, device_resort, ma
     n = len(ids)
     tab = contact_table(model, f.materials, cdt)
     if tab is None:
-        tab = np.zeros((6, 1, 1), cdt)              # one material: the law is compiled in, nothing read
+        tab = np.zeros((len(model.law.params), 1, 1), cdt)   # one material: the law is compiled in, nothing read
     h = state_buffers(pos, vel, w if f.rotation else np.zeros_like(w), rdt)
     state = dict(X=h["X"], V=h["V"], VH=h["VH"], W=h["W"], WH=h["W"].copy(), AP=np.zeros((3, n), rdt),
                  ALP=np.zeros((3, n), rdt))

@@ -5,6 +5,7 @@ compiles on the GPU), with the scene's -D flags as #define lines (nvcc splits -D
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -105,19 +106,30 @@ def _preprocess(flags, name="step.cu"):
 
 
 @pytest.mark.skipif(GXX is None, reason="g++ not on PATH")
-def test_a_scene_constant_the_loader_does_not_pass_stops_the_build():
+def test_a_scene_constant_the_loader_does_not_pass_stops_the_build(tmp_path):
     """The kernels hold no stand-in scene: without kernel_loader.defines' flags, or with any one of its
-    constants left out, preprocessing step.cu stops with an #error naming that constant."""
+    constants left out, step.cu stops with an error naming that constant: an #error when it is
+    preprocessed, or, for the law's one-material constants (P_LAW_<name>, read through LAW_PARAMS),
+    the compiler's undeclared name."""
     bare = _preprocess([])
     assert bare.returncode != 0 and "scene constant NWALLS is not defined" in bare.stderr
     flags = kl.defines(Model.from_scene(sc_dense(4)), 5e-4, 1.3e-6)     # (it has walls: WALLS_INIT too)
     assert _preprocess(flags).returncode == 0
-    constants = [f for f in flags if "=" in f]
-    assert len(constants) >= 30 and any(f.startswith("-DWALLS_INIT=") for f in constants)
+    constants = [f for f in flags if "=" in f and not f.startswith("-DP_LAW_")]
+    assert len(constants) >= 30 and {"-DWALLS_INIT", "-DLAW_PARAMS"} <= {f.split("=")[0] for f in constants}
     for f in constants:
         name = kl.split_define(f)[0]
         r = _preprocess([g for g in flags if g != f])
         assert r.returncode != 0 and f"scene constant {name} is not defined" in r.stderr, (name, r.stderr[-500:])
+    r = _preprocess([g for g in flags if g != "-DLAW_LINEAR"])
+    assert r.returncode != 0 and "no contact law selected" in r.stderr
+    from fake_cupy import EMU, cpu_text
+    src = tmp_path / "step.cpp"
+    for name in ("P_LAW_k", "P_LAW_mu"):
+        src.write_text(cpu_text([g for g in flags if not g.startswith(f"-D{name}=")], kl.source("step.cu")))
+        r = subprocess.run([GXX, "-std=c++17", "-fsyntax-only", "-w", "-I", str(EMU), str(src)], capture_output=True,
+                           text=True, env=dict(os.environ, LC_ALL="C"))
+        assert r.returncode != 0 and re.search(rf"\W{name}\W* was not declared", r.stderr), (name, r.stderr[-500:])
 
 
 def test_frictionless_build_has_no_friction_code():

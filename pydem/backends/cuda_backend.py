@@ -6,7 +6,7 @@ Device layout (sorted by the Hilbert key of each particle's cell; N particles, S
   VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build (own thread only)
   AP    (3, N) real   a(t - dt) (velocity estimate extrapolated2 only: v_est = v_half + dt a - dt/2 a_prev)
   W[2], WH, ALP       the same for angular velocity (rotation only)
-  rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (6, M, M) (several materials only)
+  rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (P, M, M) (the law's P parameters; several materials only)
   ids (N,) int32 (int64 when ids need it); cells (NCX*NCY*NCZ, 2) int32 (first, end) per cell
   hcount (N,) uint8, hidx (S, N) uint32, hxi (3, S, N) creal (friction only): the neighbour list
 One kernel launch per step (step.cu): gather forces over the particle's neighbour list (no atomics on
@@ -59,16 +59,11 @@ def state_buffers(pos, vel, w, rdt) -> dict:
 
 
 def contact_table(model, materials: int, cdt):
-    """The (6, M, M) law table step.cu reads for M > 1 materials (k, gamma, 2 beta, kt, gamma_t, mu
-    per material pair), or None for one material (the law is then compiled in)."""
+    """The (P, M, M) table of the law's parameters (its declaration's order, pydem.laws) that step.cu reads
+    for M > 1 materials, or None for one material (the law is then compiled in)."""
     if materials <= 1:
         return None
-    t = model.tables
-    m = t.k.shape[0]
-    tab = np.zeros((6, max(m, materials), max(m, materials)), cdt)
-    for q, a in enumerate((t.k, t.gamma, 2.0 * t.beta, t.kt, t.gamma_t, t.mu)):
-        tab[q, :m, :m] = a
-    return tab[:, :materials, :materials].copy()
+    return model.law.device_table(model.law_table(), materials, cdt)
 
 
 def history_capacity(radius: np.ndarray, walls: int) -> int:

@@ -83,10 +83,6 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
               PERIODIC_X=f.periodic[0], PERIODIC_Y=f.periodic[1], PERIODIC_Z=f.periodic[2],
               REAL_DOUBLE=rdt is np.float64, CREAL_DOUBLE=cdt is np.float64, ID64=id64)
     out += [f"-D{k}" for k, v in sw.items() if v]
-    t = model.tables
-    has_beta = bool(np.any(t.beta > 0))
-    if has_beta:
-        out.append("-DHAS_BETA")
     out += [f"-DNWALLS={int(f.walls)}", f"-DMATERIALS={int(f.materials)}", f"-DSLOTS={int(slots)}"]
     dt = model.dt
     out += [f"-DP_DT={R(dt)}", f"-DP_HALF={R(0.5 * dt)}", f"-DP_PRIME_HALF={R(0.5 * dt)}"]
@@ -95,9 +91,8 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
     out += [f"-DP_R={_lit(r0)}", f"-DP_M={_lit(m0)}", f"-DP_INVM={_lit(rdt(1.0) / m0)}",
             f"-DP_INVI={_lit(rdt(1.0) / (rdt(0.4) * m0 * r0 * r0))}",
             f"-DP_MEFF={_lit(cdt(m0 * m0 / (m0 + m0)))}"]
-    # one-material law (tables otherwise)
-    out += [f"-DP_K={C(t.k.flat[0])}", f"-DP_GAMMA={C(t.gamma.flat[0])}", f"-DP_2BETA={C(2.0 * t.beta.flat[0])}",
-            f"-DP_KT={C(t.kt.flat[0])}", f"-DP_GAMMAT={C(t.gamma_t.flat[0])}", f"-DP_MU={C(t.mu.flat[0])}"]
+    # the contact law: its switch, its parameter list and the one-material constants (pydem.laws)
+    out += model.law.defines(model.law_table(), C)
     g = model.gravity
     out += [f"-DP_GX={R(g[0])}", f"-DP_GY={R(g[1])}", f"-DP_GZ={R(g[2])}"]
     from ..neighbors import CellGrid
@@ -174,7 +169,7 @@ def tuning_defines() -> tuple:
         raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: only -D flags are allowed, not {bad[0]!r}")
     for f in extra:
         key, v = split_define(f)
-        if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_")):
+        if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_", "LAW_")):
             raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is set by the scene (kernel_loader.defines); "
                              "a tuning flag may not change it (the host's buffers follow the scene's value)")
         if key not in INTEGER_KNOBS:

@@ -1,9 +1,9 @@
-"""NumPy reference backend: the physics contract of DESIGN.md section 1, vectorised over pairs.
+"""NumPy reference backend: the physics contract, vectorised over pairs.
 
 State (sorted by the Hilbert key of each particle's cell, ties by id, at every pair-list rebuild):
   x (positions at t), v (velocities at t - dt/2), a_prev (accelerations at t - dt), and, with
   rotation, w / alpha_prev the same for angular velocity.
-Step (leapfrog, DESIGN.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
+Step (leapfrog):  v_est = v + dt/2 a_prev  (the "extrapolated" estimate of v(t), second
   order; "half_step" uses v itself; "extrapolated2" extrapolates a linearly to t from the last two
   steps, v_est = v + dt/2 (2 a_prev - a_prev2), which keeps a_prev2 = a(t - 2 dt) too),
   F = F(x, v_est), a = F/m + g, v += dt a, x += dt v.
@@ -50,6 +50,7 @@ class NumpyBackend:
         else:
             self.w = None
         self.g = model.gravity.astype(self.dtype)
+        self.law, self.law_table = model.law, model.law_table()
         self.length = model.hi - model.lo
         self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
         self.n_rebuilds = 0
@@ -159,10 +160,10 @@ class NumpyBackend:
 
     # ---- forces ---------------------------------------------------------------------------------
     def _law(self, mi, mj):
-        t, f = self.model.tables, self.model.features
-        if f.materials == 1:
-            return tuple(float(a.flat[0]) for a in (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
-        return tuple(a[mi, mj].astype(self.fdtype) for a in (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
+        """The law's parameters of contacts between materials mi and mj (one material: scalars)."""
+        if self.model.features.materials == 1:
+            return self.law.constants(self.law_table)
+        return self.law.at(self.law_table, mi, mj, self.fdtype)
 
     def _forces(self, v, w, commit: bool):
         """Force and torque on every particle at the current positions, with velocities v, w."""
@@ -193,19 +194,14 @@ class NumpyBackend:
         delta = rsum - dist
         self._check_overlap(delta, ci, cj, rmin=self.r[0] if mono else None)
         dv = (v[ci] - v[cj]).astype(fd)
-        k, gamma, beta, kt, gamma_t, mu = self._law(self.mat[ci], self.mat[cj])
+        ddot = m_eff = vc = xi = None              # (what the law reads only with damping, friction)
         if f.damping:
             if mono:
                 m_eff = fd(self.m[0] * self.m[0] / (self.m[0] + self.m[0]))
             else:
                 mi, mj = self.m[ci], self.m[cj]
                 m_eff = (mi * mj / (mi + mj)).astype(fd)
-            gam = law.damping_coefficient(gamma, beta, m_eff, k)
-            fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm), dt)
-        else:
-            fn = law.normal_magnitude(k, delta)
-        fpair = law.normal_force(nrm, fn, f.clamp_normal)          # force on i
-        torque_i = torque_j = None
+            ddot = law.dot_rows(dv, nrm)
         if f.friction:
             if mono:
                 ri = rj = fd(self.r[0])
@@ -214,12 +210,12 @@ class NumpyBackend:
             vc = dv
             if f.rotation:
                 vc = dv + law.cross_rows(ri * w[ci].astype(fd) + rj * w[cj].astype(fd), nrm)
-            vt = law.tangential_velocity(vc, nrm)
-            xi = law.advance_history(self.pair_xi[c], vt, nrm, fd(dt))
-            ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
-            fpair = fpair + ft
+            xi = self.pair_xi[c]
+        fpair, nxf, xi = self.law.contact_force(self._law(self.mat[ci], self.mat[cj]), delta, nrm, ddot, vc, m_eff,
+                                                xi, dt, f)            # force on i
+        torque_i = torque_j = None
+        if f.friction:
             if f.rotation:
-                nxf = law.cross_rows(nrm, ft)
                 torque_i, torque_j = ri * nxf, rj * nxf
             if commit:
                 if isinstance(c, slice):
@@ -246,7 +242,6 @@ class NumpyBackend:
 
     def _wall_forces(self, v, w, F, T, commit):
         m, f, fd = self.model, self.model.features, self.fdtype
-        t = m.tables
         for iw in range(f.walls):
             nrm_w = m.walls_normal[iw]
             cand = self.wall_cand[iw]
@@ -263,27 +258,20 @@ class NumpyBackend:
             self._check_overlap(delta, c, None)
             nrm = np.broadcast_to((-nrm_w).astype(fd), (len(c), 3))   # N points from particle to wall
             vi = v[c].astype(fd)
-            wm = m.walls_material[iw]
-            pm = self.mat[c]
-            k, gamma, beta, kt, gamma_t, mu = (a[wm, pm].astype(fd) for a in
-                                               (t.k, t.gamma, t.beta, t.kt, t.gamma_t, t.mu))
+            ddot = m_eff = vc = xi = None
             if f.damping:                                              # m_eff = m_i at a wall
-                gam = law.damping_coefficient(gamma, beta, self.m[c].astype(fd), k)
-                fn = law.normal_magnitude(k, delta, gam, vi @ (-nrm_w).astype(fd), m.dt)
-            else:
-                fn = law.normal_magnitude(k, delta)
-            fw = law.normal_force(nrm, fn, f.clamp_normal)
+                m_eff, ddot = self.m[c].astype(fd), vi @ (-nrm_w).astype(fd)
             if f.friction:
                 ri = self.r[c].astype(fd)
                 vc = vi
                 if f.rotation:
                     vc = vi + law.cross_rows(ri[:, None] * w[c].astype(fd), nrm)
-                vt = law.tangential_velocity(vc, nrm)
-                xi = law.advance_history(self.wall_xi[c, iw], vt, nrm, fd(m.dt))
-                ft, xi = law.coulomb(xi, vt, kt, gamma_t, mu, fn)
-                fw = fw + ft
+                xi = self.wall_xi[c, iw]
+            L = self.law.at(self.law_table, m.walls_material[iw], self.mat[c], fd)
+            fw, nxf, xi = self.law.contact_force(L, delta, nrm, ddot, vc, m_eff, xi, m.dt, f)
+            if f.friction:
                 if f.rotation:
-                    T[c] += ri[:, None] * law.cross_rows(nrm, ft)
+                    T[c] += ri[:, None] * nxf
                 if commit:
                     self.wall_xi[cand, iw] = 0
                     self.wall_xi[c, iw] = xi

@@ -50,7 +50,7 @@ int main(int argc, char** argv)
     std::vector<real> ap = emu_read<real>(3 * (size_t)n), alp = emu_read<real>(3 * (size_t)n);
     std::vector<real> rad = emu_read<real>(n), mass = emu_read<real>(n);
     std::vector<int> mat = emu_read<int>(n);
-    std::vector<creal> tab = emu_read<creal>(6 * (size_t)M * M);
+    std::vector<creal> tab = emu_read<creal>((size_t)LAW_NPARAMS * M * M);
     std::vector<pid_t_> ids = emu_read<pid_t_>(n);
     std::vector<unsigned char> hcount = emu_read<unsigned char>(n);
     std::vector<unsigned int> hidx = emu_read<unsigned int>((size_t)SLOTS * n);
