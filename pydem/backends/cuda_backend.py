@@ -6,7 +6,7 @@ Device layout (sorted by the Hilbert key of each particle's cell; N particles, S
   VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build (own thread only)
   AP    (3, N) real   a(t - dt) (velocity estimate extrapolated2 only: v_est = v_half + dt a - dt/2 a_prev)
   W[2], WH, ALP       the same for angular velocity (rotation only)
-  rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (P, M, M) (the law's P parameters; several materials only)
+  rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (P, M, M) (law parameters; several materials only)
   ids (N,) int32 (int64 when ids need it); cells (NCX*NCY*NCZ, 2) int32 (first, end) per cell
   hcount (N,) uint8, hidx (S, N) uint32, hxi (3, S, N) creal (friction only): the neighbour list
 One kernel launch per step (step.cu): gather forces over the particle's neighbour list (no atomics on
