@@ -1,12 +1,14 @@
-// step.cu: one thread per particle (sorted order), gather over the particle's neighbour list: each
-// thread sums the forces on its own particle over its listed partners (no atomics on forces:
-// bit-reproducible), adds walls and gravity, and integrates its own particle (leapfrog), writing the
-// next ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
+// step.cu: one thread per particle (sorted order). Each thread loops over its particle's contacts (its
+// listed partners, and the walls), sums the law's force and torque on its own particle from each (one
+// call, contact_force of contact_laws.cuh, pairs and walls alike; no atomics on forces:
+// bit-reproducible), adds gravity, and integrates its own particle (leapfrog), writing the next
+// ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
 // within r_i + r_j + skin, so it stays complete while no particle's path exceeds skin/2 (P_STALE).
 // Reads:  xc[N] real4 (x, y, z, v_est.x at t), vc[N] real2 (v_est.y, v_est.z),
 //         vh[N] real4 (v_half at t - dt/2, w = path length since the last build),
 //         hcount[N], hidx[S*N] (the list); ROTATION: wc[N] real4 (omega_est at t), wh[N] real4;
-//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[6*M*M] creal; mode 2: ids[N];
+//         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[P*M*M] creal (the law's P parameters);
+//         mode 2: ids[N];
 //         EXTRAP2: ap[3N], alp[3N] (a and alpha at t - dt).
 // Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place), EXTRAP2: ap, alp,
 //         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);
@@ -21,7 +23,19 @@
 #include "history.cuh"
 #include "walls.cuh"
 #include "integrate.cuh"
-#include "step_tuning.cuh"
+
+// launch knobs (PYDEM_KERNEL_DEFINES may set them; kernel_loader reads STEP_BLOCK for the launches)
+#ifndef STEP_BLOCK
+#define STEP_BLOCK 128
+#endif
+#ifndef STEP_MINBLOCKS
+#ifdef FRICTION
+#define STEP_MINBLOCKS 4
+#else
+#define STEP_MINBLOCKS 8
+#endif
+#endif
+static_assert(STEP_BLOCK % 32 == 0, "STEP_BLOCK must be a multiple of 32 (whole warps)");
 
 #define LSLOTS (SLOTS + NWALLS)   // capacity of the mode-2 contact listing (pairs + walls)
 
@@ -45,23 +59,15 @@ struct Partner { real4 x; real2 v; real4 w; c3 xi; };
 template <int mode>
 __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s, int i, int n,
                                               const real4* __restrict__ xc, const real2* __restrict__ vc,
-                                              const real4* __restrict__ wc, const creal* __restrict__ hxi,
-                                              Window& win)
+                                              const real4* __restrict__ wc, const creal* __restrict__ hxi)
 {
     const int j = partner_row(e, i);
-#ifdef STAGE_WINDOW
-    if (!staged_rows<mode>(p.x, p.v, p.w, j, win))      // from shared memory when the block staged them
-#endif
-    {
-        p.x = xc[j];
-        p.v = vc[j];
+    p.x = xc[j];
+    p.v = vc[j];
 #ifdef ROTATION
-        p.w = wc[j];
+    p.w = wc[j];
 #endif
-    }
-#ifdef FRICTION
-    p.xi = (mode != 1 && (e & SLOT_TOUCH)) ? slot_xi<mode>(hxi, s, i, n, win) : mk3(0, 0, 0);   // (prime: zero)
-#endif
+    p.xi = mode == 1 ? mk3(0, 0, 0) : history_in(hxi, e, s, i, n);    // (the prime starts with none)
 }
 
 // The kernels' parameters, one list for the body and its three entry points (one body, three
@@ -81,46 +87,11 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
     xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, \
     step, lfirst, lrows
 
-// One listed slot s (entry e, partner data `cur`) of particle i: adds the pair's force and torque (in
-// frictional builds also a listed wall's) to F, T. Mode 0 keeps the history and the touching bit of
-// the slot; mode 2 lists the contact instead (lpart, listed, overflow) and changes nothing.
-template <int mode>
-__device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
-                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+// The contact of particle `me` with partner j (its data `cur`), or false where the two do not touch.
+__device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, int j, Contact& c,
+                                             const real* __restrict__ rad, const real* __restrict__ mass,
+                                             const int* __restrict__ mat, const creal* __restrict__ tab)
 {
-    const unsigned int code = e & SLOT_MASK;
-#if defined(FRICTION) && NWALLS > 0
-    if (IS_WALL(code)) {
-        const int w = (int)(SLOT_MASK - code);
-        if (mode == 2) {
-            const bool touch = ((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
-                               + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
-                               + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0;
-            if (touch) {
-                if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
-                else overflow = true;
-                ++listed;
-            }
-            return;
-        }
-        c3 xi = cur.xi;
-        creal delta = 0;
-        const bool touch = wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m, me.vel, me.w,
-                                        F, T, delta, xi, 0);
-        if (touch && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
-        if (mode == 0) {
-            if (touch) {
-                xi_store(hxi, s, i, n, xi);
-                if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
-            } else if (e & SLOT_TOUCH) {
-                xi_store(hxi, s, i, n, mk3(0, 0, 0));
-                hidx[slot_at(s, i, n)] = code;
-            }
-        }
-        return;
-    }
-#endif
-    const int j = (int)code;
     const real4 xj4 = cur.x;
     real ddx = xj4.x - me.x.x, ddy = xj4.y - me.x.y, ddz = xj4.z - me.x.z;
 #ifdef PERIODIC_X
@@ -140,109 +111,105 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
     const real r_j = (real)P_R;
 #endif
     const creal rsum = (creal)(me.r + r_j);
-    if (!(dist2 < rsum * rsum)) {
-#ifdef FRICTION
-        if (mode == 0 && (e & SLOT_TOUCH)) {          // contact ended: its history goes
-            xi_store(hxi, s, i, n, mk3(0, 0, 0));
-            hidx[slot_at(s, i, n)] = code;
-        }
-#endif
-        return;
-    }
-    if (mode == 2) {
-        if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = ids[j];
-        else overflow = true;
-        ++listed;
-        return;
-    }
-#ifdef FAST_CONTACT_MATH
-    const creal inv_dist = rsqrtf(dist2);
-    const creal dist = dist2 * inv_dist;
-#else
+    if (!(dist2 < rsum * rsum)) return false;
     const creal dist = sqrt(dist2);
     const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
-#endif
-    const c3 nrm = scale(d, inv_dist);
-    const creal delta = rsum - dist;
-    const real rmin = me.r < r_j ? me.r : r_j;
-    if (delta > (creal)((real)P_MAXOV * rmin)) report(err, ERR_OVERLAP, step, i);
+    c.nrm = scale(d, inv_dist);
+    c.delta = rsum - dist;
+    c.rmin = me.r < r_j ? me.r : r_j;
     const real2 vj2 = cur.v;
     const c3 dv = mk3((creal)(me.x.w - xj4.w), (creal)(me.v.x - vj2.x), (creal)(me.v.y - vj2.y));
-    const creal ddot = dot(dv, nrm);
+    c.ddot = dot(dv, c.nrm);
 #if MATERIALS > 1
-    const Law L = law_for(tab, me.mat, mat[j]);
+    c.L = law_for(tab, me.mat, mat[j]);
 #else
-    const Law L = law_for(tab, 0, 0);
+    c.L = law_for(tab, 0, 0);
 #endif
 #ifdef POLY
     const real m_j = mass[j];
-    const creal m_eff = (creal)(me.m * m_j / (me.m + m_j));
+    c.m_eff = (creal)(me.m * m_j / (me.m + m_j));
 #else
-    const creal m_eff = (creal)P_MEFF;
+    c.m_eff = (creal)P_MEFF;
 #endif
-    const creal fn = normal_fn(L, delta, ddot, m_eff);
-    c3 f = scale(nrm, -push_part(fn));
-#ifdef FRICTION
-    c3 vcon = dv;
+    c.vc = dv;
 #ifdef ROTATION
     const real4 wj4 = cur.w;
     const c3 w_j = mk3((creal)wj4.x, (creal)wj4.y, (creal)wj4.z);
-    vcon = add(dv, cross(add(scale(me.w, (creal)me.r), scale(w_j, (creal)r_j)), nrm));
+    c.vc = add(dv, cross(add(scale(me.w, (creal)me.r), scale(w_j, (creal)r_j)), c.nrm));
 #endif
-    const c3 vt = tangential_velocity(vcon, nrm);
-    c3 xi = advance_history(cur.xi, vt, nrm);
-    const c3 ft = coulomb(L, xi, vt, fn);
-    f = add(f, ft);
-#ifdef ROTATION
-    T = add(T, scale(cross(nrm, ft), (creal)me.r));
-#endif
-    if (mode == 0) {
-        xi_store(hxi, s, i, n, xi);
-        if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
-    }
-#endif
-    F = add(F, f);
+    return true;
 }
 
-// Sum of c over the `lanes` threads of a particle's group (a fixed butterfly: every lane gets the same
-// bits, run to run).
-template <int lanes>
-__device__ __forceinline__ c3 group_sum(c3 c, unsigned int mask)
+// The contact with wall w (false where the particle does not touch it).
+__device__ __forceinline__ bool wall_contact_of(const Own& me, int w, Contact& c, const creal* __restrict__ tab)
 {
-#pragma unroll
-    for (int o = lanes / 2; o > 0; o /= 2) {
-        c.x += __shfl_xor_sync(mask, c.x, o);
-        c.y += __shfl_xor_sync(mask, c.y, o);
-        c.z += __shfl_xor_sync(mask, c.z, o);
-    }
-    return c;
+#if NWALLS > 0
+    const double overlap = wall_overlap(w, me.x.x, me.x.y, me.x.z, me.r);
+    if (!(overlap > 0.0)) return false;
+    c = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+    return true;
+#else
+    (void)me; (void)w; (void)c; (void)tab;
+    return false;
+#endif
 }
 
-// The body of the three kernels. `lanes` threads share particle i = thread / lanes: lane l computes
-// slots l, l + lanes, l + 2 lanes, ... (so more slots' loads are in flight per particle: the step is
-// bound by load latency), the group sums its forces with shuffles, and lane 0 adds the walls and
-// integrates. lanes = 1 is one thread per particle. The listing mode (2) runs with lanes = 1 only.
-template <int mode, int lanes>
+// The listing (mode 2): partner id p (a wall: -1 - w) of a touching contact into particle i's row.
+__device__ __forceinline__ void list_contact(pid_t_ p, int i, int& listed, bool& overflow, pid_t_* __restrict__ lpart,
+                                             int lfirst, int lrows)
+{
+    if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = p;
+    else overflow = true;
+    ++listed;
+}
+
+// F, T += the law's force and torque on particle i from contact c, after the overlap check; xi: the
+// contact's history in and out.
+__device__ __forceinline__ void add_contact_force(const Own& me, const Contact& c, c3& xi, int i, c3& F, c3& T,
+                                                  unsigned long long* __restrict__ err, long long step)
+{
+    if (c.delta > (creal)((real)P_MAXOV * c.rmin)) report(err, ERR_OVERLAP, step, i);
+    const ContactForce r = contact_force(c.L, c.delta, c.nrm, c.ddot, c.vc, c.m_eff, (creal)me.r, xi);
+    F = add(F, r.f);
+#ifdef ROTATION
+    T = add(T, r.t);
+#endif
+}
+
+// One listed slot s (entry e, partner data `cur`) of particle i: a pair or, in frictional builds, a
+// wall. Mode 0 keeps the slot's history, mode 1 (prime) keeps none; mode 2 lists the contact instead
+// and changes nothing.
+template <int mode>
+__device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
+                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+{
+    const unsigned int code = e & SLOT_MASK;
+    const bool wall = LISTED_WALLS && IS_WALL(code);
+    Contact c;
+    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, tab)
+                            : pair_contact(me, cur, (int)code, c, rad, mass, mat, tab);
+    if (!touch) {
+        if (mode == 0) history_end(hidx, hxi, e, s, i, n);
+        return;
+    }
+    if (mode == 2) {
+        list_contact(wall ? (pid_t_)(-1 - (int)(SLOT_MASK - code)) : ids[code], i, listed, overflow, lpart, lfirst,
+                     lrows);
+        return;
+    }
+    c3 xi = cur.xi;
+    add_contact_force(me, c, xi, i, F, T, err, step);
+    if (mode == 0) history_keep(hidx, hxi, e, s, i, n, xi);
+}
+
+// The body of the three kernels: one thread per particle i (sorted order).
+template <int mode>
 __device__ __forceinline__ void step_body(STEP_PARAMS)
 {
-    static_assert(lanes == 1 || lanes == 2 || lanes == 4 || lanes == 8 || lanes == 16 || lanes == 32,
-                  "STEP_LANES must be a power of two up to 32");
-    static_assert(mode != 2 || lanes == 1, "the contact listing runs one thread per particle");
-    // n * lanes threads may pass 2^31: the lanes build counts threads in 64 bits
     // the listing runs over particles lfirst .. lfirst + lrows - 1 (a chunk: its buffers are lrows wide)
-    const int i_at = lanes == 1 ? (mode == 2 ? lfirst : 0) + (int)(blockIdx.x * blockDim.x + threadIdx.x)
-                                : (int)(((long long)blockIdx.x * blockDim.x + threadIdx.x) / lanes);
+    const int i = (mode == 2 ? lfirst : 0) + (int)(blockIdx.x * blockDim.x + threadIdx.x);
     const int i_end = mode == 2 ? lfirst + lrows : n;    // (the host keeps lfirst + lrows <= n)
-    const int lane = lanes == 1 ? 0 : (int)(threadIdx.x & (lanes - 1));
-#ifdef STAGE_WINDOW
-    // every thread of the block takes part in staging the window: one past the end loads the last
-    // row's data (never used) and leaves after the barrier (a block exists only where n >= 1)
-    const bool live = i_at < i_end;
-    const int i = live ? i_at : i_end - 1;
-#else
-    if (i_at >= i_end) return;                       // a group's lanes leave together (STEP_BLOCK % lanes == 0)
-    const int i = i_at;
-#endif
+    if (i >= i_end) return;
     constexpr bool prime = mode == 1;
     Own me;
     me.x = xc[i];
@@ -268,127 +235,34 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
-#ifdef STAGE_WINDOW
-    const int cnt = live ? (int)hcount[i] : 0;   // (a thread past the end stages no column of its own)
-#else
     const int cnt = hcount[i];
-#endif
-    constexpr int PER = (SLOTS + lanes - 1) / lanes;      // slots of one lane: k-th is slot lane + k * lanes
-    unsigned int ent[PER];
+    unsigned int ent[SLOTS];
 #pragma unroll
-    for (int k = 0; k < PER; ++k) {
-        const int s = lane + k * lanes;
-#ifdef PREFETCH_ALWAYS
-        // (the entry is loaded whether or not the slot is listed, in flight with the count: every slot's
-        // row exists; an unlisted one reads as 0)
-        const unsigned int raw = ld_once(hidx + slot_at(s < SLOTS ? s : SLOTS - 1, i, n));
-        ent[k] = (s < cnt) ? raw : 0u;
-#else
-        ent[k] = (s < cnt) ? ld_once(hidx + slot_at(s, i, n)) : 0u;
-#endif
-    }
-    Window win = stage_window<mode, lanes>(xc, vc, wc, hxi, vh, ap, wh, alp, ent, cnt, lane, i, n);
-#ifdef STAGE_WINDOW
-    if (!live) return;
-#endif
+    for (int s = 0; s < SLOTS; ++s) ent[s] = (s < cnt) ? hidx[slot_at(s, i, n)] : 0u;
 
-#ifdef STAGE_PARTNERS
-    // every slot's partner data goes to shared memory first (all in flight at once); each thread stages
-    // and later reads only its own column, so no barrier is needed. The listing (mode 2: one thread
-    // per particle, run only for contact output) loads as the default does.
-    constexpr bool stage = mode != 2;
-    __shared__ real4 s_x[stage ? PER : 1][STEP_BLOCK];
-    __shared__ real2 s_v[stage ? PER : 1][STEP_BLOCK];
-#ifdef ROTATION
-    __shared__ real4 s_w[stage ? PER : 1][STEP_BLOCK];
-#endif
-    const int t = threadIdx.x;
-    if constexpr (stage) {
-#pragma unroll
-        for (int k = 0; k < PER; ++k) {
-            if (lane + k * lanes >= cnt) break;
-            const int j = partner_row(ent[k], i);
-            copy_async(&s_x[k][t], xc + j);
-            copy_async(&s_v[k][t], vc + j);
-#ifdef ROTATION
-            copy_async(&s_w[k][t], wc + j);
-#endif
-        }
-        copy_async_wait_all();
-    }
-#else
-    constexpr bool stage = false;
-#endif
-    // the default keeps the next slot's loads in flight while it computes this one; STAGE_REST's slots
-    // read shared memory (all staged at once), where that only holds registers (8 more)
-#ifdef STAGE_REST
-    constexpr bool pipelined = false;
-#else
-    constexpr bool pipelined = !stage;
-#endif
+    // the next slot's loads are in flight while this one computes
     Partner next;
-    if constexpr (pipelined) {
-        if (lane < cnt) fetch_partner<mode>(next, ent[0], lane, i, n, xc, vc, wc, hxi, win);
-    }
+    if (cnt > 0) fetch_partner<mode>(next, ent[0], 0, i, n, xc, vc, wc, hxi);
 #pragma unroll
-    for (int k = 0; k < PER; ++k) {
-        const int s = lane + k * lanes;
+    for (int s = 0; s < SLOTS; ++s) {
         if (s >= cnt) break;
-        Partner cur;
-#ifdef STAGE_PARTNERS
-        if constexpr (stage) {
-            cur.x = s_x[k][t];
-            cur.v = s_v[k][t];
-#ifdef ROTATION
-            cur.w = s_w[k][t];
-#endif
-#ifdef FRICTION
-            cur.xi = (!prime && (ent[k] & SLOT_TOUCH)) ? xi_load(hxi, s, i, n) : mk3(0, 0, 0);
-#endif
-        }
-#endif
-        if constexpr (!stage && !pipelined) fetch_partner<mode>(cur, ent[k], s, i, n, xc, vc, wc, hxi, win);
-        if constexpr (pipelined) {
-            cur = next;
-#ifdef PREFETCH_ALWAYS
-            // (tuning variant: the next slot's partner is fetched whether or not that slot is listed; a
-            // slot past the count has entry 0, so row 0 is read and never used, and the loads and the
-            // copy into `cur` need no predicate: fewer moves and branches a slot)
-            if (k + 1 < PER) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
-#else
-            if (k + 1 < PER && s + lanes < cnt) fetch_partner<mode>(next, ent[k + 1], s + lanes, i, n, xc, vc, wc, hxi, win);
-#endif
-        }
-        slot_contact<mode>(me, cur, ent[k], s, i, F, T, listed, overflow, STEP_ARGS);
+        const Partner cur = next;
+        if (s + 1 < SLOTS && s + 1 < cnt) fetch_partner<mode>(next, ent[s + 1], s + 1, i, n, xc, vc, wc, hxi);
+        slot_contact<mode>(me, cur, ent[s], s, i, F, T, listed, overflow, STEP_ARGS);
     }
 
-    if (lanes > 1) {
-        // the group's lanes: `lanes` consecutive lanes of one warp (STEP_BLOCK is a multiple of 32)
-        const unsigned int group = (lanes == 32 ? 0xFFFFFFFFu : ((1u << lanes) - 1u))
-                                   << ((threadIdx.x & 31) & ~(unsigned)(lanes - 1));
-        F = group_sum<lanes>(F, group);
-#ifdef ROTATION
-        T = group_sum<lanes>(T, group);
-#endif
-        if (lane != 0) return;
-    }
-
-#if NWALLS > 0 && !defined(FRICTION)
+#if NWALLS > 0 && !LISTED_WALLS
     // frictionless builds list no walls: every wall is tested (no history to keep)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
-        creal delta = 0;
-        const bool touch = (mode == 2) ? (((double)me.r - (((double)me.x.x - WALLS[w][0]) * WALLS[w][3]
-                                          + ((double)me.x.y - WALLS[w][1]) * WALLS[w][4]
-                                          + ((double)me.x.z - WALLS[w][2]) * WALLS[w][5])) > 0.0)
-                                       : wall_contact(w, tab, me.mat, me.x.x, me.x.y, me.x.z, me.r, (creal)me.m,
-                                                      me.vel, me.w, F, T, delta, 0);
-        if (touch && mode == 2) {
-            if (listed < LSLOTS) lpart[slot_at(listed, i - lfirst, lrows)] = (pid_t_)(-1 - w);
-            else overflow = true;
-            ++listed;
+        Contact c;
+        if (!wall_contact_of(me, w, c, tab)) continue;
+        if (mode == 2) {
+            list_contact((pid_t_)(-1 - w), i, listed, overflow, lpart, lfirst, lrows);
+            continue;
         }
-        if (touch && mode != 2 && delta > (creal)((real)P_MAXOV * me.r)) report(err, ERR_OVERLAP, step, i);
+        c3 xi = mk3(0, 0, 0);
+        add_contact_force(me, c, xi, i, F, T, err, step);
     }
 #endif
 
@@ -403,31 +277,26 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    OwnRows own;
-    own_rows<mode, 0>(own, i, n, vh, ap, wh, alp, win);
-    integrate_particle(i, n, me.x, me.v, F, inv_m, own, xn, vn, vh, ap, prime, maxpath, err, step);
+    integrate_particle(i, n, me.x, me.v, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
     const real inv_I = (real)1 / ((real)0.4 * me.m * me.r * me.r);
 #else
     const real inv_I = (real)P_INVI;
 #endif
-    own_rows<mode, 1>(own, i, n, vh, ap, wh, alp, win);
-    integrate_rotation(i, n, me.w4, T, inv_I, own, wn, wh, alp, prime);
+    integrate_rotation(i, n, me.w4, T, inv_I, wn, wh, alp, prime);
 #endif
 }
 
-// dem_step and dem_prime run STEP_LANES threads per particle (the host launches n * STEP_LANES
-// threads for them), dem_contacts one.
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_step(STEP_PARAMS)
 {
-    step_body<0, STEP_LANES>(STEP_ARGS);
+    step_body<0>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_prime(STEP_PARAMS)
 {
-    step_body<1, STEP_LANES>(STEP_ARGS);
+    step_body<1>(STEP_ARGS);
 }
 extern "C" __global__ void __launch_bounds__(STEP_BLOCK, STEP_MINBLOCKS) dem_contacts(STEP_PARAMS)
 {
-    step_body<2, 1>(STEP_ARGS);
+    step_body<2>(STEP_ARGS);
 }

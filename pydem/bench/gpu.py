@@ -3,9 +3,9 @@
     run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False) -> dict
 
-scene_name: "sc-dense" or "pour" (pydem.bench.scenes); n_side: particles per lattice edge (N = n^3);
+scene_name: "sc-dense" or "pour"; n_side: particles per lattice edge (N = n^3);
 precision: "float32" | "float64" | "mixed"; friction: mu = 0.5 (else the frictionless variant);
-steps/warmup: timed and warm-up steps (the timing rule of pydem.bench.scenes: 200 then 2000, re-sorts included);
+steps/warmup: timed and warm-up steps (2000 and 200 by default, re-sorts included);
 out_dir: where a JSON record is written (None: not written); all_features: run the same scene
 through the all-features build (the cost of not specialising).
 Returns: scene, n, precision, friction, card, particle_steps_per_s, seconds, bytes_per_particle
@@ -15,7 +15,7 @@ resort_ms, n_rebuilds, min_bytes_per_step, achieved_bw (min bytes over time), co
 Large lattices are built from a small validated scene of the same kind (its Model, materials and
 tables), scaled to n_side: the scene validation's O(27 N) overlap scan on the CPU would otherwise
 cost minutes of GPU-machine time at N = 16M, and a regular lattice's overlaps do not depend on n.
-Run as a script: python -m pydem.bench.gpu --out DIR [--sizes 100,160,...] [--quick].
+Run as a script: python -m pydem.bench_gpu --out DIR [--sizes 100,160,...] [--quick].
 """
 from __future__ import annotations
 
@@ -27,10 +27,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import scenes as bench_scenes
-from ..backends import kernel_loader as kl
-from ..model import Model
-from ..physics import particle_masses
+from . import bench_scenes
+from .model import Model
+from .physics import particle_masses
 
 
 def build(scene_name, n_side, precision, friction):
@@ -91,31 +90,6 @@ def live_contacts(be, chunk: int = CHUNK) -> float:
     return live / be.n
 
 
-def window_share(be, halo: int = 64, rest: int = 0, chunk: int = CHUNK) -> float:
-    """Share of listed partners whose sorted index lies within `halo` rows of their particle's step
-    block (its first row - halo .. its last row + halo): what the STAGE_WINDOW variant reads from
-    shared memory instead of global memory. With `rest` (STAGE_REST) also the first `rest` partners
-    outside it of each thread (a lane's slots, in slot order), which that variant stages too. Walls and a
-    slot past the count do not count."""
-    cp, n = be.cp, be.n
-    per_block = be.step_block // be.step_lanes                  # particles a block of the step kernel
-    staged = listed = 0
-    for c0 in range(0, n, chunk):
-        c1 = min(n, c0 + chunk)
-        first = (cp.arange(c0, c1, dtype=np.int64) // per_block) * per_block
-        j = (be.hidx[:, c0:c1] & 0x7FFFFFFF).astype(np.int64)
-        pair = listed_slots(be, c0, c1) & (j < n)               # wall codes lie above every index
-        near = pair & (j >= first[None, :] - halo) & (j < first[None, :] + per_block + halo)
-        staged += int(near.sum().get())
-        listed += int(pair.sum().get())
-        if rest:
-            outside = pair & ~near
-            for lane in range(be.step_lanes):                   # lane l computes slots l, l + lanes, ...
-                rank = outside[lane::be.step_lanes].astype(np.int32).cumsum(axis=0)
-                staged += int((outside[lane::be.step_lanes] & (rank <= rest)).sum().get())
-    return float(staged) / listed if listed else 0.0
-
-
 def min_bytes_per_step(be) -> float:
     """Fewest bytes a step of this design must move per particle: own state read and written once
     (neighbours' from cache), the list entries read, xi of touching slots read and written."""
@@ -144,8 +118,8 @@ def roofline_bytes(be) -> float:
 def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False, pre_steps=0) -> dict:
     import cupy as cp
-    from ..backends.cuda_backend import CudaBackend
-    from ..backends.kernel_loader import all_on_features
+    from .backends.cuda_backend import CudaBackend
+    from .backends.kernel_loader import all_on_features
     pool = cp.get_default_memory_pool()
     pool.free_all_blocks()
     model, arrays = build(scene_name, n_side, precision, friction)
@@ -195,8 +169,6 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
     resort_ms = cp.cuda.get_elapsed_time(marks[0][1], marks[-1][1])
     be._raise_errors()
     mb = min_bytes_per_step(be)
-    halo = kl.define_value(be.built_flags, "STAGE_WINDOW", 64)     # (the build's, else what it would be)
-    rest = kl.define_value(be.built_flags, "STAGE_REST", 2)
     res = dict(scene=scene_name, n=n, n_side=n_side, precision=precision, friction=friction,
                all_features=all_features, pre_steps=pre_steps,
                card=card_name(), steps=steps, warmup=warmup,
@@ -207,8 +179,6 @@ def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=
                slots=be.slots,
                mean_listed=float(be.hcount.mean().get()), mean_live_slots=live_contacts(be),
                tuning=[f for f in be.built_flags if f not in be.flags],
-               window_halo=halo, window_share=window_share(be, halo), window_rest=rest,
-               window_rest_share=window_share(be, halo, rest),
                min_bytes_per_step=mb, achieved_bw=mb * n * steps / wall,
                roofline_bytes=roofline_bytes(be), roofline_bw=roofline_bytes(be) * n * steps / wall,
                velocity_estimate=model.features.extrapolate_linear and "extrapolated2" or
@@ -237,9 +207,7 @@ def describe(r: dict) -> str:
         f"after {r['warmup']} warm-up, {r['velocity_estimate']}, tuning {' '.join(r.get('tuning') or ['none'])}",
         f"  memory: {r['bytes_per_particle']:.0f} B per particle at the peak while stepping "
         f"(state {r['state_bytes_per_particle']:.0f} B; list {r['mean_listed']:.1f} partners of "
-        f"{r['slots']} slots; {r.get('window_share', 0) * 100:.0f}% of partners within "
-        f"{r.get('window_halo', 64)} rows of their step block, {r.get('window_rest_share', 0) * 100:.0f}% with "
-        f"{r.get('window_rest', 2)} more a thread)",
+        f"{r['slots']} slots)",
         f"  per step {per_step:.3f} ms: step kernel {r['step_kernel_ms']:.3f} ms, re-sorts {sort_share:.3f} ms "
         f"({r['n_rebuilds']} of {r['resort_ms']:.2f} ms: {phases} ms), the rest {max(rest, 0.0):.3f} ms",
         f"  bandwidth: {r['achieved_bw'] / 1e12:.2f} TB/s of this design's {r['min_bytes_per_step']:.0f} B per "
@@ -252,7 +220,7 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     """The largest lattice edge whose N fits this GPU's free memory, from the state's bytes per particle
     (a small probe build of the same scene) plus the re-sort's scratch and the cells, with a margin."""
     import cupy as cp
-    from ..backends.cuda_backend import CudaBackend, history_capacity
+    from .backends.cuda_backend import CudaBackend, history_capacity
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
     stepping = probe.bytes_per_particle() + probe._sort_scratch_bytes() + 4    # (+ the permutation, the sort)

@@ -50,7 +50,7 @@ int main(int argc, char** argv)
     std::vector<real> ap = emu_read<real>(3 * (size_t)n), alp = emu_read<real>(3 * (size_t)n);
     std::vector<real> rad = emu_read<real>(n), mass = emu_read<real>(n);
     std::vector<int> mat = emu_read<int>(n);
-    std::vector<creal> tab = emu_read<creal>(6 * (size_t)M * M);
+    std::vector<creal> tab = emu_read<creal>((size_t)LAW_NPARAMS * M * M);
     std::vector<pid_t_> ids = emu_read<pid_t_>(n);
     std::vector<unsigned char> hcount = emu_read<unsigned char>(n);
     std::vector<unsigned int> hidx = emu_read<unsigned int>((size_t)SLOTS * n);
@@ -64,8 +64,7 @@ int main(int argc, char** argv)
     // emu_launch runs the whole grid before it returns, so the kernels may take the buffers by reference
     auto run = [&](int mode, long long step) {
         const int nx = 1 - cur;
-        const long long threads = (long long)n * (mode != 2 ? STEP_LANES : 1);   // as CudaBackend._launch
-        const int grid = (int)((threads + STEP_BLOCK - 1) / STEP_BLOCK);
+        const int grid = (n + STEP_BLOCK - 1) / STEP_BLOCK;        // one thread per particle, as CudaBackend._launch
         auto kernel = mode == 0 ? dem_step : mode == 1 ? dem_prime : dem_contacts;
         emu_launch(grid, STEP_BLOCK, [&]() {
             kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), W[cur].data(), W[nx].data(),

@@ -1,0 +1,153 @@
+"""Worst case over the moment within a step at which a contact begins (the start phase).
+
+One scene holds many isolated collisions, each starting at its own phase of the step, so a single run
+scans hundreds of phases. Each is checked against the analytic linear spring-dashpot (unclamped):
+restitution e, contact time pi / omega_d and the largest overlap; and, for a sticking oblique impact on
+a wall, the reversal of the contact point's tangential velocity (k_t = 2/7 k makes the tangential
+oscillation of a solid sphere as fast as the normal one, so an ideal spring reverses it exactly).
+"""
+import math
+import warnings
+
+import numpy as np
+import pytest
+
+from pydem import Domain, Material, Options, Particles, Scene, Simulation, Wall
+from pydem.physics import beta_from_restitution, contact_time
+
+R, K, RHO, V = 5e-4, 1000.0, 2500.0, 1.0
+M = RHO * 4.0 / 3.0 * math.pi * R ** 3
+PHASES = 500
+SPACING = 6 * R          # between collisions: no two of them ever meet
+
+
+def analytic(e, m_eff, speed):
+    """(contact time, largest overlap) of the unclamped linear law at approach speed `speed`."""
+    zeta = -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
+    w0 = math.sqrt(K / m_eff)
+    wd = w0 * math.sqrt(1 - zeta ** 2)
+    t_peak = math.atan2(math.sqrt(1 - zeta ** 2), zeta) / wd
+    return math.pi / wd, speed / wd * math.exp(-zeta * w0 * t_peak) * math.sin(wd * t_peak)
+
+
+def grid(n):
+    side = math.ceil(math.sqrt(n))
+    a, b = np.divmod(np.arange(n), side)
+    return a * SPACING, b * SPACING, side * SPACING
+
+
+def pair_scene(e, div, phases):
+    """Equal spheres approaching head-on along x at +-V; pair p first touches at phase p of a step."""
+    dt = contact_time(K, 2 * beta_from_restitution(e) * math.sqrt(M / 2 * K), M / 2) / div
+    gap = (1.0 + phases) * 2 * V * dt                     # touches between steps 1 and 2
+    y, z, side = grid(len(phases))
+    pos = np.zeros((2 * len(phases), 3))
+    pos[0::2, 0], pos[1::2, 0] = -(R + gap / 2), R + gap / 2
+    pos[:, 1], pos[:, 2] = np.repeat(y, 2), np.repeat(z, 2)
+    vel = np.zeros_like(pos)
+    vel[0::2, 0], vel[1::2, 0] = V, -V
+    lo, hi = (-20 * R, -2 * R, -2 * R), (20 * R, side + 2 * R, side + 2 * R)
+    return Scene(Particles(position=pos, radius=R, velocity=vel), materials=[Material(density=RHO, k=K, restitution=e)],
+                 domain=Domain(lo, hi), dt=dt, options=Options(precision="float64"))
+
+
+def wall_scene(e, div, phases, tangential=0.0, mu=0.0):
+    """Spheres falling at V onto the plane z = 0, sphere p first touching at phase p of a step."""
+    kt = 2.0 / 7.0 * K if mu > 0 else 0.0
+    dt = contact_time(K, 2 * beta_from_restitution(e) * math.sqrt(M * K), M) / div
+    x, y, side = grid(len(phases))
+    pos = np.column_stack([x, y, R + (1.0 + phases) * V * dt])
+    vel = np.tile([tangential * V, 0.0, -V], (len(phases), 1))
+    mat = Material(density=RHO, k=K, restitution=e, kt=kt, mu=mu)
+    return Scene(Particles(position=pos, radius=R, velocity=vel), materials=[mat], walls=[Wall((0, 0, 0), (0, 0, 1))],
+                 domain=Domain((-2 * R, -2 * R, 0.0), (side + 2 * R, side + 2 * R, 40 * R)), dt=dt,
+                 options=Options(precision="float64", rotation=mu > 0))
+
+
+def overlaps(sim, pairs):
+    """Overlap of each collision now: pairs (2p, 2p+1), or sphere p on the plane z = 0."""
+    x = sim.state()["position"]
+    if pairs:
+        return 2 * R - np.linalg.norm(x[1::2] - x[0::2], axis=1)
+    return R - x[:, 2]
+
+
+def collide(scene, pairs, backend="numpy"):
+    """Run every collision to its end. Returns (restitution, contact time, largest overlap, final state):
+    the contact time is read off the free flights before and after (exact lines), the largest overlap
+    by a parabola through the three samples around the largest."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim = Simulation(scene, backend=backend)
+    dt = sim.dt
+    hist = [overlaps(sim, pairs)]
+    while True:
+        sim.run(steps=1)
+        hist.append(overlaps(sim, pairs))
+        h = np.array(hist)
+        ended = (h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)
+        if ended.all():
+            break
+        assert len(hist) < 100000
+    h = np.array(hist)
+    t = np.arange(len(h)) * dt
+    n = h.shape[1]
+    first = np.argmax(h > 0, axis=0)                           # first sample in contact
+    last = len(h) - 1 - np.argmax((h > 0)[::-1], axis=0)       # last sample in contact
+    cols = np.arange(n)
+    v_in = (h[first - 1, cols] - h[first - 2, cols]) / dt       # free flight: exact lines
+    t_start = t[first - 1] - h[first - 1, cols] / v_in
+    v_out = (h[last + 2, cols] - h[last + 1, cols]) / dt
+    t_end = t[last + 1] - h[last + 1, cols] / v_out
+    k = np.argmax(h, axis=0)
+    y0, y1, y2 = h[k - 1, cols], h[k, cols], h[k + 1, cols]
+    peak = y1 + (y2 - y0) ** 2 / (8 * (2 * y1 - y0 - y2))
+    return -v_out / v_in, t_end - t_start, peak, sim.state()
+
+
+def phases(count=PHASES):
+    return (np.arange(count) + 0.5) / count
+
+
+E_VALUES = [0.05, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99]
+
+
+@pytest.mark.parametrize("pairs", [True, False], ids=["pair", "wall"])
+@pytest.mark.parametrize("e", E_VALUES)
+def test_restitution_worst_phase_at_tc_over_50(e, pairs):
+    """At dt = t_c/50 every start phase restores e within 0.1%, t_c and the largest overlap within 0.2%."""
+    scene = pair_scene(e, 50, phases()) if pairs else wall_scene(e, 50, phases())
+    rest, tc, peak, _ = collide(scene, pairs)
+    tc0, peak0 = analytic(e, M / 2, 2 * V) if pairs else analytic(e, M, V)
+    worst = np.abs(rest / e - 1)
+    assert worst.max() <= 1e-3, f"e = {e}: worst {worst.max():.3%} at phase {phases()[worst.argmax()]:.3f}"
+    assert np.abs(tc / tc0 - 1).max() <= 2e-3
+    assert np.abs(peak / peak0 - 1).max() <= 2e-3
+
+
+@pytest.mark.parametrize("e", [0.05, 0.5, 0.9])
+def test_restitution_second_order_when_tc_over_dt_is_not_whole(e):
+    """The worst phase's error falls about fourfold each time dt halves, t_c/dt whole or not."""
+    worst = []
+    for div in (50.37, 100.37 * 1.0, 200.37 * 1.0):
+        rest, _, _, _ = collide(pair_scene(e, div, phases(100)), True)
+        worst.append(np.abs(rest / e - 1).max())
+    # a floor of 1e-7 keeps rounding from deciding the ratio where the error is already tiny
+    ratios = [max(worst[i], 1e-7) / max(worst[i + 1], 1e-7) for i in range(2)]
+    assert worst[0] <= 2e-3 and all(r >= 2.5 for r in ratios if worst[0] > 1e-6), (worst, ratios)
+
+
+def tangential_reversal(div, count=100):
+    """Sticking oblique impact on the wall (e = 1, no tangential damping): -v_c,out / v_c,in of the
+    contact point (v_x - R w_y) for each start phase."""
+    scene = wall_scene(1.0, div, phases(count), tangential=0.1, mu=10.0)
+    _, _, _, state = collide(scene, False)
+    vc = state["velocity"][:, 0] - R * state["angular_velocity"][:, 1]
+    return -vc / (0.1 * V)
+
+
+def test_tangential_history_is_second_order():
+    """The tangential spring is integrated like a position: the reversal's worst error falls as dt^2."""
+    errs = [np.abs(tangential_reversal(div) - 1).max() for div in (50, 200, 800)]
+    assert errs[0] <= 2e-3, errs
+    assert errs[0] / max(errs[1], 1e-9) >= 8 and errs[1] / max(errs[2], 1e-9) >= 8, errs
