@@ -15,7 +15,7 @@ resort_ms, n_rebuilds, min_bytes_per_step, achieved_bw (min bytes over time), co
 Large lattices are built from a small validated scene of the same kind (its Model, materials and
 tables), scaled to n_side: the scene validation's O(27 N) overlap scan on the CPU would otherwise
 cost minutes of GPU-machine time at N = 16M, and a regular lattice's overlaps do not depend on n.
-Run as a script: python -m pydem.bench_gpu --out DIR [--sizes 100,160,...] [--quick].
+Run as a script: python -m pydem.bench.gpu --out DIR [--sizes 100,160,...] [--quick].
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Ratios of an A/B call's benches (jobs/gpu_ab.sh ab.txt, pydem/bench/probes/gpu_peer_sizes.sh): each
+"""Ratios of an A/B call's benches (pydem/bench/probes/gpu_ab.sh ab.txt, pydem/bench/probes/gpu_peer_sizes.sh): each
 variant's particle-steps/s against the mean of the default builds of the same scene in the same file.
     python pydem/bench/probes/ab_table.py RESULTS/ab.txt
 """

@@ -1,8 +1,7 @@
 #!/bin/bash
 # One GPU call (<= 10 min): Nsight Compute on one dem_step launch (after 30 others) of the default build and
-# of the staging variants, sc-dense frictional float32 N = 1M, to see whether staging moved the wait off
-# L1TEX (v3: 53% L1 hits, 30.6 of 36 cycles between a warp's instructions on L1TEX, 37.5% occupancy).
-# Writes one text report per build (the device tool returns 8 files).
+# of -DSTEP_MINBLOCKS=8, sc-dense frictional float32 N = 1M: occupancy, L1TEX waits, DRAM throughput.
+# Writes one text report per build.
 #   bash pydem/bench/probes/gpu_profile.sh RESULTS_DIR
 set -uo pipefail
 RES=$(realpath -m "${1:?results folder}"); WORK=$(mktemp -d)
@@ -21,7 +20,5 @@ prof() {   # $1 = name, $2 = variant flags
 }
 {
   prof default ""
-  prof w32r1 "-DSTAGE_WINDOW=32 -DSTAGE_REST=1"
-  prof w64r2 "-DSTAGE_WINDOW=64 -DSTAGE_REST=2"
-  prof w64 "-DSTAGE_WINDOW=64"
+  prof minblocks8 "-DSTEP_MINBLOCKS=8"
 } | tee "$RES/profile.txt"

@@ -7,7 +7,7 @@
 # PEER=1 adds DEM-Engine side by side when its bundle is there: it compiles for ~2 minutes, so that
 # goes past 10 minutes; run it in a call of its own (`pydem bench --peer-bundle`). The snapshot
 # overhead (`pydem bench --snapshot-overhead`) ran on 2026-12-17 and is left out here.
-# Usage (from the repository root on the GPU machine):  bash jobs/gpu_check.sh RESULTS_DIR [N_SIDE]
+# Usage (from the repository root on the GPU machine):  bash pydem/bench/probes/gpu_check.sh RESULTS_DIR [N_SIDE]
 # Writes at most 6 files into RESULTS_DIR (the device tool returns 8).
 set -uo pipefail
 RES=${1:-gpu-results}; N=${2:-160}

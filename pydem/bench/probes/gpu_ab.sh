@@ -2,8 +2,8 @@
 # A/B of the step kernels' launch knobs in one GPU call (device time is scarce): for each set of extra -D
 # flags (PYDEM_KERNEL_DEFINES), the GPU parity tests (unless PARITY=0) and `pydem bench` on sc-dense;
 # the default build runs first and last, so drift within the call shows.
-# Usage (repository root, GPU machine):  [PARITY=0] [SCENES="fr nf"] bash jobs/gpu_ab.sh RESULTS_DIR N_SIDE "FLAGS" ...
-#   e.g. bash jobs/gpu_ab.sh $OUT 160 "-DSTEP_BLOCK=256" "-DSTEP_MINBLOCKS=8"
+# Usage (repository root, GPU machine):  [PARITY=0] [SCENES="fr nf"] bash pydem/bench/probes/gpu_ab.sh RESULTS_DIR N_SIDE "FLAGS" ...
+#   e.g. bash pydem/bench/probes/gpu_ab.sh $OUT 160 "-DSTEP_BLOCK=256" "-DSTEP_MINBLOCKS=8"
 set -uo pipefail
 RES=${1:?results folder}; N=${2:-160}; shift 2
 mkdir -p "$RES"
