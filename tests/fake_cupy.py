@@ -21,9 +21,11 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import types
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -196,23 +198,30 @@ def cpu_text(flags, code: str) -> str:
     return (EMU / "cuda_shim.h").read_text() + '#include "launch.h"\n' + kl.defines_header(flags) + code
 
 
+def _emu_headers() -> str:
+    """Every header the builds can #include from tests/emu (launch.h is included, not inlined)."""
+    return "".join(f"//{h.name}\n" + h.read_text() for h in sorted(EMU.glob("*.h")))
+
+
 def cpu_build(text: str, folder: Path, stem: str, shared: bool = False, append=None) -> Path:
     """`text` built with g++ once per text into folder/stem-HASH (a library when `shared`), with
     `append(text)` added to the source when given: one set of compiler flags for every CPU build of
-    the kernels (no FMA contraction, as the shim says)."""
-    tag = hashlib.sha256(text.encode()).hexdigest()[:20]
+    the kernels (no FMA contraction, as the shim says). The hash covers the text, the tests/emu
+    headers it may include and the compiler command, so a folder shared by several runs (the CPU
+    emulation reruns share one a session) never hands back a build of other source or flags."""
+    cmd = [GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(EMU)] + (["-shared", "-fPIC"] if shared else [])
+    tag = hashlib.sha256("\0".join([text, _emu_headers()] + cmd).encode()).hexdigest()[:20]
     out = Path(folder) / (f"{stem}-{tag}" + (".so" if shared else ""))
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
-        src = out.with_name(out.name + ".cpp")
+        src = out.with_name(f"{out.name}.{os.getpid()}.{threading.get_ident()}.cpp")
         src.write_text(text + (append(text) if append else ""))
-        tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
-        r = subprocess.run([GXX, "-std=c++17", "-O1", "-ffp-contract=off", "-w", "-I", str(EMU)]
-                           + (["-shared", "-fPIC"] if shared else []) + ["-o", str(tmp), str(src)],
-                           capture_output=True, text=True)
+        tmp = out.with_name(f"{out.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        r = subprocess.run(cmd + ["-o", str(tmp), str(src)], capture_output=True, text=True)
         if r.returncode:
             raise RuntimeError(f"g++ could not build the kernels for the CPU:\n{r.stderr[-3000:]}")
         os.replace(tmp, out)
+        src.unlink()
     return out
 
 
@@ -228,14 +237,24 @@ def _launch_wrappers(text: str) -> str:
         for k in sorted(set(_KERNEL.findall(pre.stdout))))
 
 
+# g++ builds run beside the caller: CudaBackend makes its step, cells and permute modules before it
+# asks any for a function, so those compile together (one job a core)
+_BUILDS = ThreadPoolExecutor(max_workers=max(2, os.cpu_count() or 1), thread_name_prefix="fake-cupy-g++")
+
+
 class RawModule:
-    """kernels/*.cu text compiled with g++ for the CPU (cached by the text and flags)."""
+    """kernels/*.cu text compiled with g++ for the CPU (cached by the text and flags). The build
+    starts when the module is made and is waited for by the first get_function (CuPy also compiles
+    lazily), so a compile error is raised there."""
 
     def __init__(self, code, options=(), name_expressions=None):
         text = cpu_text([o for o in options if o.startswith("-D")], code)
-        self._lib = ctypes.CDLL(str(cpu_build(text, _CACHE, "mod", shared=True, append=_launch_wrappers)))
+        self._build = _BUILDS.submit(cpu_build, text, _CACHE, "mod", True, _launch_wrappers)
+        self._lib = None
 
     def get_function(self, name):
+        if self._lib is None:
+            self._lib = ctypes.CDLL(str(self._build.result()))
         return _Function(self._lib, name)
 
 

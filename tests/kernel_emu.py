@@ -84,6 +84,15 @@ def _executable(flags, workdir: Path) -> Path:
     return cpu_build(cpu_text(flags, _kernel_text() + (EMU / "step_driver.h").read_text()), workdir, "emu")
 
 
+def prebuild(flag_sets, workdir) -> None:
+    """Build the executables of several flag sets at once (one g++ a core), so that emulate() finds
+    them built; a build that fails raises here."""
+    from concurrent.futures import ThreadPoolExecutor
+    import os
+    with ThreadPoolExecutor(max(2, os.cpu_count() or 1)) as ex:
+        list(ex.map(lambda fl: _executable(list(fl), Path(workdir)), flag_sets))
+
+
 class NeedsSlots(Exception):
     """The device list build found more partners than the build's SLOTS."""
 

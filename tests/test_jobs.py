@@ -29,7 +29,10 @@ def _bin(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="bash job script")
 def test_slurm_script_checkpoints_requeues_and_continues(tmp_path):
-    (tmp_path / "scene.toml").write_text(pile_toml(steps=40000, every=20000, counts=(6, 6, 10)))
+    # 20,000 steps (~25 s on two slow cores): the signal, a second after the first snapshot, comes at
+    # step ~2,000 there, so the first job is still stepping on a machine several times faster too
+    end = 20000
+    (tmp_path / "scene.toml").write_text(pile_toml(steps=end, every=end // 2, counts=(6, 6, 10)))
     env = dict(os.environ, PATH=f"{_bin(tmp_path)}:{os.environ['PATH']}", SLURM_JOB_ID="42", PYDEM_OUT="out",
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     job = subprocess.Popen(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,
@@ -45,12 +48,12 @@ def test_slurm_script_checkpoints_requeues_and_continues(tmp_path):
     ckpts = sorted((tmp_path / "out").glob("checkpoint_*.h5"))
     assert len(ckpts) == 1
     step = int(ckpts[0].stem.split("_")[1])
-    assert 0 < step < 40000
+    assert 0 < step < end
     # the requeued job finds the checkpoint and runs to the end
     again = subprocess.run(["bash", str(ROOT / "jobs" / "slurm.sh"), "scene.toml"], cwd=tmp_path, env=env,
                            capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stdout + again.stderr
-    assert (tmp_path / "out" / "checkpoint_0000040000.h5").exists()
+    assert (tmp_path / "out" / f"checkpoint_{end:010d}.h5").exists()
     assert (tmp_path / "requeued").read_text().split() == ["requeue", "42"]     # not requeued again
 
 

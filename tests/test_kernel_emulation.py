@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from fake_cupy import GXX
-from kernel_emu import EMU, contact_sets, emulate, touching_sets
+from kernel_emu import EMU, contact_sets, emulate, prebuild, touching_sets
 from parity_scenes import contact_pairs, dense_frictional, poly_periodic
 from parity_scenes import rel as _rel
 from pydem import Simulation
@@ -137,9 +137,15 @@ def test_tuning_variants_compute_what_the_default_computes(scene, workdir):
     steps = min(steps, 60)
     base = emulate(make(), steps, workdir, relist_every=relist)
     tol = 1e-5 if base["X"].dtype == np.float32 else 1e-12
+    variants = {}
     for name, extra in VARIANTS.items():
         if "-DSTAGE_PARTNERS" in extra and kl.stage_bytes(base["flags"] + extra) > kl.STATIC_SHARED_BYTES:
             extra = extra + ["-DSTEP_BLOCK=32"]     # as small a block as it takes (the host would drop it)
+        variants[name] = extra
+    # the variants' builds side by side (the runs below find them built: the same list, so the same
+    # slots; a run whose flags differ builds its own)
+    prebuild([base["flags"] + extra for extra in variants.values()], workdir)
+    for name, extra in variants.items():
         got = emulate(make(), steps, workdir, extra, relist_every=relist)
         for k in ("hidx", "lcount", "lpart", "err"):
             assert np.array_equal(got[k], base[k]), (name, k)         # same list, touch bits, contacts
