@@ -4,10 +4,43 @@ if os.environ.get("PYDEM_FAKE_CUPY") == "1":       # the CUDA backend on the CPU
     import fake_cupy
     fake_cupy.install()
 
+import re
+
 import numpy as np
 import pytest
 
 from pydem import Domain, Material, Options, Particles, Scene, Wall
+
+
+# ---- the quick suite and the full matrix ------------------------------------------------------------
+# `python -m pytest -q` (the README's command) runs the quick suite: tests marked `full` (the CPU
+# emulation reruns of the GPU tests, every kernel under every flag set, ...) are deselected.
+# `python -m pytest -q -m full` runs exactly the full-only tests (.ci/run runs both), `--full` runs
+# everything. Any -m expression that names `full` (e.g. "full and not mpi", "not full") is left to
+# pytest's own marker selection.
+def pytest_addoption(parser):
+    parser.addoption("--full", action="store_true", default=False,
+                     help="also run the tests marked `full` (by default they are deselected)")
+
+
+def _full_requested(config) -> bool:
+    return config.getoption("--full") or re.search(r"\bfull\b", config.getoption("markexpr") or "") is not None
+
+
+def pytest_collection_modifyitems(config, items):
+    if _full_requested(config):
+        return
+    quick, full = [], []
+    for item in items:
+        (full if item.get_closest_marker("full") else quick).append(item)
+    if full:
+        config.hook.pytest_deselected(items=full)
+        items[:] = quick
+
+
+def pytest_report_header(config):
+    if not _full_requested(config):
+        return "quick suite: tests marked `full` deselected (run them with -m full, or everything with --full)"
 
 
 @pytest.fixture

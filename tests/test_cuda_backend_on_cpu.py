@@ -2,7 +2,8 @@
 run here a second time with CuPy replaced by tests/fake_cupy.py (kernels compiled by g++ through the
 CUDA shim, warps as fibers). Each GPU test compares the backend with the NumPy reference or with
 itself (restart, reproducibility), so this checks CudaBackend's re-sorts, list growth, error records,
-snapshot staging and restart logic, which otherwise run only on a GPU machine.
+snapshot staging and restart logic, which otherwise run only on a GPU machine. The quick suite
+reruns a handful of the parity tests; the whole reruns are marked `full` (tests/conftest.py).
 """
 from __future__ import annotations
 
@@ -21,8 +22,15 @@ ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(fake_cupy.GXX is None, reason="needs g++")
 
 
-def _gpu_tests(tmp_path, *args, **env_extra):
-    env = dict(os.environ, PYDEM_FAKE_CUPY="1", PYDEM_FAKE_CUPY_CACHE=str(tmp_path), PYDEM_REQUIRE_GPU="1", **env_extra)
+@pytest.fixture(scope="session")
+def build_cache(tmp_path_factory):
+    """One folder of g++ builds for every rerun of the session (fake_cupy.cpu_build names each build
+    by the hash of its full text, the emu headers and the compiler command)."""
+    return tmp_path_factory.mktemp("fake-cupy-builds")
+
+
+def _gpu_tests(cache, *args, **env_extra):
+    env = dict(os.environ, PYDEM_FAKE_CUPY="1", PYDEM_FAKE_CUPY_CACHE=str(cache), PYDEM_REQUIRE_GPU="1", **env_extra)
     r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *args], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=2400)
     tail = r.stdout[-6000:] + r.stderr[-2000:]
@@ -32,44 +40,61 @@ def _gpu_tests(tmp_path, *args, **env_extra):
     return int(passed.group(1))
 
 
-def test_gpu_parity_tests_pass_on_the_cpu(tmp_path):
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py") >= 22
+# The quick suite reruns four GPU parity tests (~30 s on two idle cores); the whole reruns below are
+# the `full` matrix (`python -m pytest -q -m full`).
+QUICK_PARITY = "dense_frictional_float64 or (restart_from_checkpoint and float64) or list_capacity_grows or slot_overflow"
 
 
-def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(tmp_path):
+def test_some_gpu_parity_tests_pass_on_the_cpu(build_cache):
+    """The quick representative: parity with the reference (states, contacts and their history), a
+    checkpoint restart bit for bit across re-sorts, the list's growth, the slot-overflow error."""
+    assert _gpu_tests(build_cache, "tests/test_cuda_parity.py", "-k", QUICK_PARITY) == 4
+
+
+@pytest.mark.full
+def test_gpu_parity_tests_pass_on_the_cpu(build_cache):
+    assert _gpu_tests(build_cache, "tests/test_cuda_parity.py") >= 22
+
+
+@pytest.mark.full
+def test_gpu_parity_tests_pass_with_threads_per_particle_and_staging(build_cache):
     """The tuning build that launches 4 threads a particle (CudaBackend._launch's n x lanes grid) and
     stages partners in shared memory, through the backend: re-sorts, restart, reproducibility."""
     k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
     # 7: float64 dense, poly periodic, the three restarts (raw state; checkpoint bit for bit, float32 and
     # float64), frictionless, bit-reproducible
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
+    assert _gpu_tests(build_cache, "tests/test_cuda_parity.py", "-k", k,
                       PYDEM_KERNEL_DEFINES="-DSTAGE_PARTNERS -DSTEP_LANES=4") == 7
 
 
-def test_gpu_parity_tests_pass_with_a_window_of_partners(tmp_path):
+@pytest.mark.full
+def test_gpu_parity_tests_pass_with_a_window_of_partners(build_cache):
     """The STAGE_WINDOW build through the backend (blocks of 32 with 8 rows each side, so that partners
     fall inside and outside the window), with one partner outside it staged a thread (STAGE_REST: a
     second one is read from global memory) and the next slot always prefetched."""
     k = "dense_frictional_float64 or poly_periodic or restart or frictionless or bit_repro"
-    assert _gpu_tests(tmp_path, "tests/test_cuda_parity.py", "-k", k,
+    assert _gpu_tests(build_cache, "tests/test_cuda_parity.py", "-k", k,
                       PYDEM_KERNEL_DEFINES="-DSTAGE_WINDOW=8 -DSTEP_BLOCK=32 -DSTAGE_REST=1 -DPREFETCH_ALWAYS") == 7
 
 
-def test_cuda_subdomains_pass_on_the_cpu(tmp_path):
+@pytest.mark.full
+def test_cuda_subdomains_pass_on_the_cpu(build_cache):
     """CudaSubdomainBackend: several subdomains of one process, and two MPI ranks, on one (stand-in) GPU."""
-    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "not two_gpus") >= 5
+    assert _gpu_tests(build_cache, "tests/test_cuda_multidomain.py", "-k", "not two_gpus") >= 5
 
 
-def test_cuda_subdomains_on_two_stand_in_gpus(tmp_path):
+@pytest.mark.full
+def test_cuda_subdomains_on_two_stand_in_gpus(build_cache):
     """The same on two stand-in devices: ghost packs cross devices, a launch with an array of another
     device fails, migrations go through the host."""
-    assert _gpu_tests(tmp_path, "tests/test_cuda_multidomain.py", "-k", "two_gpus or moving_periodic",
+    assert _gpu_tests(build_cache, "tests/test_cuda_multidomain.py", "-k", "two_gpus or moving_periodic",
                       PYDEM_FAKE_CUPY_DEVICES="2") == 2
 
 
-def test_gpu_stability_tests_pass_on_the_cpu(tmp_path):
+@pytest.mark.full
+def test_gpu_stability_tests_pass_on_the_cpu(build_cache):
     # without the 1e5-step gas (3 minutes here; its 20,000-step version runs)
-    assert _gpu_tests(tmp_path, "tests/test_stability.py", "-k", "cuda and not 1e5") >= 13
+    assert _gpu_tests(build_cache, "tests/test_stability.py", "-k", "cuda and not 1e5") >= 13
 
 
 # ---- the stand-in is strict where CuPy would silently do the wrong thing --------------------------

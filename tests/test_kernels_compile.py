@@ -1,9 +1,14 @@
 """CI (no GPU, nvcc present): every kernel builds under every -D set the shipped scenes use, plus all
 features on and all off, for each precision. Compiles the loader's preprocessed text (what NVRTC
 compiles on the GPU), with the scene's -D flags as #define lines (nvcc splits -D values at commas).
+
+The quick suite builds every kernel under QUICK_SETS (the default scene's build, all features on,
+all off); the whole matrix, every kernel under every set of _flag_sets(), is marked `full`.
 """
 from __future__ import annotations
 
+import hashlib
+import os
 import shutil
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
@@ -20,6 +25,7 @@ NVCC = shutil.which("nvcc")
 TUNED = "-tuned"          # a step-kernel tuning variant: only step.cu reads those knobs, so only it is built
 
 
+# ---- the compile matrix: every flag set is made here ------------------------------------------------
 def _flag_sets():
     sets = {}
     base = Model.from_scene(sc_dense(4))
@@ -81,30 +87,52 @@ def _dedupe(sets):
 
 
 FLAG_SETS = _dedupe(_flag_sets())
+# the quick suite's sets: the build of the default scene (`pydem run` with no scene), all features on,
+# all off (the full matrix builds every set in FLAG_SETS)
+QUICK_SETS = ("scene-settle", "all-on-float32", "all-off-float64")
 
 
 def test_flag_sets_cover_the_shipped_scenes():
     names = set(_flag_sets())
     assert {"scene-settle", "scene-collision", "scene-bounce"} <= names
     assert "all-on-float32" in names and "all-off-float32" in names
+    assert set(QUICK_SETS) <= set(FLAG_SETS)
+
+
+NVCC_ARGS = ["-arch=sm_90", "-std=c++17", "-c"]
+_built: dict = {}          # the session's results, by the hash of the compiled text and the command
 
 
 def _compile(args):
     name, fname, flags, tmp = args
-    src = Path(tmp) / f"{name}-{fname}"
-    src.write_text(kl.defines_header(flags) + kl.source(fname))
-    r = subprocess.run([NVCC, "-arch=sm_90", "-std=c++17", "-c", "-o", str(src) + ".o", str(src)],
-                       capture_output=True, text=True)
-    return name, fname, r.returncode, r.stderr[-3000:]
+    text = kl.defines_header(flags) + kl.source(fname)      # the source with its headers inlined
+    key = hashlib.sha256("\0".join([text, NVCC] + NVCC_ARGS).encode()).hexdigest()
+    if key not in _built:
+        src = Path(tmp) / f"{name}-{fname}"
+        src.write_text(text)
+        r = subprocess.run([NVCC, *NVCC_ARGS, "-o", str(src) + ".o", str(src)], capture_output=True, text=True)
+        _built[key] = (r.returncode, r.stderr[-3000:])
+    return (name, fname) + _built[key]
+
+
+def _compile_all(names, tmp):
+    jobs = [(n, f, FLAG_SETS[n], tmp) for n in names for f in kl.kernel_files()
+            if f == "step.cu" or not n.endswith(TUNED)]
+    with ThreadPoolExecutor(max(2, os.cpu_count() or 1)) as ex:
+        bad = [(n, f, err) for n, f, rc, err in ex.map(_compile, jobs) if rc != 0]
+    assert not bad, "\n".join(f"{n} {f}:\n{e}" for n, f, e in bad[:3])
 
 
 @pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
+def test_default_kernels_compile(tmp_path):
+    """The quick suite's check: every kernel builds for sm_90 under the QUICK_SETS."""
+    _compile_all(QUICK_SETS, tmp_path)
+
+
+@pytest.mark.full
+@pytest.mark.skipif(NVCC is None, reason="nvcc not on PATH")
 def test_every_kernel_compiles(tmp_path):
-    jobs = [(n, f, fl, tmp_path) for n, fl in FLAG_SETS.items() for f in kl.kernel_files()
-            if f == "step.cu" or not n.endswith(TUNED)]
-    with ThreadPoolExecutor(8) as ex:
-        bad = [(n, f, err) for n, f, rc, err in ex.map(_compile, jobs) if rc != 0]
-    assert not bad, "\n".join(f"{n} {f}:\n{e}" for n, f, e in bad[:3])
+    _compile_all(FLAG_SETS, tmp_path)
 
 
 def test_source_inlines_headers_with_line_markers():

@@ -154,6 +154,7 @@ def test_elastic_gas_energy_and_momentum_ci(backend):
 
 
 @pytest.mark.slow
+@pytest.mark.full                # the quick suite checks the same bounds over 20,000 steps (above)
 def test_elastic_gas_energy_and_momentum_1e5_steps(backend):
     _check_gas(100_000, backend)
 
