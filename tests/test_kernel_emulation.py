@@ -130,8 +130,11 @@ def test_fast_math_matches_the_reference(case, workdir):
     assert pairs and contact_sets(out) == (pairs, walls)
 
 
-@pytest.mark.parametrize("scene", ["dense-frictional-float64", "poly-periodic-materials-float64",
-                                   "dense-frictionless-float32"])
+# the quick suite checks every variant on the scene with the most features (friction, two materials,
+# polydisperse, periodic axes, walls, list rebuilds); the other two scenes are the `full` matrix's
+@pytest.mark.parametrize("scene", [pytest.param("dense-frictional-float64", marks=pytest.mark.full),
+                                   "poly-periodic-materials-float64",
+                                   pytest.param("dense-frictionless-float32", marks=pytest.mark.full)])
 def test_tuning_variants_compute_what_the_default_computes(scene, workdir):
     make, steps, relist, _, _, _ = CASES[scene]
     steps = min(steps, 60)
