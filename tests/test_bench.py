@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pydem.bench_gpu import build
-from pydem.bench_scenes import pour, sc_dense
+from pydem.bench.gpu import build
+from pydem.bench.scenes import pour, sc_dense
 from pydem.model import Model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +41,7 @@ def test_snapshot_overhead_bench_takes_and_writes_what_it_reports(tmp_path):
     written, none in the copy-only run, one untimed warm-up snapshot each, and figures that add up."""
     from pydem import Simulation
     from pydem.io import read_snapshot
-    from pydem.io.bench import snapshot_overhead_bench
+    from pydem.bench.snapshot_overhead import snapshot_overhead_bench
     r = snapshot_overhead_bench(lambda: Simulation(sc_dense(4, backend="numpy")), every=40, steps=120, warmup=10,
                                 out_dir=str(tmp_path))
     written = sorted(tmp_path.glob("snap_*.h5"))
@@ -59,7 +59,7 @@ def test_snapshot_overhead_bench_takes_and_writes_what_it_reports(tmp_path):
 def test_cuda_bench_description_splits_the_step_time():
     """The printed breakdown: per step = wall / steps; re-sorts' share = rebuilds x re-sort / steps; the
     rest is what neither kernel accounts for; bandwidth as a share of the measured copy bandwidth."""
-    from pydem.bench_gpu import describe
+    from pydem.bench.gpu import describe
     r = dict(card="X", particle_steps_per_s=2.0e9, n=1000, steps=2000, warmup=200, velocity_estimate="extrapolated2",
              bytes_per_particle=123.4, state_bytes_per_particle=109, mean_listed=6.0, slots=7, seconds=4.0,
              step_kernel_ms=1.5, resort_ms=10.0, n_rebuilds=40, resort_phases_ms={"sort": 6.0, "list build": 4.0},
@@ -84,7 +84,7 @@ def test_largest_needs_the_cuda_backend(tmp_path):
 def test_domains_bench_times_subdomains_against_one_domain(tmp_path):
     """`pydem bench --domains`: every particle on the subdomains (ghosts on each), the ratio is the two
     measured walls, and the one-domain reference is a plain Simulation."""
-    from pydem.decomposition.bench import domains_bench
+    from pydem.bench.domains import domains_bench
     rows = domains_bench(sc_dense(6, backend="numpy"), [2, 3], "numpy", steps=20, warmup=5)
     assert [r["domains"] for r in rows] == [0, 2, 3]
     for r in rows:
@@ -94,3 +94,39 @@ def test_domains_bench_times_subdomains_against_one_domain(tmp_path):
     res = subprocess.run([sys.executable, "-m", "pydem", "bench", "--domains", "0", "--out", str(tmp_path)],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode != 0 and "--domains" in res.stderr
+
+
+def test_peer_scripts_ship_in_the_package(tmp_path):
+    """The peers' scripts are the package's own (pydem/bench/peers/), and `--peer-bundle` runs that
+    folder's deme-run.sh: a bundle that is not there is an error naming it, not a search elsewhere."""
+    from pydem.bench import peers
+    for f in ("deme-bundle.sh", "deme-run.sh", "deme_sc_dense.py", "lammps_sc_dense.in", "lammps_sc_dense.py"):
+        assert (peers.HERE / f).is_file(), f
+    assert peers.DEME_RUN == peers.HERE / "deme-run.sh"
+    r = peers.run_deme(str(tmp_path / "none.tar.xz"), 4, steps=10)
+    assert r["peer"] == "DEM-Engine" and "none.tar.xz" in r["error"]
+
+
+def test_product_modules_do_not_import_the_benchmarks():
+    """Only pydem/cli.py (which dispatches `pydem bench`) imports pydem.bench; the rest of the product
+    stands without it."""
+    import ast
+    pkg = ROOT / "pydem"
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg)
+        if rel.parts[0] == "bench" or rel == Path("cli.py"):
+            continue
+        package = ["pydem", *rel.parts[:-1]]            # the package a relative import starts from
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    base = ".".join(package[:len(package) - node.level + 1] + ([base] if base else []))
+                names = [base] + [f"{base}.{a.name}" for a in node.names]
+            if any(n == "pydem.bench" or n.startswith("pydem.bench.") for n in names):
+                offenders.append(f"{rel}:{node.lineno}")
+    assert not offenders

@@ -87,7 +87,7 @@ def cp(monkeypatch):
 def test_launch_checks_scalar_sizes_and_contiguity(cp, tmp_path, monkeypatch):
     monkeypatch.setattr(fake_cupy, "_CACHE", tmp_path)
     from pydem.backends import kernel_loader as kl
-    from pydem.bench_scenes import sc_dense
+    from pydem.bench.scenes import sc_dense
     from pydem.model import Model
     flags = kl.defines(Model.from_scene(sc_dense(2)), 5e-4, 1.3e-6)        # (every kernel needs a scene's)
     k = fake_cupy.RawModule(code=kl.source("permute.cu"), options=("-std=c++17", *flags)).get_function("gather_4")

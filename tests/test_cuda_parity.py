@@ -12,7 +12,7 @@ from gpu_util import gpu  # noqa: F401  (fixture)
 
 import pydem
 from pydem import Domain, Options, Particles, Scene, Simulation
-from pydem.bench_scenes import sc_dense
+from pydem.bench.scenes import sc_dense
 from parity_scenes import _box, dense_frictional, poly_periodic
 from parity_scenes import contact_pairs as _pairs, rel as _rel, same_bits
 
@@ -392,7 +392,7 @@ def test_list_holds_every_partner_and_bench_counts_its_touching_entries(gpu):
     within r_i + r_j + skin, the list's rule), and bench's touching-entry count, whole and in pieces,
     against the list's own bits."""
     from pydem.backends.cuda_backend import CudaBackend
-    from pydem.bench_gpu import build, live_contacts
+    from pydem.bench.gpu import build, live_contacts
     model, arrays = build("sc-dense", 10, "float64", True)
     be = CudaBackend(model, arrays)
     be.prime()
@@ -427,7 +427,7 @@ def test_peak_memory_is_the_state_the_cells_and_what_a_sort_adds(gpu, friction):
     for the sort), so a sort adds nothing; the test fails with the list kept (12 B a particle more).
     On the CPU stand-in the pool counts every buffer from its first device array to its last view."""
     from pydem.backends.cuda_backend import CudaBackend
-    from pydem.bench_gpu import build
+    from pydem.bench.gpu import build
     cp = gpu
     pool = cp.get_default_memory_pool()
     model, arrays = build("sc-dense", 30, "float32", friction)

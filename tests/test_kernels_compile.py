@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from pydem.backends import kernel_loader as kl
-from pydem.bench_scenes import pour, sc_dense
+from pydem.bench.scenes import pour, sc_dense
 from pydem.model import Model
 
 NVCC = shutil.which("nvcc")

@@ -13,7 +13,7 @@ from parity_scenes import poly_periodic
 from pydem.backends import kernel_loader as kl
 from pydem.backends.cuda_backend import contact_table
 from pydem.backends.numpy_backend import NumpyBackend
-from pydem.bench_scenes import sc_dense
+from pydem.bench.scenes import sc_dense
 from pydem.contact_law import LINEAR
 from pydem.laws import LawDeclaration, Param, declared
 from pydem.model import Model, initial_arrays

@@ -27,9 +27,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from . import bench_scenes
-from .model import Model
-from .physics import particle_masses
+from . import scenes as bench_scenes
+from ..model import Model
+from ..physics import particle_masses
 
 
 def build(scene_name, n_side, precision, friction):
@@ -118,8 +118,8 @@ def roofline_bytes(be) -> float:
 def run_gpu_bench(scene_name, n_side, precision="float32", friction=True, steps=2000, warmup=200,
                   out_dir=None, all_features=False, pre_steps=0) -> dict:
     import cupy as cp
-    from .backends.cuda_backend import CudaBackend
-    from .backends.kernel_loader import all_on_features
+    from ..backends.cuda_backend import CudaBackend
+    from ..backends.kernel_loader import all_on_features
     pool = cp.get_default_memory_pool()
     pool.free_all_blocks()
     model, arrays = build(scene_name, n_side, precision, friction)
@@ -220,7 +220,7 @@ def largest_side(scene_name: str, precision: str, friction: bool, margin: float 
     """The largest lattice edge whose N fits this GPU's free memory, from the state's bytes per particle
     (a small probe build of the same scene) plus the re-sort's scratch and the cells, with a margin."""
     import cupy as cp
-    from .backends.cuda_backend import CudaBackend, history_capacity
+    from ..backends.cuda_backend import CudaBackend, history_capacity
     model, arrays = build(scene_name, 8, precision, friction)
     probe = CudaBackend(model, arrays)
     stepping = probe.bytes_per_particle() + probe._sort_scratch_bytes() + 4    # (+ the permutation, the sort)

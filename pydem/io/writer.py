@@ -15,7 +15,7 @@ Where the time goes, and why it does not stall stepping:
   stored with direct chunk writes, the same gzip level 1 + shuffle format.
 - NumPy backend: the copies are plain host copies; the writer thread then shares the CPU with
   stepping, so the overlap is what NumPy's GIL-free kernels leave.
-`pydem.io.bench.snapshot_overhead_bench` (`pydem bench --snapshot-overhead`) measures the cost.
+`pydem.bench.snapshot_overhead.snapshot_overhead_bench` (`pydem bench --snapshot-overhead`) measures the cost.
 """
 from __future__ import annotations
 
