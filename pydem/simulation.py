@@ -16,6 +16,7 @@ import numpy as np
 
 from .backends import backend_class
 from .config import Scene
+from .deferred import Deferred
 from .errors import ConfigError
 from .model import Model, initial_arrays
 
@@ -96,11 +97,10 @@ class Driver:
                 bar.close()
         return self
 
-    def state_deferred(self):
-        """A function returning state() as it is now; backends that can copy now and finish later (on
-        the snapshot writer's thread) do so, the others compute it at once."""
-        st = self.state()
-        return lambda: st
+    def state_deferred(self) -> Deferred:
+        """state() as it is now, as a Deferred; backends that can copy now and finish later (on the
+        snapshot writer's thread) do so, the others compute it at once."""
+        return Deferred.ready(self.state())
 
     def kinetic_energy(self) -> float:
         """Translational + rotational kinetic energy of the state() velocities."""
@@ -134,18 +134,14 @@ class Simulation(Driver):
         out["step"], out["time"] = self.step, self.time
         return out
 
-    def state_deferred(self):
-        finish = getattr(self.backend, "state_deferred", None)
-        if finish is None:
-            return super().state_deferred()
-        finish, step, time = finish(), self.step, self.time
+    def state_deferred(self) -> Deferred:
+        finish, step, time = self.backend.state_deferred(), self.step, self.time
 
         def done():
             out = finish()
             out["step"], out["time"] = step, time
             return out
-        done.wait = getattr(finish, "wait", None)     # waits for the copies only (a job dropped unwritten)
-        return done
+        return Deferred(done, finish.wait)     # (wait: for the copies only, a job dropped unwritten)
 
     def contacts(self) -> dict:
         return self.backend.contacts()
@@ -156,5 +152,4 @@ class Simulation(Driver):
     def device_rows(self) -> dict:
         """The backend's own buffers for a bit-exact restart on the same backend ({} when raw_state is
         all it needs)."""
-        rows = getattr(self.backend, "device_rows", None)
-        return rows() if rows is not None else {}
+        return self.backend.device_rows()

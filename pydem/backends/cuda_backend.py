@@ -15,10 +15,12 @@ partner within r_i + r_j + skin (and walls within r + skin when friction keeps t
 each re-sort by nlist.cu, which carries xi by partner from the old rows; S is sized from the build's
 count (grown, with a recompile, when a later build needs more; fixed when given).
 The estimate of v(t) for the next step is stored in X.w/V (v_est), so neighbours read it directly.
-Re-sort (cells.cu, permute.cu, nlist.cu): when the largest path length since the last build exceeds
-0.4 skin; the host reads that maximum every few steps, the interval chosen from its growth rate, and
-the kernels flag (ERR_STALE) any particle whose path exceeds skin/2 (where the list could miss a
-contact), so a late check can never go unnoticed. The sort scratch reuses the dead ping-pong buffers.
+Re-sort (cells.cu, permute.cu, nlist.cu; the host side in cuda_resort.py): when the largest path
+length since the last build exceeds 0.4 skin; the host reads that maximum every few steps, the
+interval chosen from its growth rate, and the kernels flag (ERR_STALE) any particle whose path exceeds
+skin/2 (where the list could miss a contact), so a late check can never go unnoticed. The sort
+scratch reuses the dead ping-pong buffers. Read-back and restart: cuda_state.py; the numbers the
+kernels share with this host code: cuda_codes.py.
 Precision: float32 (all float), float64 (all double), mixed (state in double, contact math in
 float32 on double differences, as the NumPy reference's "mixed"; notes/gpu.md).
 """
@@ -33,12 +35,18 @@ from ..errors import CapacityError, InstabilityError
 from ..model import Model
 from ..neighbors import CellGrid
 from . import kernel_loader as kl
+from .base import Backend
+from .cuda_codes import (BLOCK, ERR_FLAG_BITS, ERR_FLAG_MASK, ERR_LEFT_X, ERR_LEFT_Y, ERR_LEFT_Z, ERR_NONFINITE,
+                         ERR_OVERLAP, ERR_RECORDS, ERR_REPORTS_AT, ERR_SLOTS, ERR_STALE, ERR_WORDS, MAX_SLOTS,
+                         MODE_CONTACTS, MODE_PRIME, MODE_STEP, STEP_ENTRY)
+from .cuda_resort import CudaResort, sort_key_shift
 from .cuda_state import CudaStateIO, _dense
 
-_REASONS = [(1, "non-finite position or velocity"), (2, "left the domain on axis x"),
-            (4, "left the domain on axis y"), (8, "left the domain on axis z"),
-            (16, None), (32, None), (64, None)]
-BLOCK = 128
+# what an error flag says (the flags whose message names more are raised in _raise_errors)
+_REASONS = {ERR_NONFINITE: "non-finite position or velocity", ERR_LEFT_X: "left the domain on axis x",
+            ERR_LEFT_Y: "left the domain on axis y", ERR_LEFT_Z: "left the domain on axis z"}
+__all__ = ["BLOCK", "CudaBackend", "contact_table", "fixed_capacity", "history_capacity", "sort_key_shift",
+           "state_buffers"]
 
 
 def state_buffers(pos, vel, w, rdt) -> dict:
@@ -78,18 +86,7 @@ def history_capacity(radius: np.ndarray, walls: int) -> int:
     q = float(radius.max() / radius.min())
     if q == 1.0:
         return 12
-    return int(min(255, math.ceil(12 * ((1 + q) / 2) ** 2) + min(walls, 3)))
-
-
-def sort_key_shift(bits: int, n: int) -> int:
-    """Where cell_keys puts the Hilbert key (3 `bits` bits) above the index in one uint64, so that one
-    sort of the packed words orders by (key, index): 32 while the key fits the high word, else as high
-    as the index leaves room for; 0 when both do not fit 64 bits (then the key alone, argsorted)."""
-    key_bits = 3 * int(bits)
-    if key_bits <= 32:
-        return 32
-    shift = 64 - key_bits
-    return shift if n <= (1 << shift) else 0
+    return int(min(MAX_SLOTS, math.ceil(12 * ((1 + q) / 2) ** 2) + min(walls, 3)))
 
 
 def fixed_capacity(slots):
@@ -115,10 +112,9 @@ class _Module:
         return launch
 
 
-class CudaBackend(CudaStateIO):
+class CudaBackend(CudaResort, CudaStateIO, Backend):
     name = "cuda"
-    slots_floor = 0          # the first list's least capacity (a subdomain keeps its capacity when rebuilt)
-    _kept_slots = 0          # the capacity of a frictionless list let go for a re-sort (rebuilt at it)
+    restart_from_raw = "lists rebuilt at the restart: continues to rounding, not bit for bit"
 
     def __init__(self, model: Model, arrays: dict, features=None, slots: int | None = None, sort: bool = True):
         """sort=False leaves the rows unsorted and unlisted: for a caller that calls load_raw_state next
@@ -131,7 +127,9 @@ class CudaBackend(CudaStateIO):
         self.rdt = np.float32 if prec == "float32" else np.float64
         self.cdt = np.float32 if prec in ("float32", "mixed") else np.float64
         order = np.argsort(np.asarray(arrays["id"]), kind="stable")
-        host = lambda k, dt: np.ascontiguousarray(np.asarray(arrays[k])[order], dtype=dt)
+
+        def host(key, dtype):
+            return np.ascontiguousarray(np.asarray(arrays[key])[order], dtype=dtype)
         ids = host("id", np.int64)
         n = self.n = len(ids)
         if n >= 2 ** 31 - 1:
@@ -144,8 +142,8 @@ class CudaBackend(CudaStateIO):
         self.idt = np.int64 if self.id64 else np.int32
         self.fixed_slots = fixed_capacity(slots)
         self.slots = self.fixed_slots or history_capacity(rad, f.walls)
-        if self.slots > 255:
-            raise CapacityError(f"{self.slots} list slots: at most 255")
+        if self.slots > MAX_SLOTS:
+            raise CapacityError(f"{self.slots} list slots: at most {MAX_SLOTS}")
         self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
         self.ncells = int(np.prod(self.grid.ncell))
         # the monodisperse build's constants (a subdomain that holds no rows: the scene's, which a
@@ -174,7 +172,7 @@ class CudaBackend(CudaStateIO):
         step_mod = _Module(kl.module("step.cu", built))
         cells_mod = _Module(kl.module("cells.cu", built))
         perm_mod = _Module(kl.module("permute.cu", built))
-        self.k_step = {m: step_mod.get_function(k) for m, k in enumerate(("dem_step", "dem_prime", "dem_contacts"))}
+        self.k_step = {mode: step_mod.get_function(entry) for mode, entry in STEP_ENTRY.items()}
         self.step_block = kl.define_value(built, "STEP_BLOCK", BLOCK)
         self.step_lanes = kl.define_value(built, "STEP_LANES", 1)      # threads per particle (step, prime)
         self.k_build = _Module(kl.module("nlist.cu", built)).get_function("build_list")
@@ -270,216 +268,19 @@ class CudaBackend(CudaStateIO):
         self.hidx = None                          # allocated at the first build, sized by its count
         self.hxi = None
         self.need = cp.zeros(1, np.uint32)
-        # the error record (32 words) and the path maximum (the low half of word 32) share one buffer, so
-        # that one copy reads both at a check (each read waits for the device)
-        self._flags = cp.zeros(33, np.uint64)
-        self.err = self._flags[:32]
-        self.maxpath = self._flags[32:].view(np.uint32)[:1]
+        # the error record (ERR_WORDS words) and the path maximum (the low half of the word after it) share
+        # one buffer, so that one copy reads both at a check (each read waits for the device)
+        self._flags = cp.zeros(ERR_WORDS + 1, np.uint64)
+        self.err = self._flags[:ERR_WORDS]
+        self.maxpath = self._flags[ERR_WORDS:].view(np.uint32)[:1]
         self._null = cp.zeros(8, np.uint64)        # stands for buffers a build does not use
 
-    # ---- re-sort --------------------------------------------------------------------------------
-    def _grid(self):
-        return ((self.n + BLOCK - 1) // BLOCK,), (BLOCK,)
-
-    def _gather_into(self, a, perm, out):
-        per = a.itemsize * int(np.prod(a.shape[1:]))       # bytes a row
-        self.k_gather[per](*self._grid(), (a, perm, out, np.int32(self.n)))
-        return out
-
-    def _gather_row(self, a, perm, scratch):
-        """a[:] = a[perm] through a byte scratch (no allocation)."""
-        tmp = scratch[:a.nbytes].view(a.dtype)
-        self._gather_into(a, perm, tmp)
-        a[...] = tmp
-
-    def _gather_table(self, table, perm, scratch):
-        """Every row of a [..., n] table (the list entries, the history) through the permutation, as
-        many rows a launch as the byte scratch holds."""
-        n = self.n
-        assert table.flags.c_contiguous, "a list table must be C-contiguous (its rows are gathered in place)"
-        rows = table.reshape(-1, n)
-        fit = max(1, scratch.nbytes // max(1, n * rows.itemsize))
-        for q in range(0, rows.shape[0], fit):
-            m = min(fit, rows.shape[0] - q)
-            tmp = scratch[:m * n * rows.itemsize].view(rows.dtype).reshape(m, n)
-            self.k_gather_rows[rows.itemsize](*self._grid(), (rows[q:q + m], perm, tmp, np.int32(n), np.int32(m)))
-            rows[q:q + m] = tmp
-
-    def _mark(self, phase):
-        """An event at the end of a re-sort phase, when a caller collects them (the bench's breakdown)."""
-        if self.phase_events is not None:
-            ev = self.cp.cuda.Event()
-            ev.record()
-            self.phase_events.append((phase, ev))
-
-    def _resort(self):
-        """_sort_and_list, with out of memory (the sort's temporary, a grown list) as a clear error."""
-        try:
-            self._sort_and_list()
-        except BaseException as e:
-            self._list_back()
-            if isinstance(e, self.cp.cuda.memory.OutOfMemoryError):
-                raise CapacityError(f"re-sort at step {self.step}: {self._oom_message()}") from e
-            raise
-
-    def _list_back(self):
-        """After a failed re-sort: a frictionless list let go for the sort gets its memory back (as far as
-        it fits), empty, and the path is set past the limit, so that the next step re-sorts first instead
-        of stepping with no list."""
-        if self.hidx is not None or not self._kept_slots:
-            return
-        try:
-            self.hidx = self.cp.zeros((self._kept_slots, self.n), np.uint32)
-        except self.cp.cuda.memory.OutOfMemoryError:
-            return                               # (the error raised says how many particles fit)
-        self.hcount.fill(0)
-        self.maxpath[...] = np.float32(np.inf).view(np.uint32)
-
-    def _sort_and_list(self):
-        """Wrap periodic axes, sort by (Hilbert key of cell, index), carry every row, rebuild ranges and
-        the neighbour list. Scratch: the sort keys live in the dead X[nxt] buffer, the (N, 4) arrays
-        rotate through the dead ping-pong buffers, 1-D rows gather through a dead buffer; only the
-        permutation (4 B) and the sort's own temporary are allocated."""
-        cp, n, f = self.cp, self.n, self.f
-        c, nx = self.cur, 1 - self.cur
-        self._mark("start")
-        if n == 0:                     # (a subdomain that holds no rows: nothing to carry, an empty list)
-            return self._listed(None, self._null)
-        # cell ranges that do not fit the dead X buffer get their own buffer before the list goes, so
-        # that the list comes back into the memory it left (a pool would not fit it beside the ranges)
-        cells = None if self._cells_fit_spare() else cp.empty((self.ncells, 2), np.int32)
-        if not f.friction and self.hidx is not None:
-            # a frictionless list carries nothing through a re-sort (it is rebuilt whole): let it go, so
-            # that its memory holds the sort's temporary and the permutation instead of the peak growing
-            self._kept_slots, self.hidx = self.slots, None
-        packed = self.X[nx].view(np.uint8).ravel()[:8 * n].view(np.uint64)
-        shift = sort_key_shift(self.grid.bits, n)
-        self.k_keys(*self._grid(), (self.X[c], packed, np.int32(n), np.int32(shift)))
-        self._mark("cell keys")
-        perm = cp.empty(n, np.int32)
-        if shift:
-            packed.sort()
-            if shift < 32:                                       # the key's low bits share the low word
-                packed &= np.uint64((1 << shift) - 1)
-            perm[...] = packed.view(np.uint32)[0::2]             # low word: the old index
-        else:                                                    # the key alone: a stable argsort
-            perm[...] = cp.argsort(packed)
-        self._mark("sort")
-        del packed
-        spare = [self.X[nx]] + ([self.W[nx]] if f.rotation else [])
-
-        def rot(a, order):
-            dst = spare.pop()
-            self._gather_into(a, order, dst)
-            spare.append(a)
-            return dst
-        self.X[c] = rot(self.X[c], perm)
-        self.VH = rot(self.VH, perm)
-        if f.rotation:
-            self.W[c] = rot(self.W[c], perm)
-            self.WH = rot(self.WH, perm)
-        self.X[nx] = spare.pop()
-        if f.rotation:
-            self.W[nx] = spare.pop()
-        self._gather_into(self.V[c], perm, self.V[nx])
-        self.V[c], self.V[nx] = self.V[nx], self.V[c]
-        scratch = self.X[nx].view(np.uint8).ravel()               # dead until the next step writes it
-        for name in ("rad", "mass", "mat", "ids"):
-            a = getattr(self, name)
-            if a is not None:
-                self._gather_row(a, perm, scratch)
-        for a in (self.AP, self.ALP):
-            if a is not None:
-                self._gather_table(a, perm, scratch)
-        if f.friction and self.hidx is not None:
-            self._gather_row(self.hcount, perm, scratch)
-            self._gather_table(self.hidx, perm, scratch)
-            self._gather_table(self.hxi, perm, scratch)
-        self._mark("carry rows")
-        if not f.friction:
-            perm = None                # (the frictionless list build reads no old rows: free it first)
-        self._listed(perm, cells)
-
-    def _listed(self, perm, cells=None):
-        """The re-sort's end: cell ranges and the list for the rows in their new order. The ranges are
-        read only here, so they live in the dead X[nxt] buffer where they fit (`cells` None; the next
-        step writes that buffer), else in the re-sort's own buffer `cells`."""
-        if cells is None:
-            spare = self.X[1 - self.cur].view(np.uint8).ravel()
-            cells = spare[:8 * self.ncells].view(np.int32).reshape(self.ncells, 2)
-        cells.fill(0)
-        self.k_ranges(*self._grid(), (self.X[self.cur], cells, np.int32(self.n)))
-        self._mark("cell ranges")
-        self._build(perm, cells)
-        del cells
-        self._mark("list build")
-        self.VH[:, 3] = 0
-        self.maxpath.fill(0)
-        self.n_rebuilds += 1
-        self._path_prev, self._since_check = 0.0, 0
-
-    def _build_args(self, perm, cells, mode):
-        return (self.X[self.cur], self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
-                self.err, np.int32(self.n), np.int32(mode))
-
-    def _build(self, perm, cells):
-        """Count the list, size it (first build) or grow it (later builds; an error when fixed), write it."""
-        self.need.fill(0)
-        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, cells, 0)))
-        need = int(self.need.get()[0])
-        if self.hidx is None:
-            if self.fixed_slots and need > self.fixed_slots:
-                raise CapacityError(self._overflow_message(need))
-            # the list is written only here, at a re-sort, after this count: it can hold exactly what the
-            # build needs (a later build that needs more grows it by the rule below)
-            cap = self.fixed_slots or max(1, need)
-            # a list rebuilt (a subdomain's, a frictionless one let go for the sort) keeps its capacity;
-            # so does one over no rows (its build needs nothing: no kernels for a capacity no row uses)
-            keep = self.slots_floor or self._kept_slots or (self.slots if self.n == 0 else 0)
-            if keep and not self.fixed_slots:
-                cap = keep if need <= keep else max(need + 2, int(math.ceil(keep * 1.25)))
-            self._resize(cap, need)
-        elif need > self.slots:
-            if self.fixed_slots:
-                raise CapacityError(self._overflow_message(need))
-            self._resize(max(need + 2, int(math.ceil(self.slots * 1.25))), need)
-        self.k_build(*self._grid(), tuple(self._null if a is None else a for a in self._build_args(perm, cells, 1)))
-
-    def _overflow_message(self, need):
-        return (f"neighbour list overflow: a particle has {need} partners within the contact distance plus "
-                f"skin, more than the {self.fixed_slots} slots given; set PYDEM_HISTORY_SLOTS to a larger capacity")
-
-    def _resize(self, cap, need: int | None = None):
-        """(Re)allocate the list with `cap` slots (at most 255; `need`: the slots a particle needs now),
-        keeping the rows already there; recompile for it. Out of memory (the old and the new list are
-        held together while the rows are copied) stops with how many particles fit."""
-        cp, n = self.cp, self.n
-        if (need or cap) > 255:
-            raise CapacityError(f"neighbour list needs {need or cap} slots per particle: at most 255")
-        cap = min(cap, 255)
-        old_idx, old_xi, old = self.hidx, self.hxi, self.slots if self.hidx is not None else 0
-        try:
-            self.hidx = cp.zeros((cap, n), np.uint32)
-            if old_idx is not None:
-                self.hidx[:old] = old_idx
-            if self.f.friction:
-                self.hxi = cp.zeros((3, cap, n), self.cdt)
-                if old_xi is not None:
-                    self.hxi[:, :old] = old_xi
-        except cp.cuda.memory.OutOfMemoryError as e:
-            self.hidx, self.hxi = old_idx, old_xi
-            raise CapacityError(f"growing the neighbour list from {old} to {cap} slots a particle: "
-                                f"{self._oom_message(cap)}") from e
-        del old_idx, old_xi
-        if cap != self.slots:
-            self.slots = cap
-            self._compile()
 
     # ---- the step kernel ------------------------------------------------------------------------
     def _launch(self, mode: int, step: int, xbuf=None, lpart=None, lcount=None, first: int = 0,
                 rows: int | None = None):
-        """One step-kernel launch; the listing (mode 2) covers particles first .. first + rows - 1, its
-        lpart/lcount buffers `rows` wide."""
+        """One step-kernel launch (mode: MODE_STEP, MODE_PRIME or MODE_CONTACTS); the listing
+        (MODE_CONTACTS) covers particles first .. first + rows - 1, its lpart/lcount buffers `rows` wide."""
         c, nx = self.cur, 1 - self.cur
         X = self.X[c] if xbuf is None else xbuf
         rows = self.n if rows is None else rows
@@ -488,7 +289,7 @@ class CudaBackend(CudaStateIO):
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(first), np.int32(rows))
         b = self.step_block
-        threads = rows if mode == 2 else self.n * self.step_lanes        # the listing runs one per particle
+        threads = rows if mode == MODE_CONTACTS else self.n * self.step_lanes    # the listing: one per particle
         self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
 
     def _swap(self):
@@ -496,7 +297,7 @@ class CudaBackend(CudaStateIO):
 
     def prime(self):
         """v(0) -> v(-dt/2) with a(0), as the NumPy reference (no history written)."""
-        self._launch(1, self.step)
+        self._launch(MODE_PRIME, self.step)
         self._swap()
         self._stepped = False
         self._raise_errors()
@@ -508,7 +309,7 @@ class CudaBackend(CudaStateIO):
     def _read_flags(self):
         """(the error record on the host, the path maximum since the last build): one device read."""
         h = self._flags.get()
-        return h[:32], float(h[32:].view(np.uint32)[:1].view(np.float32)[0])
+        return h[:ERR_WORDS], float(h[ERR_WORDS:].view(np.uint32)[:1].view(np.float32)[0])
 
     def _path_max(self) -> float:
         """The path maximum; errors the kernels recorded by now are raised first (the same read)."""
@@ -544,7 +345,7 @@ class CudaBackend(CudaStateIO):
             todo = min(interval, nsteps - s)
             for q in range(todo):
                 self.step = step0 + s + q
-                self._launch(0, self.step)
+                self._launch(MODE_STEP, self.step)
                 self._swap()
             self._since_check += todo
             s += todo
@@ -557,20 +358,21 @@ class CudaBackend(CudaStateIO):
         e = self.err.get() if e is None else e
         if e[0] == 0:
             return
-        k = int(min(e[1], 14))
-        rec = [(int(e[2 + 2 * q]) >> 8, int(e[2 + 2 * q]) & 0xFF, int(e[3 + 2 * q])) for q in range(k)]
-        step = min(r[0] for r in rec)
-        first = [r for r in rec if r[0] == step]
+        reports = []                                 # (step, flag, row) of each report kept
+        for q in range(int(min(e[1], ERR_RECORDS))):
+            word = int(e[ERR_REPORTS_AT + 2 * q])
+            reports.append((word >> ERR_FLAG_BITS, word & ERR_FLAG_MASK, int(e[ERR_REPORTS_AT + 2 * q + 1])))
+        step = min(r[0] for r in reports)
+        first = [r for r in reports if r[0] == step]
         flag = first[0][1]
         ids_now = self.ids.get().astype(np.int64)
         ids = sorted({int(ids_now[r[2]]) for r in first if r[1] == flag})
-        if flag == 32:
+        if flag == ERR_SLOTS:
             raise CapacityError(f"contact list overflow at step {step}: particle ids {ids} have more than "
                                 f"{self.slots} partners; set PYDEM_HISTORY_SLOTS to a larger capacity")
-        if flag == 64:
+        if flag == ERR_STALE:
             raise InstabilityError(step, ids, f"moved more than half the skin ({self.model.skin:.3g} m) between "
                                    "neighbour checks (contacts could be missed)")
-        if flag == 16:
+        if flag == ERR_OVERLAP:
             raise InstabilityError(step, ids, f"overlap beyond {self.model.max_overlap} of the smaller radius")
-        reason = dict((a, b) for a, b in _REASONS if b)[flag]
-        raise InstabilityError(step, ids, reason)
+        raise InstabilityError(step, ids, _REASONS[flag])

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..deferred import Deferred
 from ..errors import CapacityError
+from .cuda_codes import MODE_CONTACTS, SLOT_MASK, SLOT_TOUCH, is_wall_code, wall_code, wall_of_code
 
 
 def _dense(ids: np.ndarray) -> bool:
@@ -17,6 +19,9 @@ def _dense(ids: np.ndarray) -> bool:
 
 class CudaStateIO:
     """State read-back and checkpoint/restore of CudaBackend (the device arrays are CudaBackend's)."""
+
+    _copy_stream = None      # the snapshots' device-to-host copy stream (made at the first snapshot)
+    _copies_in_flight = ()   # (event, staging arrays) of snapshots being copied out (CudaBackend's list)
 
     # ---- reading the state back -----------------------------------------------------------------
     def _host_order(self):
@@ -38,19 +43,17 @@ class CudaStateIO:
         that follow. Returns a function that waits for the copies and finishes the state (the snapshot
         writer's thread calls it; its `wait` only waits). The staging arrays go back to the pool as
         soon as their copies are done (checked at each advance and snapshot), not when the writer gets
-        to them. Without room for the staging arrays it falls back to plain copies made now."""
+        to them. Without room for the staging arrays it falls back to plain copies made now. (A Deferred.)"""
         cp = self.cp
         import cupyx
         self._release_finished_copies()
         staged = self._stage_in_id_order()
         if staged is None:                       # no room even with earlier snapshots' staging freed
             copy = self._state_copy()
-            done = lambda: self._state_from(copy)
-            done.wait = lambda: None
-            return done
+            return Deferred(lambda: self._state_from(copy))
         ready = cp.cuda.Event(disable_timing=True)
         ready.record()
-        if getattr(self, "_copy_stream", None) is None:
+        if self._copy_stream is None:
             self._copy_stream = cp.cuda.Stream(non_blocking=True)
         stream = self._copy_stream
         stream.wait_event(ready)
@@ -68,8 +71,7 @@ class CudaStateIO:
         def finish():
             wait()
             return self._state_from(host)
-        finish.wait = wait
-        return finish
+        return Deferred(finish, wait)
 
     def _stage_in_id_order(self):
         """Copies of the state arrays in id order, on the compute stream (None without room for them,
@@ -100,7 +102,7 @@ class CudaStateIO:
 
     def _release_finished_copies(self):
         """Drop the staging arrays of snapshots whose device-to-host copies are done."""
-        pending = getattr(self, "_copies_in_flight", None)
+        pending = self._copies_in_flight
         if pending:
             self._copies_in_flight = [(ev, st) for ev, st in pending if not ev.done]
 
@@ -190,11 +192,11 @@ class CudaStateIO:
         if self.f.friction:
             cnt = self.hcount.get().astype(np.int64)
             ent = self.hidx.get()
-            live = (np.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(0x80000000)) != 0)
+            live = (np.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(SLOT_TOUCH)) != 0)
             s_idx, p_idx = np.nonzero(live)
-            code = (ent[s_idx, p_idx] & np.uint32(0x7FFFFFFF)).astype(np.int64)
-            wall = code > 0x7FFFFFFF - 64
-            rpart = np.where(wall, -1 - (0x7FFFFFFF - code), ids[np.where(wall, 0, code)])
+            code = (ent[s_idx, p_idx] & np.uint32(SLOT_MASK)).astype(np.int64)
+            wall = is_wall_code(code)
+            rpart = np.where(wall, -1 - wall_of_code(code), ids[np.where(wall, 0, code)])
             rxi = self.hxi.get()[:, s_idx, p_idx].T.astype(np.float64)
             return ids, ids[p_idx], rpart, rxi
         L = S + self.f.walls
@@ -234,7 +236,7 @@ class CudaStateIO:
                                     "GPUs") from e
         for first in range(0, n, rows):
             k = min(rows, n - first)
-            self._launch(2, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount, first=first, rows=k)
+            self._launch(MODE_CONTACTS, self.step, xbuf=xbuf, lpart=lpart, lcount=lcount, first=first, rows=k)
             self._raise_errors()
             yield first, lcount[:k].get().astype(np.int64), lpart.ravel()[:L * k].reshape(L, k).get().astype(np.int64)
         del lpart, lcount
@@ -329,10 +331,11 @@ class CudaStateIO:
             return False
         cp = self.cp
         self.cur = 0
+        pingpong = dict(X=self.X, V=self.V, W=self.W)     # (the image is side 0 of these pairs)
         for k in want:
             if k in g:
-                if k in ("X", "V", "W"):
-                    getattr(self, k)[0] = cp.asarray(g[k])
+                if k in pingpong:
+                    pingpong[k][0] = cp.asarray(g[k])
                 else:
                     setattr(self, k, cp.asarray(g[k]))
         if "Xprev" in g:
@@ -424,8 +427,8 @@ class CudaStateIO:
             a = idx[o]
             slot = np.arange(len(a)) - np.searchsorted(a, a, side="left")
             p = hpart.astype(np.int64)[o]
-            code = np.where(p < 0, 0x7FFFFFFF - (-1 - p), np.searchsorted(ids, p))
-            ent[slot, a] = code.astype(np.uint32) | np.uint32(0x80000000)
+            code = np.where(p < 0, wall_code(-1 - p), np.searchsorted(ids, p))
+            ent[slot, a] = code.astype(np.uint32) | np.uint32(SLOT_TOUCH)
             xi[:, slot, a] = hxi[o].T
             self.hcount = cp.asarray(counts.astype(np.uint8))
             self.hidx = cp.asarray(ent)

@@ -10,7 +10,7 @@ Step (leapfrog, DESIGN.md):  v_est = v + dt/2 a_prev  (the "extrapolated" estima
 Pairs are held once (smaller id first) with the tangential history xi from the first particle's side;
 the other side's xi is exactly -xi (every term of the law flips sign bit-exactly), so exported
 contact rows give each particle its own copy, as the GPU layout does.
-The same public methods exist on the CUDA backend (`cuda_backend.py`).
+Both backends implement the interface of `base.py` (the CUDA one: `cuda_backend.py`).
 """
 from __future__ import annotations
 
@@ -21,12 +21,17 @@ from ..errors import InstabilityError
 from ..model import Model
 from ..neighbors import CellGrid, build_pairs, wrap_periodic
 from ..physics import kinetic_energy_of
+from .base import Backend
 
 EMPTY = np.iinfo(np.int64).min
+# every per-particle array (None where this build keeps none), in one place: re-sorts carry them all
+ROW_ARRAYS = ("id", "x", "v", "r", "m", "mat", "a_prev", "a_prev2", "inv_m", "w", "alpha_prev",
+              "alpha_prev2", "inv_I", "wall_xi", "wall_contact")
 
 
-class NumpyBackend:
+class NumpyBackend(Backend):
     name = "numpy"
+    restart_from_raw = "lists rebuilt at x_ref"
 
     def __init__(self, model: Model, arrays: dict):
         self.model = model
@@ -34,7 +39,9 @@ class NumpyBackend:
         self.dtype = np.float32 if model.precision == "float32" else np.float64
         self.fdtype = np.float32 if model.precision in ("float32", "mixed") else np.float64
         order = np.argsort(arrays["id"], kind="stable")
-        take = lambda k, dt: np.ascontiguousarray(np.asarray(arrays[k])[order], dtype=dt)
+
+        def take(key, dtype):
+            return np.ascontiguousarray(np.asarray(arrays[key])[order], dtype=dtype)
         self.id = take("id", np.int64)
         self.x = take("position", self.dtype)
         self.v = take("velocity", self.dtype)
@@ -42,13 +49,14 @@ class NumpyBackend:
         self.m = take("mass", self.dtype)
         self.mat = take("material", np.int32)
         self.a_prev = np.zeros_like(self.x)
+        self.a_prev2 = self.alpha_prev2 = None    # a(t - 2 dt): velocity estimate extrapolated2 only
         self.inv_m = (1.0 / self.m).astype(self.dtype)
         if f.rotation:
             self.w = take("angular_velocity", self.dtype)
             self.alpha_prev = np.zeros_like(self.w)
             self.inv_I = (1.0 / (0.4 * self.m * self.r * self.r)).astype(self.dtype)
         else:
-            self.w = None
+            self.w = self.alpha_prev = self.inv_I = None
         self.g = model.gravity.astype(self.dtype)
         self.length = model.hi - model.lo
         self.grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
@@ -56,12 +64,13 @@ class NumpyBackend:
         nw = f.walls
         self.wall_xi = np.zeros((len(self.x), nw, 3), self.fdtype) if (f.friction and nw) else None
         self.wall_contact = np.zeros((len(self.x), nw), bool)
+        self.pi = self.pj = None                  # the pair list (none before the first build)
         self._rebuild(history=None)
 
     # ---- pair list ------------------------------------------------------------------------------
     def _rebuild(self, history, x_ref=None):
         """Sort by (cell key, id), rebuild pairs, and carry history rows over by partner id."""
-        if history is None and hasattr(self, "pi"):
+        if history is None and self.pi is not None:
             history = self.history_rows()
         if x_ref is None:
             wrap_periodic(self.x, self.model.lo, self.length, self.model.periodic)
@@ -85,12 +94,14 @@ class NumpyBackend:
         if history is not None:
             self._import_history(history)
 
+    def _arrays(self, names) -> dict:
+        """{name: array} of the per-particle arrays `names` (ROW_ARRAYS) this build keeps (not None)."""
+        held = {name: getattr(self, name) for name in names}    # (fixed attribute names, none optional)
+        return {name: a for name, a in held.items() if a is not None}
+
     def _permute(self, order):
-        for name in ("id", "x", "v", "r", "m", "mat", "a_prev", "a_prev2", "inv_m", "w", "alpha_prev",
-                     "alpha_prev2", "inv_I", "wall_xi", "wall_contact"):
-            val = getattr(self, name, None)
-            if val is not None:
-                setattr(self, name, val[order])
+        for name, val in self._arrays(ROW_ARRAYS).items():
+            setattr(self, name, val[order])
 
     def _needs_rebuild(self) -> bool:
         d = self.x - self.x_ref
@@ -142,8 +153,10 @@ class NumpyBackend:
         if not np.any(pair) or len(self.pi) == 0:
             return
         n = len(self.id)
-        rank = lambda idx: np.searchsorted(sorted_ids, self.id[idx])
-        pair_keys = rank(self.pi) * n + rank(self.pj)
+
+        def id_rank(rows):
+            return np.searchsorted(sorted_ids, self.id[rows])
+        pair_keys = id_rank(self.pi) * n + id_rank(self.pj)
         okp = np.isin(rpart[pair], sorted_ids)
         ra = np.searchsorted(sorted_ids, rid[pair][okp])
         rb = np.searchsorted(sorted_ids, rpart[pair][okp])
@@ -319,9 +332,9 @@ class NumpyBackend:
         """(v(t), w(t)) the damping and friction terms use (`contact_law.velocity_estimate`)."""
         f = self.model.features
         dt, half = self.dtype(self.model.dt), self.dtype(0.5 * self.model.dt)
-        v_est = law.velocity_estimate(f, self.v, self.a_prev, getattr(self, "a_prev2", None), dt, half)
-        w_est = None if self.w is None else law.velocity_estimate(
-            f, self.w, self.alpha_prev, getattr(self, "alpha_prev2", None), dt, half)
+        v_est = law.velocity_estimate(f, self.v, self.a_prev, self.a_prev2, dt, half)
+        w_est = None if self.w is None else law.velocity_estimate(f, self.w, self.alpha_prev, self.alpha_prev2, dt,
+                                                                  half)
         return v_est, w_est
 
     def advance(self, nsteps: int, step0: int):
@@ -353,7 +366,9 @@ class NumpyBackend:
     def _check_finite(self, step, keep=None):
         """Stop with the step and ids where a position or velocity is not finite or a particle left the
         domain; keep: a mask of the rows to check (a subdomain's owned rows), default all."""
-        sel = (lambda a: a) if keep is None else (lambda a: a[keep])
+
+        def sel(rows):
+            return rows if keep is None else rows[keep]
         x, ids = sel(self.x), sel(self.id)
         arrays = [x, sel(self.v)] + ([sel(self.w)] if self.w is not None else [])
         # NaN and inf carry through a sum, so a finite sum clears its array; the rows are looked at only
@@ -437,6 +452,6 @@ class NumpyBackend:
         self.wall_contact = np.zeros((n, nw), bool)
         if self.wall_xi is not None:
             self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
-        del self.pi
+        self.pi = None
         hist = {k[len("history_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("history_")}
         self._rebuild(history=hist, x_ref=np.asarray(raw["x_ref"], self.dtype)[o])

@@ -1,6 +1,7 @@
 """One rank's share of the particles on a GPU: a CudaBackend over owned + ghost particles.
 
-The CUDA twin of `SubdomainBackend` (subdomain.py), with the same methods the driver calls. The
+The CUDA twin of `NumpySubdomainBackend` (subdomain.py): both implement
+`pydem.backends.base.SubdomainBackend`, the methods the driver calls. The
 kernels are the single-GPU ones, unchanged: every particle held (owned or ghost) is stepped, forces
 on owned particles are complete (their partners are all held), and ghosts are overwritten by their
 owners' rows before the next step. What differs from the single-GPU backend:
@@ -24,19 +25,18 @@ indices (`local_index`) stay valid between redistributions.
 """
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 
+from ..backends.base import SubdomainBackend, owned_contacts, owned_only
 from ..backends.cuda_backend import CudaBackend
-from .subdomain import owned_contacts, owned_raw, rows_of
+from ..deferred import Deferred
 
-# The kernel's rows a ghost refresh carries: (attribute, a ping-pong pair?). A partner's thread reads
-# only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
+# The kernel's rows a ghost refresh carries (X, V and W: the current side of their ping-pong pairs). A
+# partner's thread reads only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
 # length) goes too, so that a ghost's path, which the skin test's maximum includes, stays its owner's
 # (a ghost at the halo's edge, integrated with part of its forces, would drift). AP, WH and ALP only
 # feed the ghost's own integration, which the next refresh overwrites: they stay behind.
-_REFRESH = (("X", True), ("V", True), ("VH", False), ("W", True))
+_REFRESH = ("X", "V", "VH", "W")
 
 
 def device_for(rank: int, transport) -> int:
@@ -44,14 +44,15 @@ def device_for(rank: int, transport) -> int:
     sharing a node share its GPUs round robin; subdomains of one process spread over its GPUs)."""
     import cupy as cp
     count = cp.cuda.runtime.getDeviceCount()
-    local = rank
-    comm = getattr(transport, "comm", None)
-    if comm is not None:                     # rank within this node
-        local = comm.Split_type(transport.MPI.COMM_TYPE_SHARED, key=comm.Get_rank()).Get_rank()
-    return int(local % max(1, count))
+    return int(transport.node_rank(rank) % max(1, count))
 
 
-class CudaSubdomainBackend(CudaBackend):
+def _placement(rank: int, transport) -> dict:
+    """The GPU of subdomain `rank` and whether its packs go through host memory."""
+    return dict(device=device_for(rank, transport), host_packs=not transport.device_packs)
+
+
+class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
     name = "cuda-subdomain"
 
     def __init__(self, model, arrays: dict, device: int = 0, host_packs: bool = False, sort: bool = True,
@@ -59,6 +60,7 @@ class CudaSubdomainBackend(CudaBackend):
         """first_rm: the polydisperse build's (P_R, P_M) to keep (a restart's image); else this
         construction's."""
         import cupy as cp
+        self.cp = cp
         self.device_id = int(device)
         self.host_packs = bool(host_packs)
         # device packs may go to another GPU, whose copy is not ordered after this GPU's gathers
@@ -70,16 +72,18 @@ class CudaSubdomainBackend(CudaBackend):
         with cp.cuda.Device(self.device_id):
             super().__init__(model, arrays, sort=sort)
 
+    @classmethod
+    def create(cls, model, arrays: dict, rank: int, transport) -> "CudaSubdomainBackend":
+        return cls(model, arrays, **_placement(rank, transport))
+
     def _on_device(self):
-        return self.cp.cuda.Device(self.device_id) if hasattr(self, "cp") else contextlib.nullcontext()
+        return self.cp.cuda.Device(self.device_id)
 
     # ---- hooks into CudaBackend ----------------------------------------------------------------
     def _compile(self):
         """As CudaBackend's, with flags that stay put across redistributions (each new flag set is a new
         compile): the list keeps its capacity (slots_floor), and a polydisperse build keeps the P_R /
         P_M of the first construction (CudaBackend takes them from the lowest id held)."""
-        if not hasattr(self, "hidx"):
-            self.hidx = None                       # (the first construction: before _allocate)
         if self._first_rm is None:
             self._first_rm = (self._r0, self._m0)
         elif self.f.polydisperse:
@@ -156,20 +160,19 @@ class CudaSubdomainBackend(CudaBackend):
         return max(p / 0.8, p + 2.0 * grow) ** 2
 
     # ---- ghost refresh ---------------------------------------------------------------------------------
-    def _buffer(self, name, pingpong):
-        a = getattr(self, name)
-        return a[self.cur] if pingpong else a     # (None: W without rotation)
+    def _refresh_buffers(self) -> dict:
+        """The buffers of `_REFRESH` as the next step reads them (the current side of a ping-pong pair);
+        W is left out without rotation."""
+        c = self.cur
+        held = dict(X=self.X[c], V=self.V[c], VH=self.VH, W=self.W[c])
+        return {name: held[name] for name in _REFRESH if held[name] is not None}
 
     def dynamic_rows(self, idx) -> dict:
         """The kernel's rows at local rows `idx` (device arrays; NumPy with host_packs)."""
         cp = self.cp
         with self._on_device():
             i = cp.asarray(idx)
-            out = {}
-            for name, pp in _REFRESH:
-                a = self._buffer(name, pp)
-                if a is not None:
-                    out[name] = a[i]
+            out = {name: a[i] for name, a in self._refresh_buffers().items()}
             if self.host_packs:
                 return {k: v.get() for k, v in out.items()}
             if self._peers_read_packs:
@@ -183,8 +186,7 @@ class CudaSubdomainBackend(CudaBackend):
         """`a` on this subdomain's GPU. A pack from another GPU is copied across with cupy.copy
         (peer to peer where the GPUs allow it, else through the driver): cupy.asarray would hand the
         other GPU's array to the scatter kernel, which fails where peer access cannot be enabled."""
-        dev = getattr(a, "device", None)           # (NumPy 2 arrays have one too: the string "cpu")
-        if dev is not None and getattr(dev, "id", self.device_id) != self.device_id:
+        if isinstance(a, self.cp.ndarray) and a.device.id != self.device_id:
             return self.cp.copy(a)
         return self.cp.asarray(a)
 
@@ -192,9 +194,9 @@ class CudaSubdomainBackend(CudaBackend):
         cp = self.cp
         with self._on_device():
             i = cp.asarray(idx)
-            for name, pp in _REFRESH:
+            for name, a in self._refresh_buffers().items():
                 if name in pack:
-                    self._buffer(name, pp)[i] = self._here(pack[name])
+                    a[i] = self._here(pack[name])
 
     # ---- migration and halo -----------------------------------------------------------------------------
     @property
@@ -223,12 +225,6 @@ class CudaSubdomainBackend(CudaBackend):
             pack.update({f"rows_{k}": v for k, v in self.owned_history_rows().items()})
             return pack
 
-    def owned_history_rows(self) -> dict:
-        with self._on_device():
-            rows = self.history_rows()
-        keep = np.isin(rows["id"], self.id[self.owned])
-        return {k: v[keep] for k, v in rows.items()}
-
     def load_local(self, owned: dict, ghosts: dict | None, rows: dict, x_ref_field: str | None = None):
         """Replace the rows with `owned` + `ghosts` packs (owned_pack layout) and rebuild the list at
         their positions. (`x_ref_field` is the NumPy subdomain's: there the list of a restart is built
@@ -236,9 +232,12 @@ class CudaSubdomainBackend(CudaBackend):
         parts = [owned] if ghosts is None else [owned, ghosts]
         pk = {k: np.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
         n = len(pk["id"])
-        mono = lambda key, v: pk[key] if key in pk else np.full(n, v)
-        radius, mass = mono("radius", self._r0), mono("mass", self._m0)
-        material = mono("material", 0).astype(np.int32)
+
+        def column(key, constant):
+            """The packs' `key` rows, or `constant` for every row where a build keeps none (monodisperse)."""
+            return pk[key] if key in pk else np.full(n, constant)
+        radius, mass = column("radius", self._r0), column("mass", self._m0)
+        material = column("material", 0).astype(np.int32)
         wh = pk["w_half"][:, :3] if "w_half" in pk else np.zeros((n, 3))
         arrays = dict(id=pk["id"], position=pk["x"], velocity=pk["v_half"][:, :3], angular_velocity=wh,
                       radius=radius, mass=mass, material=material)
@@ -273,9 +272,6 @@ class CudaSubdomainBackend(CudaBackend):
         for name in ("VH", "WH", "AP", "ALP", "rad", "mass", "mat", "ids", "hcount", "hidx", "hxi"):
             setattr(self, name, None)
 
-    def local_index(self, ids) -> np.ndarray:
-        return rows_of(self.id, ids)
-
     # ---- a restart on the same ranks: the GPU's rows as they are ------------------------------------
     def device_image(self) -> dict:
         """Every row this subdomain holds (owned and ghost) in its row order, with the list, history and
@@ -285,12 +281,12 @@ class CudaSubdomainBackend(CudaBackend):
         re-sort and rebuild the list at the restart, which changes the order of the force sums."""
         with self._on_device():
             img = {k[len("cuda_rows_"):]: v for k, v in self.device_rows().items()}
-        img["owned_ids"] = np.asarray(self.id[self.owned], np.int64)
+        img["owned_ids"] = np.asarray(self.owned_ids(), np.int64)
         img["subdomain_check"] = np.array([self._path_seen, float(self.slots_floor), *self._first_rm])
         return img
 
     @classmethod
-    def from_image(cls, model, arrays: dict, img: dict, device: int = 0, host_packs: bool = False):
+    def from_image(cls, model, arrays: dict, img: dict, rank: int, transport):
         """The subdomain `device_image` was taken from, or None when `img` does not fit this build
         (another precision or feature set): the caller then restores the general way. `arrays`:
         initial_arrays rows of the held ids (only their constants are read; the image holds the state)."""
@@ -299,7 +295,7 @@ class CudaSubdomainBackend(CudaBackend):
         if int(sel.sum()) != len(held):
             return None
         check = np.asarray(img["subdomain_check"], np.float64)
-        b = cls(model, {k: np.asarray(v)[sel] for k, v in arrays.items()}, device=device, host_packs=host_packs,
+        b = cls(model, {k: np.asarray(v)[sel] for k, v in arrays.items()}, **_placement(rank, transport),
                 sort=False, first_rm=(check[2], check[3]))
         with b._on_device():
             rows = {f"cuda_rows_{k}": v for k, v in img.items()       # (the halo pattern is the driver's)
@@ -314,35 +310,29 @@ class CudaSubdomainBackend(CudaBackend):
         return b
 
     # ---- what the driver gathers ---------------------------------------------------------------------
-    def _owned_only(self, out: dict) -> dict:
-        keep = np.isin(out["id"], self.id[self.owned])
-        return {k: v[keep] for k, v in out.items()}
-
     def state(self) -> dict:
         with self._on_device():
-            return self._owned_only(self._all_rows_state())
+            return owned_only(self._all_rows_state(), self.owned_ids())
 
     def state_deferred(self):
         """CudaBackend's deferred snapshot of the rows, finished to the rows owned now (a redistribution
         before the writer gets to it changes the rows, not the copies)."""
         with self._on_device():
             finish = super().state_deferred()
-        own = self.id[self.owned].copy()
-
-        def done():
-            out = finish()
-            keep = np.isin(out["id"], own)
-            return {k: v[keep] for k, v in out.items()}
-        done.wait = finish.wait
-        return done
+        own = self.owned_ids().copy()
+        return Deferred(lambda: owned_only(finish(), own), finish.wait)
 
     def kinetic_energy(self) -> tuple[float, float]:
         with self._on_device():              # (on its own GPU: the kernel and the rows are there)
             return super().kinetic_energy()
 
-    def owned_raw_state(self) -> dict:
+    def history_rows(self) -> dict:
         with self._on_device():
-            return owned_raw(self.raw_state(), self.id[self.owned])
+            return super().history_rows()
+
+    def raw_state(self) -> dict:
+        with self._on_device():
+            return super().raw_state()
 
     def load_raw_state(self, raw: dict):
         with self._on_device():
@@ -351,4 +341,4 @@ class CudaSubdomainBackend(CudaBackend):
     def contacts(self) -> dict:
         """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
         with self._on_device():
-            return owned_contacts(super().contacts(), self.id[self.owned])
+            return owned_contacts(super().contacts(), self.owned_ids())

@@ -31,14 +31,30 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..backends.base import SubdomainBackend
+from ..deferred import Deferred
 from ..errors import ConfigError, InstabilityError
+from ..io.raw import IMAGE_PREFIX, join_raw, ranks_that_wrote
 from ..model import Model, initial_arrays
 from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
 from .halo import ROW_FIELDS, concat, halo_targets, migration_targets, mirrored_rows, take
-from .partition import imbalance, make_partitioner, ranks_that_wrote
-from .subdomain import IMAGE_PREFIX, SubdomainBackend, join_raw
+from .partition import imbalance, make_partitioner
 from .transport import LocalTransport
+
+
+def _numpy_subdomain():
+    from .subdomain import NumpySubdomainBackend
+    return NumpySubdomainBackend
+
+
+def _cuda_subdomain():
+    from .cuda_subdomain import CudaSubdomainBackend      # (imported when used: it needs CuPy)
+    return CudaSubdomainBackend
+
+
+# the SubdomainBackend of each backend a subdomain runs on
+SUBDOMAIN_BACKENDS = {"numpy": _numpy_subdomain, "cuda": _cuda_subdomain}
 
 
 class Subdomain:
@@ -69,15 +85,15 @@ class MultiDomainSimulation(Driver):
     partitioner: "hilbert" | "slice" | a Partitioner; block: cells per block edge;
     transport: LocalTransport(n) (default) or MPITransport() under mpiexec;
     rebalance_threshold: max/mean load that triggers a rebalance at a redistribution;
-    backend: "numpy" (SubdomainBackend) or "cuda" (CudaSubdomainBackend: subdomain k of this process on
-    GPU k mod the device count; packs stay on the GPUs under LocalTransport).
+    backend: "numpy" (NumpySubdomainBackend) or "cuda" (CudaSubdomainBackend: subdomain k of this process
+    on GPU k mod the device count; packs stay on the GPUs under LocalTransport).
     """
 
     def __init__(self, scene, n_domains: int | None = None, partitioner="hilbert", transport=None, block: int = 1,
                  rebalance_threshold: float = 1.2, check_ownership: bool = False, partitioner_options=None,
                  backend: str = "numpy", _raw: dict | None = None, _step: int = 0):
-        if backend not in ("numpy", "cuda"):
-            raise ConfigError("run.backend", backend, "a subdomain runs on numpy or cuda")
+        if backend not in SUBDOMAIN_BACKENDS:
+            raise ConfigError("run.backend", backend, f"a subdomain runs on {' or '.join(SUBDOMAIN_BACKENDS)}")
         if transport is None:
             transport = LocalTransport(n_domains or 1)
         if n_domains is not None and transport.size != n_domains:
@@ -124,16 +140,17 @@ class MultiDomainSimulation(Driver):
         if self.check_ownership:
             self.verify_ownership()
 
+    @property
+    def backend_class(self) -> type[SubdomainBackend]:
+        return SUBDOMAIN_BACKENDS[self.backend_name]()
+
     def _backend(self, rank: int, arrays: dict, image: dict | None = None):
-        """Rank `rank`'s subdomain backend over `arrays` (initial_arrays layout); on CUDA with `image`,
-        the one that image was taken from (None when it does not fit this build)."""
-        if self.backend_name == "numpy":
-            return SubdomainBackend(self.model, arrays)
-        from .cuda_subdomain import CudaSubdomainBackend, device_for
-        where = dict(device=device_for(rank, self.transport), host_packs=not isinstance(self.transport, LocalTransport))
+        """Rank `rank`'s subdomain backend over `arrays` (initial_arrays layout); with `image`, the one
+        that image was taken from (None when the backend keeps no image or it does not fit this build)."""
+        cls = self.backend_class
         if image is not None:
-            return CudaSubdomainBackend.from_image(self.model, arrays, image, **where)
-        return CudaSubdomainBackend(self.model, arrays, **where)
+            return cls.from_image(self.model, arrays, image, rank, self.transport)
+        return cls.create(self.model, arrays, rank, self.transport)
 
     # ---- checkpoint / restart --------------------------------------------------------------------
     def raw_state(self) -> dict:
@@ -154,10 +171,10 @@ class MultiDomainSimulation(Driver):
                     decomposition_domains=np.array([self.n_domains]))
 
     def device_rows(self) -> dict:
-        """CUDA subdomains: every rank's GPU rows as they are (CudaSubdomainBackend.device_image) and its
-        halo pattern, under `cuda_rank<r>_`, so that a restart on the same ranks, backend and precision
-        continues bit for bit (checkpoints store them beside raw_state). {} on NumPy subdomains, whose
-        restart rebuilds at x_ref exactly."""
+        """Every rank's backend image as it is (device_image: a CUDA subdomain's GPU rows) and its halo
+        pattern, under `cuda_rank<r>_`, so that a restart on the same ranks, backend and precision
+        continues bit for bit (checkpoints store them beside raw_state). {} on NumPy subdomains, which
+        keep no image: their restart rebuilds at x_ref exactly."""
         out = {}
         for part in self.transport.allgather([self.local_device_rows()]):
             out.update(part)
@@ -165,11 +182,11 @@ class MultiDomainSimulation(Driver):
 
     def local_device_rows(self) -> dict:
         """device_rows() of the subdomains of this process, not gathered."""
-        if self.backend_name != "cuda":
-            return {}
         out = {}
         for d in self.doms:
             img = d.backend.device_image()
+            if not img:                          # (a backend that keeps no image)
+                continue
             for name, idx in (("send", d.send_idx), ("recv", d.recv_idx)):
                 peers = sorted(idx)
                 img[f"{name}_ranks"] = np.array(peers, np.int64)
@@ -215,7 +232,7 @@ class MultiDomainSimulation(Driver):
             part.owner = np.asarray(owner_table, np.int32).copy()
             part.version += 1
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
-            if self.backend_name == "cuda" and self._restore_images(arrays, raw):
+            if self._restore_images(arrays, raw):
                 self.restored = "GPU rows as they were"
                 if self.check_ownership:
                     self.verify_ownership()
@@ -243,8 +260,7 @@ class MultiDomainSimulation(Driver):
             self.doms.append(Subdomain(r, b))
             restored_rows[r] = {f: v[keep] for f, v in rows_all.items()}
         self._redistribute(restore=restored_rows)
-        self.restored = ("lists rebuilt at x_ref" if self.backend_name == "numpy" else
-                         "lists rebuilt at the restart: continues to rounding, not bit for bit")
+        self.restored = self.backend_class.restart_from_raw
 
     def _all_ids(self, raw) -> np.ndarray:
         """Every particle id of the run (sorted); gathered when `raw` is this rank's own part only."""
@@ -365,7 +381,7 @@ class MultiDomainSimulation(Driver):
     # ---- ownership ---------------------------------------------------------------------------------
     def owned_ids(self) -> list:
         """Owned ids of every rank (allgathered), in rank order."""
-        return self.transport.allgather([np.sort(d.backend.id[d.backend.owned]) for d in self.doms])
+        return self.transport.allgather([np.sort(d.backend.owned_ids()) for d in self.doms])
 
     def verify_ownership(self):
         """Every expected id owned by exactly one rank, nothing else owned; raises RuntimeError."""
@@ -393,14 +409,7 @@ class MultiDomainSimulation(Driver):
         """The particles this process owns, as state() has them but in no set order and not gathered: a
         rank's part of a snapshot (pydem/io/parts_writer.py). Copied now (on a GPU, device-to-host on
         a copy stream of its own), finished by the function returned (the writer's thread calls it)."""
-        parts = []
-        for d in self.doms:
-            deferred = getattr(d.backend, "state_deferred", None)
-            if deferred is not None:
-                parts.append(deferred())
-            else:
-                st = d.backend.state()
-                parts.append(lambda st=st: st)
+        parts = [d.backend.state_deferred() for d in self.doms]
         step, time = self.step, self.time
 
         def done():
@@ -411,9 +420,8 @@ class MultiDomainSimulation(Driver):
 
         def wait():                      # the copies only (a job dropped unwritten)
             for p in parts:
-                getattr(p, "wait", lambda: None)()
-        done.wait = wait
-        return done
+                p.wait()
+        return Deferred(done, wait)
 
     def state(self) -> dict:
         parts = self.transport.allgather([d.backend.state() for d in self.doms])

@@ -212,7 +212,7 @@ class SliceGridPartitioner(Partitioner):
         if int(np.prod(self.dims)) != self.n_ranks or any(d > n for d, n in zip(self.dims, self.nblock)):
             raise ConfigError("decomposition.dims", self.dims,
                               f"product must be {self.n_ranks} with at most {self.nblock.tolist()} per axis")
-        self.axes = tuple(axes) if axes is not None else tuple(sorted(range(3), key=lambda a: -self.dims[a]))
+        self.axes = tuple(axes) if axes is not None else tuple(sorted(range(3), key=lambda axis: -self.dims[axis]))
         if sorted(self.axes) != [0, 1, 2]:
             raise ConfigError("decomposition.axes", axes, "must be a permutation of (0, 1, 2)")
         self.rebalance(np.ones(self.owner.size) if counts is None else counts)
@@ -224,7 +224,7 @@ class SliceGridPartitioner(Partitioner):
         for dims in feasible_dims(self.nblock, self.n_ranks):
             self.dims = dims
             self.axes = tuple(self.fixed_axes) if self.fixed_axes is not None else \
-                tuple(sorted(range(3), key=lambda a: -dims[a]))
+                tuple(sorted(range(3), key=lambda axis: -dims[axis]))
             self._cut(counts)
             score = (round(imbalance(self.loads(counts)), 9), surface(self.nblock, dims))
             if best is None or score < best[0]:
@@ -262,13 +262,3 @@ def make_partitioner(kind, ncell, n_ranks: int, **kw) -> Partitioner:
     if kind not in PARTITIONERS:
         raise ConfigError("decomposition.partitioner", kind, f"must be one of {tuple(PARTITIONERS)}")
     return PARTITIONERS[kind](ncell, n_ranks, **kw)
-
-
-def ranks_that_wrote(raw: dict) -> int:
-    """How many ranks wrote a raw state (checkpoint): `decomposition_domains`, else, for checkpoints
-    from before it was stored, the owner table's largest rank + 1 (a lower bound: a top rank that
-    owned no block is not seen), else 1 (a single-domain run)."""
-    ndom, owner = raw.get("decomposition_domains"), raw.get("decomposition_owner")
-    if ndom is not None:
-        return int(np.asarray(ndom).ravel()[0])
-    return int(np.max(owner)) + 1 if owner is not None else 1

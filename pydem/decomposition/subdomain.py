@@ -1,6 +1,7 @@
 """One rank's share of the particles: a NumpyBackend over owned + ghost particles.
 
-`SubdomainBackend` is the NumPy reference backend with an owned mask. It computes forces over
+`NumpySubdomainBackend` is the NumPy reference backend with an owned mask (the interface of
+`pydem.backends.base.SubdomainBackend`). It computes forces over
 every pair it holds (owned-owned, owned-ghost, ghost-ghost) exactly as the single-domain backend
 does, so the force on an owned particle is the same sum of the same pair terms (in another order).
 Forces on ghosts are incomplete and meaningless: ghosts are integrated along with everything else
@@ -14,53 +15,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..backends.base import SubdomainBackend, owned_contacts, owned_only
 from ..backends.numpy_backend import NumpyBackend
 from .halo import DYNAMIC_FIELDS, PARTICLE_FIELDS
 
 
-IMAGE_PREFIX = "cuda_rank"        # raw keys of a CUDA subdomain's GPU rows: cuda_rank<r:05d>_<buffer>
-
-
-def rows_of(row_ids, ids) -> np.ndarray:
-    """Local rows of the given ids (all must be present) in a backend whose rows hold `row_ids`."""
-    o = np.argsort(row_ids, kind="stable")
-    return o[np.searchsorted(row_ids[o], ids)]
-
-
-def owned_raw(raw: dict, own) -> dict:
-    """raw_state() rows of the particles `own` (ids), with their own contact rows."""
-    keep, hkeep = np.isin(raw["id"], own), np.isin(raw["history_id"], own)
-    return {k: (v[hkeep] if k.startswith("history_") else v[keep]) for k, v in raw.items()}
-
-
-def join_raw(parts: list) -> dict:
-    """raw_state() parts of several ranks (owned_raw layout) as one raw_state: particles in id order,
-    history rows by (id, partner). Keys that are one rank's own (its GPU image, `cuda_rank<r>_*`) and
-    keys every part holds alike are taken from the part that has them."""
-    parts = [p for p in parts if p]
-    hist = [k for k in parts[0] if k.startswith("history_")]
-    per = [k for k in parts[0] if not k.startswith(("history_", IMAGE_PREFIX, "decomposition_"))]
-    out = {k: np.concatenate([np.asarray(p[k]) for p in parts]) for k in per + hist}
-    o = np.argsort(out["id"], kind="stable")
-    for k in per:
-        out[k] = out[k][o]
-    ho = np.lexsort((out["history_partner"], out["history_id"]))
-    for k in hist:
-        out[k] = out[k][ho]
-    for p in parts:
-        out.update({k: v for k, v in p.items() if k.startswith((IMAGE_PREFIX, "decomposition_"))})
-    return out
-
-
-def owned_contacts(c: dict, own) -> dict:
-    """The contacts a rank reports: pairs whose smaller id is in `own`, walls of particles in `own`."""
-    kp, kw = np.isin(c["i"], own), np.isin(c["wall_particle"], own)
-    out = {k: c[k][kp] for k in ("i", "j", "overlap", "xi")}
-    out.update({k: c[k][kw] for k in ("wall_particle", "wall", "wall_overlap", "wall_xi")})
-    return out
-
-
-class SubdomainBackend(NumpyBackend):
+class NumpySubdomainBackend(NumpyBackend, SubdomainBackend):
     name = "numpy-subdomain"
 
     def __init__(self, model, arrays: dict):
@@ -78,9 +38,6 @@ class SubdomainBackend(NumpyBackend):
     def _check_finite(self, step):              # owned rows only: a ghost's are its owner's to check
         return super()._check_finite(step, None if self.owned.all() else self.owned)
 
-    def check_errors(self):                     # (advance raised them already)
-        return None
-
     # ---- what the driver reads -----------------------------------------------------------------
     def max_displacement2(self) -> float:
         """Largest squared displacement of an owned particle since the last rebuild."""
@@ -92,15 +49,10 @@ class SubdomainBackend(NumpyBackend):
     def owned_pack(self) -> dict:
         """Every per-particle array of the owned particles, plus their contact history rows."""
         o = np.flatnonzero(self.owned)
-        pack = {k: getattr(self, k)[o].copy() for k in PARTICLE_FIELDS if getattr(self, k, None) is not None}
+        pack = {k: a[o].copy() for k, a in self._arrays(PARTICLE_FIELDS).items()}
         rows = self.owned_history_rows()
         pack.update({f"rows_{k}": v for k, v in rows.items()})
         return pack
-
-    def owned_history_rows(self) -> dict:
-        rows = self.history_rows()
-        keep = np.isin(rows["id"], self.id[self.owned])
-        return {k: v[keep] for k, v in rows.items()}
 
     def load_local(self, owned: dict, ghosts: dict | None, rows: dict, x_ref_field: str | None = None):
         """Replace the particle set with `owned` + `ghosts` packs and rebuild at the current positions
@@ -118,31 +70,21 @@ class SubdomainBackend(NumpyBackend):
         self.wall_contact = np.zeros((n, nw), bool)
         if self.wall_xi is not None:
             self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
-        if hasattr(self, "pi"):
-            del self.pi
+        self.pi = None                           # (the rows changed: no history to read off the old list)
         self._rebuild(history=rows, x_ref=self.x.copy() if x_ref is None else np.asarray(x_ref, self.dtype))
-
-    def owned_raw_state(self) -> dict:
-        """raw_state() of the owned particles only, with their own contact rows."""
-        return owned_raw(self.raw_state(), self.id[self.owned])
 
     def dynamic_rows(self, idx) -> dict:
         """The arrays a ghost refresh sends, at local rows `idx`."""
-        return {f: getattr(self, f)[idx] for f in DYNAMIC_FIELDS if getattr(self, f, None) is not None}
+        return {f: a[idx] for f, a in self._arrays(DYNAMIC_FIELDS).items()}
 
     def set_dynamic_rows(self, idx, pack: dict):
         """Write a refresh's arrays (dynamic_rows of the owner) into local rows `idx`."""
-        for f, val in pack.items():
-            getattr(self, f)[idx] = val
-
-    def local_index(self, ids) -> np.ndarray:
-        return rows_of(self.id, ids)
+        for f, a in self._arrays(pack).items():
+            a[idx] = pack[f]
 
     def state(self) -> dict:
-        out = super().state()
-        keep = np.isin(out["id"], self.id[self.owned])
-        return {k: v[keep] for k, v in out.items()}
+        return owned_only(super().state(), self.owned_ids())
 
     def contacts(self) -> dict:
         """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
-        return owned_contacts(super().contacts(), self.id[self.owned])
+        return owned_contacts(super().contacts(), self.owned_ids())

@@ -9,6 +9,8 @@ item per hosted subdomain and returns one per hosted subdomain.
         redistributions), lets a transport skip the size handshake.
     allreduce(values, op) -> array   values[k] an array; "sum" | "max" | "min" over all ranks.
     allgather(values) -> list        one object per rank, in rank order, on every rank.
+    node_rank(rank) -> int           the rank among those of its node (which GPU of the node is its)
+    device_packs                     whether packs may hold device arrays (handed over in one process)
 
 LocalTransport hosts every subdomain in one process and hands packs over by copy (the stand-in for
 GPUs of one process, where the copy is a peer-to-peer cudaMemcpyPeerAsync on its own stream).
@@ -27,6 +29,7 @@ _OPS = {"sum": np.sum, "max": np.max, "min": np.min}
 class Transport:
     ranks: list          # global ranks of the subdomains this process hosts
     size: int            # number of ranks in all
+    device_packs = False  # packs travel through host memory (a GPU subdomain stages them as NumPy)
 
     def exchange(self, sends, sources=None):
         raise NotImplementedError
@@ -36,6 +39,10 @@ class Transport:
 
     def allgather(self, values):
         raise NotImplementedError
+
+    def node_rank(self, rank: int) -> int:
+        """Subdomain `rank`'s place among the subdomains of its node: here, every one is this process's."""
+        return rank
 
 
 def _handed_over(v):
@@ -48,6 +55,8 @@ def _handed_over(v):
 
 class LocalTransport(Transport):
     """All `size` subdomains in this process; messages are copies of the packs."""
+
+    device_packs = True  # a GPU subdomain's pack stays on its GPU; the receiver copies it across
 
     def __init__(self, size: int):
         self.size = int(size)
@@ -153,3 +162,7 @@ class MPITransport(Transport):
     def allgather(self, values):
         (v,) = values
         return self.comm.allgather(v)
+
+    def node_rank(self, rank: int) -> int:
+        """This rank's rank among the ranks of its node (a collective: every rank calls it together)."""
+        return self.comm.Split_type(self.MPI.COMM_TYPE_SHARED, key=self.comm.Get_rank()).Get_rank()

@@ -23,11 +23,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..decomposition.partition import ranks_that_wrote
-from ..decomposition.subdomain import join_raw
 from .atomic import atomic_path
 from .h5md import SnapshotError, _read, open_h5, write_h5md
 from .parallel import part_name
+from .raw import join_raw, ranks_that_wrote
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
 
 CHECKPOINT_FORMAT = 1
