@@ -5,16 +5,20 @@
     st = sim.state()                 # NumPy arrays ordered by particle id, plus step and time
 
 Observers (snapshot writers, progress) are called every `every` steps with the simulation; the driver
-checks the state before any observer sees it, so nothing unstable is ever written.
+checks the state before any observer sees it, so nothing unstable is ever written. What the writers
+(pydem.io) take of a driver is plain data: snapshot_meta(), state_deferred(), snapshot_with_contacts()
+and checkpoint_record(spec) (see pydem/io/writer.py).
 """
 from __future__ import annotations
 
+import json
 import math
 import time as _time
 
 import numpy as np
 
 from .backends import backend_class
+from .backends.base import Backend
 from .config import Scene
 from .deferred import Deferred
 from .errors import ConfigError
@@ -31,8 +35,9 @@ def _whole(x) -> bool:
 class Driver:
     """What every driver shares: the step counter, time, and `run` with its observers.
 
-    A subclass sets `scene`, `model`, `step`, `wall_time` and implements `_advance(nsteps)`."""
+    A subclass sets `scene`, `model`, `step`, `wall_time`, `backend_name` and implements `_advance(nsteps)`."""
     restored = None          # after a restart, how the state was restored when that is worth saying
+    rng = None               # the random generator whose state checkpoints keep (none draws random numbers)
 
     @property
     def dt(self) -> float:
@@ -111,6 +116,38 @@ class Driver:
         device, without copying the state out)."""
         return self.backend.kinetic_energy()
 
+    # ---- what the writers take (plain data; pydem/io/writer.py) --------------------------------------
+    def snapshot_meta(self, kind: str = "snapshot") -> dict:
+        from .io.checkpoint import run_meta          # (pydem.io, and h5py with it, only when writing)
+        return run_meta(self.scene, self.backend_name, self.dt, self.model.features.as_dict(), kind)
+
+    def rng_state(self) -> str:
+        """The random generator's state as JSON, or "none"."""
+        return "none" if self.rng is None else json.dumps(self.rng.bit_generator.state, default=int)
+
+    def checkpoint_head(self, spec=None) -> dict:
+        """What a checkpoint holds besides the particles' state and raw arrays (the same on every rank)."""
+        from .io.checkpoint import checkpoint_head
+        return checkpoint_head(self.snapshot_meta("checkpoint"), self.step, self.backend_name, self.rng_state(),
+                               self.scene, spec)
+
+    def checkpoint_record(self, spec=None) -> dict:
+        """Copies of everything a checkpoint holds, taken at the current step (cheap; no file I/O), so the
+        file can be written in the background while the simulation steps on."""
+        state = self.state()
+        state["step"], state["time"] = self.step, self.time
+        raw = self.raw_state()
+        raw.update(self.device_rows())                     # (the GPU's own rows: a bit-exact restart there)
+        return dict(self.checkpoint_head(spec), raw={k: np.array(v) for k, v in raw.items()}, state=state)
+
+    def snapshot_with_contacts(self):
+        """(state() now, with step and time; a Deferred of its contact data): the backend is read now,
+        the contact forces are worked out when the Deferred is called (on the writer's thread)."""
+        from .contact_forces import deferred_contact_data
+        state = self.state()
+        state["step"], state["time"] = self.step, self.time
+        return state, deferred_contact_data(self, state)
+
 
 class Simulation(Driver):
     def __init__(self, scene: Scene, backend: str | None = None, _raw: dict | None = None, _step: int = 0):
@@ -118,13 +155,17 @@ class Simulation(Driver):
         self.model = Model.from_scene(scene)
         self.backend_name = backend or scene.options.backend
         cls = backend_class(self.backend_name)
-        self.backend = cls(self.model, initial_arrays(scene))
+        self.backend: Backend = cls(self.model, initial_arrays(scene))
         self.step = int(_step)
         if _raw is None:
             self.backend.prime()
         else:
             self.backend.load_raw_state(_raw)
         self.wall_time = 0.0
+
+    @property
+    def rng(self):
+        return self.backend.rng
 
     def _advance(self, nsteps: int) -> None:
         self.backend.advance(nsteps, self.step)

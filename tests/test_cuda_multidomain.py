@@ -208,7 +208,8 @@ def test_cuda_subdomain_restart_is_bit_identical(gpu, tmp_path, scene, n, part, 
     bit for bit on the same ranks: after redistributions before and after the checkpoint, the same
     positions, velocities, spins and contacts (with xi) as the unbroken run, and the same redistribution
     count. Frictional, rotating, periodic axes and walls; float64 and float32 (polydisperse, two materials)."""
-    from pydem.io.checkpoint import read_checkpoint, write_checkpoint
+    from pydem.io.checkpoint import read_checkpoint
+    from pydem.restart import write_checkpoint
     scene = scene()
     a = MultiDomainSimulation(scene, n, partitioner=part, backend="cuda", check_ownership=True)
     a.run(steps)
@@ -230,7 +231,8 @@ def test_a_checkpoint_with_empty_cuda_subdomains_continues_bit_for_bit(gpu, tmp_
     """The drifting cluster checkpointed at step 1,300, when three of its four CUDA subdomains hold no
     row: the restart loads every subdomain's GPU rows as they were (the empty ones too) and continues
     to the same bits as the unbroken run, through the subdomains filling again."""
-    from pydem.io.checkpoint import read_checkpoint, write_checkpoint
+    from pydem.io.checkpoint import read_checkpoint
+    from pydem.restart import write_checkpoint
     scene = _drifting_cluster()
     opts = dict(partitioner="slice", backend="cuda", check_ownership=True, rebalance_threshold=1e9)
     a = MultiDomainSimulation(scene, 4, **opts)

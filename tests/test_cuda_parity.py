@@ -151,7 +151,7 @@ def test_restart_from_checkpoint_is_bit_identical(gpu, tmp_path, precision):
     """A checkpoint file (raw_state + the backend's device_rows) continues bit for bit: 150 more steps
     with re-sorts, the same positions, velocities, spins and contacts as the unbroken run (the fast
     polydisperse frictional scene: periodic axes, walls, two materials)."""
-    from pydem.io.checkpoint import simulation_from_checkpoint, write_checkpoint
+    from pydem.restart import simulation_from_checkpoint, write_checkpoint
     scene = poly_periodic(precision=precision)
     a = Simulation(scene, backend="cuda").run(steps=467)
     assert a.backend.n_rebuilds > 3                   # the order is no longer the first re-sort's

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from pydem import Domain, Material, Particles, Scene, Simulation
-from pydem.io import (RunWriter, SnapshotError, contact_data, list_snapshots, read_checkpoint, read_snapshot,
-                      write_checkpoint, write_snapshot)
-from pydem.io.checkpoint import snapshot_meta
+from pydem.contact_forces import contact_data
+from pydem.io import RunWriter, SnapshotError, list_snapshots, read_checkpoint, read_snapshot, write_snapshot
+from pydem.restart import write_checkpoint
 from pydem.io.parallel import part_name, write_master, write_part
 from pydem.run_loop import execute
 from pydem.scene_file import RunSpec
@@ -38,7 +38,7 @@ def sim():
 @pytest.fixture
 def snap_file(tmp_path, sim):
     st = sim.state()
-    return write_snapshot(tmp_path / "snap_0000000120.h5", st, snapshot_meta(sim), contact_data(sim, st))
+    return write_snapshot(tmp_path / "snap_0000000120.h5", st, sim.snapshot_meta(), contact_data(sim, st))
 
 
 def test_layout_is_h5md_and_self_describing(snap_file, sim):
@@ -160,7 +160,7 @@ def test_sigkill_during_write_leaves_previous_snapshot_intact(tmp_path):
 def test_per_rank_parts_joined_by_virtual_dataset(tmp_path, sim, monkeypatch):
     st = sim.state()
     st["step"], st["time"] = sim.step, sim.time
-    meta = snapshot_meta(sim)
+    meta = sim.snapshot_meta()
     owner = (st["position"][:, 0] > np.median(st["position"][:, 0])).astype(int)   # two "ranks" by space
     counts = []
     for rank in (0, 1):
@@ -184,7 +184,7 @@ def test_a_missing_part_is_a_clear_error(tmp_path, sim):
     """A joined snapshot whose part file is gone would read that rank's particles as zeros: an error."""
     st = sim.state()
     st["step"], st["time"] = sim.step, sim.time
-    meta = snapshot_meta(sim)
+    meta = sim.snapshot_meta()
     half = np.arange(sim.n) < sim.n // 2
     for rank, sel in enumerate((half, ~half)):
         write_part(tmp_path / "snap_0000000120.h5", rank, {**{k: st[k][sel] for k in
@@ -276,7 +276,7 @@ def test_parts_writer_joins_every_ranks_part(tmp_path, sim, monkeypatch):
     stale = part_name(tmp_path / "snap_0000000120.h5", 1, 2)
     write_part(tmp_path / "snap_0000000120.h5", 1, {**{k: v[:3] for k, v in sim.state().items()
                                                        if isinstance(v, np.ndarray)}, "step": 120, "time": 0.0},
-               snapshot_meta(sim), nranks=2)        # an earlier run's part of the same step, 3 particles
+               sim.snapshot_meta(), nranks=2)        # an earlier run's part of the same step, 3 particles
 
     def late(write, rank0_looked):                  # rank 1's part comes late: rank 0 must wait for it
         rank0_looked.wait(10)
@@ -302,7 +302,7 @@ def test_a_run_on_another_rank_count_never_breaks_an_existing_joining_file(tmp_p
     writers, errors, _ = _two_ranks(tmp_path, sim, monkeypatch, lambda write, looked: write())
     assert not errors
     master, st = tmp_path / "snap_0000000120.h5", sim.state()
-    meta = snapshot_meta(sim)
+    meta = sim.snapshot_meta()
     thirds = np.array_split(np.arange(sim.n), 3)
     three = [PartsWriter(tmp_path, r, 3, lambda obj: "second-run", background=False) for r in range(3)]
     for r in (0, 1):                                 # ranks 0 and 1 of 3 wrote their parts, then the kill
@@ -591,7 +591,7 @@ def test_units_are_where_h5md_readers_look(snap_file, tmp_path, sim):
         assert w["value"].attrs["unit"] == "N" and w["time"].attrs["unit"] == "s" and w.attrs["unit"] == "N"
     st = sim.state()
     st["step"], st["time"] = sim.step, sim.time
-    meta = snapshot_meta(sim)
+    meta = sim.snapshot_meta()
     write_part(tmp_path / "j" / "snap_0000000120.h5", 0, st, meta)
     master = write_master(tmp_path / "j" / "snap_0000000120.h5", [sim.n], st, meta)
     with h5py.File(master, "r") as f:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from pydem import Simulation
-from pydem.io import read_checkpoint, read_snapshot, simulation_from_checkpoint, write_checkpoint
+from pydem.io import read_checkpoint, read_snapshot
+from pydem.restart import simulation_from_checkpoint, write_checkpoint
 from pydem.run_loop import execute
 from pydem.scene_file import RunSpec
 

@@ -164,6 +164,19 @@ class MultiDomainSimulation(Driver):
         """raw_state() of the particles this process owns, not gathered (a rank's checkpoint part)."""
         return join_raw([d.backend.owned_raw_state() for d in self.doms])
 
+    def checkpoint_part(self) -> dict:
+        """This process's part of a checkpoint written in parts (its owned particles), copied now; no
+        collective (pydem/io/checkpoint_parts.py)."""
+        state = self.local_state_deferred()()
+        raw = self.local_raw_state()
+        raw.update(self.local_device_rows())
+        return dict(state=state, raw={k: np.array(v) for k, v in raw.items()}, meta=self.snapshot_meta("checkpoint"))
+
+    def checkpoint_part_head(self, spec=None) -> dict:
+        """What the file joining a checkpoint's parts holds besides them (the same on every rank)."""
+        return dict(self.checkpoint_head(spec), state=dict(step=self.step, time=self.time),
+                    raw=self.decomposition_state())
+
     def decomposition_state(self) -> dict:
         """What a restart needs of the decomposition (the same on every rank)."""
         return dict(decomposition_owner=self.partitioner.owner.copy(),

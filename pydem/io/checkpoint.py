@@ -14,6 +14,10 @@
 
 Under MPI each rank writes its own particles to a part file and this file joins them (/checkpoint
 attribute parts = P; pydem/io/checkpoint_parts.py); read_checkpoint joins the parts' raw arrays.
+
+What goes in is plain data: a checkpoint record (a driver's checkpoint_record(spec): the head of
+`checkpoint_head`, raw = the raw arrays, state = state() with step and time). Writing a driver's
+checkpoint and continuing one: pydem/restart.py.
 """
 from __future__ import annotations
 
@@ -23,8 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .atomic import atomic_path
-from .h5md import SnapshotError, _read, open_h5, write_h5md
+from .h5md import SnapshotError, _read, open_h5, write_h5md_file
 from .parallel import part_name
 from .raw import join_raw, ranks_that_wrote
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
@@ -33,45 +36,26 @@ CHECKPOINT_FORMAT = 1
 _GZ = dict(compression="gzip", compression_opts=1, shuffle=True)
 
 
-def snapshot_meta(sim, kind="snapshot") -> dict:
-    sc = sim.scene
-    return dict(kind=kind, backend=sim.backend_name, precision=sc.options.precision, dt=sim.dt,
-                scene=scene_json(sc), scene_name=sc.name, features=sim.model.features.as_dict(),
-                lo=sc.domain.lo, hi=sc.domain.hi, periodic=sc.domain.periodic)
+def run_meta(scene, backend: str, dt: float, features: dict, kind: str = "snapshot") -> dict:
+    """The /parameters of a snapshot or checkpoint of a run of `scene` on `backend`."""
+    return dict(kind=kind, backend=backend, precision=scene.options.precision, dt=dt, scene=scene_json(scene),
+                scene_name=scene.name, features=features, lo=scene.domain.lo, hi=scene.domain.hi,
+                periodic=scene.domain.periodic)
 
 
-def rng_state(sim) -> str:
-    rng = getattr(sim, "rng", None) or getattr(getattr(sim, "backend", None), "rng", None)
-    if rng is None:
-        return "none"
-    return json.dumps(rng.bit_generator.state, default=int)
-
-
-def capture_checkpoint(sim, spec=None) -> dict:
-    """Copies of everything a checkpoint holds, taken at the current step (cheap; no file I/O), so the
-    file can be written in the background while the simulation steps on."""
-    state = sim.state()
-    state["step"], state["time"] = sim.step, sim.time
-    raw = sim.raw_state()
-    raw.update(sim.device_rows())                     # (the GPU's own rows: a bit-exact restart there)
-    return dict(checkpoint_head(sim, spec), raw={k: np.array(v) for k, v in raw.items()}, state=state)
-
-
-def checkpoint_head(sim, spec=None) -> dict:
-    """What a checkpoint holds besides the particles' state and raw arrays (the same on every rank)."""
-    return dict(meta=snapshot_meta(sim, "checkpoint"), step=int(sim.step), backend=sim.backend_name,
-                precision=sim.scene.options.precision, rng_state=rng_state(sim), spec=spec_json(spec),
-                scene_json=scene_json(sim.scene), scene_arrays=scene_arrays(sim.scene))
+def checkpoint_head(meta: dict, step: int, backend: str, rng_state: str, scene, spec=None) -> dict:
+    """What a checkpoint holds besides the particles' state and raw arrays (the same on every rank):
+    `meta` (run_meta of kind "checkpoint"), the step, the backend, the random generator's state
+    ("none", or its JSON), the scene the run was made from and its RunSpec."""
+    return dict(meta=meta, step=int(step), backend=backend, precision=scene.options.precision,
+                rng_state=rng_state, spec=spec_json(spec), scene_json=scene_json(scene),
+                scene_arrays=scene_arrays(scene))
 
 
 def write_checkpoint_data(path, data: dict, contacts: dict | None = None, fsync: bool = True) -> Path:
-    path = Path(path)
-    with atomic_path(path, fsync) as tmp:
-        with h5py.File(tmp, "w") as f:
-            write_h5md(f, data["state"], {**data["meta"], "write_contacts": contacts is not None}, contacts,
-                       compress=True)
-            write_checkpoint_groups(f, data)
-    return path
+    """Write the checkpoint record `data` (a driver's checkpoint_record) to `path`, atomically."""
+    return write_h5md_file(path, data["state"], {**data["meta"], "write_contacts": contacts is not None}, contacts,
+                           compress=True, fsync=fsync, extra=lambda h5: write_checkpoint_groups(h5, data))
 
 
 def write_raw(group, raw: dict):
@@ -103,11 +87,6 @@ def write_checkpoint_groups(f, data: dict, parts: int = 0):
     d.attrs["partitioner"] = "none" if owner is None else "owner table of cell blocks: raw/decomposition_owner"
     d.attrs["layout"] = (f"each rank's particles in its part file, checkpoint_<step>.rank<r>.h5 ({parts} parts)"
                          if parts else "all particles in one file, id order (gathered from every rank)")
-
-
-def write_checkpoint(path, sim, spec=None, contacts: dict | None = None, fsync: bool = True) -> Path:
-    """Everything needed to continue `sim` exactly: raw state, history, step, scene, spec."""
-    return write_checkpoint_data(path, capture_checkpoint(sim, spec), contacts, fsync)
 
 
 def read_checkpoint(path, rank: tuple | None = None) -> dict:
@@ -153,18 +132,6 @@ def read_checkpoint(path, rank: tuple | None = None) -> dict:
         raise SnapshotError(path, f"/scene cannot be turned back into a Scene ({exc})") from None
     out["path"] = str(path)
     return out
-
-
-def simulation_from_checkpoint(path, backend: str | None = None):
-    """(Simulation continued exactly from the checkpoint, the checkpoint dict)."""
-    from ..simulation import Simulation
-    ck = read_checkpoint(path)
-    sim = Simulation(ck["scene"], backend=backend or ck["backend"], _raw=ck["raw"], _step=ck["step"])
-    if ck["rng_state"] != "none":
-        rng = getattr(sim, "rng", None) or getattr(sim.backend, "rng", None)
-        if rng is not None:
-            rng.bit_generator.state = json.loads(ck["rng_state"])
-    return sim, ck
 
 
 def read_parts_raw(path, parts: int, only: int | None = None, run_id=None) -> dict:

@@ -10,28 +10,16 @@
 `read_checkpoint` (pydem/io/checkpoint.py) joins the parts' raw arrays into the gathered layout, so a restart on
 the same rank count, on another one or in one process reads it as it would a gathered checkpoint.
 Rank 0 writes the joining file once every part is on disk (pydem/io/parallel.py: `wait_for_parts`).
+What goes in is plain data: a rank's part (a driver's checkpoint_part(): state, raw, meta) and the
+joining file's head (its checkpoint_part_head(spec): checkpoint_head's, the step and the
+decomposition's raw arrays).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-from .checkpoint import checkpoint_head, snapshot_meta, write_checkpoint_groups, write_raw
+from .checkpoint import write_checkpoint_groups, write_raw
 from .parallel import write_master, write_part
-
-
-def capture_part(sim) -> dict:
-    """This rank's part (its owned particles), copied now; no collective."""
-    state = sim.local_state_deferred()()
-    raw = sim.local_raw_state()
-    raw.update(sim.local_device_rows())
-    return dict(state=state, raw={k: np.array(v) for k, v in raw.items()}, meta=snapshot_meta(sim, "checkpoint"))
-
-
-def capture_head(sim, spec) -> dict:
-    """What rank 0's joining file holds besides the parts (the same on every rank)."""
-    return dict(checkpoint_head(sim, spec), state=dict(step=sim.step, time=sim.time), raw=sim.decomposition_state())
 
 
 def write_checkpoint_part(path, rank: int, part: dict, fsync: bool = True, run_id: str | None = None) -> Path:

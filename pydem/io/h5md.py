@@ -12,7 +12,7 @@
     /observables/wall_force/{step,time,value (1, W, 3)}     when the scene has walls
     /contacts/...              optional: i, j, overlap, normal_force, tangential_force, xi, branch,
                                wall_particle, wall, wall_overlap, wall_normal_force,
-                               wall_tangential_force, wall_xi (see pydem/io/forces.py for conventions);
+                               wall_tangential_force, wall_xi (see pydem/contact_forces.py for conventions);
                                each with a `description` and, where it has one, a `unit` (m, N)
     /parameters                attrs: kind, step, time, dt, n_particles, backend, precision,
                                pydem_version, scene (JSON of the Scene), features (JSON)
@@ -147,7 +147,7 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
         c = f.create_group("contacts")
         c.attrs["step"], c.attrs["time"] = step, time
         c.attrs["conventions"] = ("forces on particle i (smaller id) from j, or on the particle from the wall; "
-                                  "branch = x_j - x_i; xi goes with the tangential force (pydem/io/forces.py)")
+                                  "branch = x_j - x_i; xi goes with the tangential force (pydem/contact_forces.py)")
         c.attrs["time_unit"] = "s"
         for k in CONTACT_FIELDS:
             d = _create(c, k, np.asarray(contacts[k]), compress)
@@ -166,14 +166,24 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
     p.attrs["compression"] = "gzip level 1 + shuffle" if compress else "none"
 
 
+def write_h5md_file(path, state: dict, meta: dict, contacts: dict | None = None, compress: bool = True,
+                    fsync: bool = True, extra=None, **file_options) -> Path:
+    """Write one H5MD file atomically (temporary file, fsync, rename): write_h5md, then `extra(f)` adds
+    what the file holds besides (a checkpoint's groups, a part's rank); `file_options` go to h5py.File.
+    Every snapshot, part and checkpoint file is written here, whoever writes it."""
+    path = Path(path)
+    with atomic_path(path, fsync) as tmp:
+        with h5py.File(tmp, "w", **file_options) as f:
+            write_h5md(f, state, meta, contacts, compress)
+            if extra is not None:
+                extra(f)
+    return path
+
+
 def write_snapshot(path, state: dict, meta: dict, contacts: dict | None = None, compress: bool = True,
                    fsync: bool = True) -> Path:
     """Write one snapshot file atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    with atomic_path(path, fsync) as tmp:
-        with h5py.File(tmp, "w") as f:
-            write_h5md(f, state, {**meta, "kind": meta.get("kind", "snapshot")}, contacts, compress)
-    return path
+    return write_h5md_file(path, state, {**meta, "kind": meta.get("kind", "snapshot")}, contacts, compress, fsync)
 
 
 # ---- reading ------------------------------------------------------------------------------------

@@ -30,8 +30,7 @@ import time
 import h5py
 import numpy as np
 
-from .atomic import atomic_path
-from .h5md import PARTICLE_QUANTITIES, VECTORS, element_attrs, value_dtype, write_h5md
+from .h5md import PARTICLE_QUANTITIES, VECTORS, element_attrs, value_dtype, write_h5md_file
 
 _PART_SUFFIX = re.compile(r"^(\.np\d+)?\.rank\d+\.h5$")
 
@@ -123,16 +122,15 @@ def write_part(path, rank: int, state_part: dict, meta: dict, fsync: bool = True
     """Rank `rank` writes its particles of snapshot `path` (same layout, its own particles only);
     `extra(f)` adds more to the open file (a checkpoint part's raw rows); `nranks`: the rank count goes
     into the part's name (part_name)."""
-    part = part_name(Path(path), rank, nranks)
-    with atomic_path(part, fsync) as tmp:
-        with h5py.File(tmp, "w") as f:
-            write_h5md(f, state_part, {**meta, "kind": kind, "write_contacts": False}, None, compress=True)
-            f["parameters"].attrs["rank"] = rank
-            if run_id is not None:
-                f["parameters"].attrs["run_id"] = run_id
-            if extra is not None:
-                extra(f)
-    return part
+    def whose(f):
+        f["parameters"].attrs["rank"] = rank
+        if run_id is not None:
+            f["parameters"].attrs["run_id"] = run_id
+        if extra is not None:
+            extra(f)
+    return write_h5md_file(part_name(Path(path), rank, nranks), state_part,
+                           {**meta, "kind": kind, "write_contacts": False}, None, compress=True, fsync=fsync,
+                           extra=whose)
 
 
 def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: bool = True, extra=None,
@@ -143,36 +141,37 @@ def write_master(path, counts: list[int], state_head: dict, meta: dict, fsync: b
     path = Path(path)
     n = int(sum(counts))
     fdt = value_dtype(meta.get("precision", "float64"))
-    with atomic_path(path, fsync) as tmp:
-        with h5py.File(tmp, "w", libver=("v110", "latest")) as f:
-            # small skeleton (h5md, box, step/time, parameters) from a zero-particle state, then VDS values
-            empty = {q: np.zeros((0, 3) if q in VECTORS else (0,)) for q in PARTICLE_QUANTITIES}
-            empty.update(id=np.zeros(0, np.int64), material=np.zeros(0, np.int32),
-                         step=state_head["step"], time=state_head["time"])
-            write_h5md(f, empty, {"kind": "snapshot", **meta}, None, compress=False)
-            for q in PARTICLE_QUANTITIES:
-                comps = (3,) if q in VECTORS else ()
-                dtype = {"id": np.int64, "material": np.int32}.get(q, fdt)
-                layout = h5py.VirtualLayout(shape=(1, n) + comps, dtype=dtype)
-                start = 0
-                for rank, c in enumerate(counts):
-                    if c == 0:
-                        continue
-                    src = h5py.VirtualSource(part_name(path, rank, len(counts) if nranks_in_names else None).name, f"particles/all/{q}/value",
-                                             shape=(1, c) + comps, dtype=dtype)
-                    layout[:, start:start + c] = src
-                    start += c
-                g = f[f"particles/all/{q}"]
-                del g["value"]
-                # a missing part reads as this (plain h5py; read_snapshot refuses): ids -1, NaN, not 0
-                fill = -1 if q in ("id", "material") else np.nan
-                g.create_virtual_dataset("value", layout, fillvalue=fill)
-                element_attrs(g, q)           # (the unit on the new value dataset too)
-            f["parameters"].attrs["n_particles"] = n
-            f["parameters"].attrs["nranks"] = len(counts)
-            f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
-            # (the skeleton above is uncompressed; the particle data in the parts is not)
-            f["parameters"].attrs["compression"] = "gzip level 1 + shuffle (in the per-rank part files)"
-            if extra is not None:
-                extra(f)
-    return path
+    layout_ranks = len(counts) if nranks_in_names else None
+
+    def joined(f):
+        for q in PARTICLE_QUANTITIES:
+            comps = (3,) if q in VECTORS else ()
+            dtype = {"id": np.int64, "material": np.int32}.get(q, fdt)
+            layout = h5py.VirtualLayout(shape=(1, n) + comps, dtype=dtype)
+            start = 0
+            for rank, c in enumerate(counts):
+                if c == 0:
+                    continue
+                src = h5py.VirtualSource(part_name(path, rank, layout_ranks).name, f"particles/all/{q}/value",
+                                         shape=(1, c) + comps, dtype=dtype)
+                layout[:, start:start + c] = src
+                start += c
+            g = f[f"particles/all/{q}"]
+            del g["value"]
+            # a missing part reads as this (plain h5py; read_snapshot refuses): ids -1, NaN, not 0
+            fill = -1 if q in ("id", "material") else np.nan
+            g.create_virtual_dataset("value", layout, fillvalue=fill)
+            element_attrs(g, q)           # (the unit on the new value dataset too)
+        f["parameters"].attrs["n_particles"] = n
+        f["parameters"].attrs["nranks"] = len(counts)
+        f["parameters"].attrs["layout"] = "virtual datasets over per-rank part files"
+        # (the skeleton is uncompressed; the particle data in the parts is not)
+        f["parameters"].attrs["compression"] = "gzip level 1 + shuffle (in the per-rank part files)"
+        if extra is not None:
+            extra(f)
+    # a small skeleton (h5md, box, step/time, parameters) from a zero-particle state, then VDS values
+    empty = {q: np.zeros((0, 3) if q in VECTORS else (0,)) for q in PARTICLE_QUANTITIES}
+    empty.update(id=np.zeros(0, np.int64), material=np.zeros(0, np.int32), step=state_head["step"],
+                 time=state_head["time"])
+    return write_h5md_file(path, empty, {"kind": "snapshot", **meta}, None, compress=False, fsync=fsync, extra=joined,
+                           libver=("v110", "latest"))

@@ -22,10 +22,9 @@ from __future__ import annotations
 import time
 import uuid
 
-from .checkpoint import snapshot_meta
-from .checkpoint_parts import capture_head, capture_part, write_checkpoint_master, write_checkpoint_part
+from .checkpoint_parts import write_checkpoint_master, write_checkpoint_part
 from .parallel import mark_failed, part_name, remove_other_layouts, wait_for_parts, write_master, write_part
-from .writer import RunWriter, snapshot_name
+from .writer import RunWriter, _value
 
 PART_WAIT_S = 600.0      # how long rank 0 waits for a part with no sign of progress before the write fails
 
@@ -38,27 +37,25 @@ class PartsWriter(RunWriter):
         super().__init__(out_dir, write=True, max_pending=2 * max_pending, **kw)  # (rank 0: part + master jobs)
         self.rank, self.nranks = int(rank), int(nranks)
         self.run_id = bcast(uuid.uuid4().hex if self.rank == 0 else None)
+        self._writers.update({"part": self._write_part, "master": self._write_master,
+                              "checkpoint-part": self._write_checkpoint_part,
+                              "checkpoint-master": self._write_checkpoint_master})
 
-    def _snapshot(self, sim):
-        self._raise()                   # an earlier write failed: stop before taking copies
-        state = sim.local_state_deferred()
-        meta = snapshot_meta(sim)
-        path = self.dir / snapshot_name(sim.step)
-        self._submit(("part", path, state, meta))
+    # ---- the jobs: this rank's part, and on rank 0 the file joining the parts ---------------------------
+    def _snapshot_jobs(self, sim, path) -> list:
+        meta = sim.snapshot_meta()
+        jobs = [("part", path, sim.local_state_deferred(), meta)]
         if self.rank == 0:
-            self._submit(("master", path, dict(step=sim.step, time=sim.time, n=sim.n), meta,
-                          sim.scene.options.precision))
+            jobs.append(("master", path, dict(step=sim.step, time=sim.time, n=sim.n), meta, meta["precision"]))
+        return jobs
 
-    def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False):
+    def _checkpoint_jobs(self, sim, spec, path) -> list:
         """Each rank writes its part (pydem/io/checkpoint_parts.py), rank 0 the file joining them; no
-        collective. wait: return once this rank's files are on disk (rank 0: the joining file too)."""
-        path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
-        self._submit(("checkpoint-part", path, capture_part(sim)))
+        collective."""
+        jobs = [("checkpoint-part", path, sim.checkpoint_part())]
         if self.rank == 0:
-            self._submit(("checkpoint-master", path, {**capture_head(sim, spec), "n": sim.n}))
-        if wait:
-            self.flush()
-        return path
+            jobs.append(("checkpoint-master", path, {**sim.checkpoint_part_head(spec), "n": sim.n}))
+        return jobs
 
     def _joined(self, path, n: int, nranks_in_names: bool = False) -> list[int]:
         """The parts' particle counts once all of this run's parts of `path` are on disk."""
@@ -75,32 +72,32 @@ class PartsWriter(RunWriter):
             mark_failed(part_name(path, self.rank, nranks), self.run_id, exc)
             raise
 
-    def _do(self, job):
-        t0 = time.perf_counter()
-        kind, path = job[0], job[1]
-        if kind == "checkpoint-part":
-            written = self._own_part(path, lambda: write_checkpoint_part(path, self.rank, job[2], self.fsync,
-                                                                         run_id=self.run_id))
-        elif kind == "checkpoint-master":
-            written = write_checkpoint_master(path, self._joined(path, job[2]["n"]), job[2], self.fsync,
-                                              run_id=self.run_id)
-        elif kind == "part":
-            state = job[2]()
-            t1 = time.perf_counter()
-            written = self._own_part(path, lambda: write_part(path, self.rank, state, job[3], self.fsync,
-                                                              run_id=self.run_id, nranks=self.nranks),
-                                     nranks=self.nranks)
-            self.phase_seconds["state"] += t1 - t0
-            self.phase_seconds["file"] += time.perf_counter() - t1
-        elif kind == "master":
-            _, _, head, meta, precision = job
-            counts = self._joined(path, head["n"], nranks_in_names=True)
-            t1 = time.perf_counter()
-            written = write_master(path, counts, head, meta, fsync=self.fsync, nranks_in_names=True)
-            remove_other_layouts(path, self.nranks)      # (no joining file refers to them any more)
-            self._index(path, head["step"], head["time"], sum(counts), precision)
-            self.phase_seconds["index"] += time.perf_counter() - t1
-        else:
-            return super()._do(job)
-        self.written.append(written)
-        self.write_seconds += time.perf_counter() - t0
+    # ---- how each job is written ------------------------------------------------------------------------
+    def _write_part(self, job):
+        _, path, state, meta = job
+        t = time.perf_counter()
+        state = _value(state)
+        t = self._phase("state", t)
+        written = self._own_part(path, lambda: write_part(path, self.rank, state, meta, self.fsync, run_id=self.run_id,
+                                                          nranks=self.nranks), nranks=self.nranks)
+        self._phase("file", t)
+        return written
+
+    def _write_master(self, job):
+        _, path, head, meta, precision = job
+        counts = self._joined(path, head["n"], nranks_in_names=True)
+        t = time.perf_counter()
+        written = write_master(path, counts, head, meta, fsync=self.fsync, nranks_in_names=True)
+        remove_other_layouts(path, self.nranks)      # (no joining file refers to them any more)
+        self._index(path, head["step"], head["time"], sum(counts), precision)
+        self._phase("index", t)
+        return written
+
+    def _write_checkpoint_part(self, job):
+        _, path, part = job
+        return self._own_part(path, lambda: write_checkpoint_part(path, self.rank, part, self.fsync,
+                                                                  run_id=self.run_id))
+
+    def _write_checkpoint_master(self, job):
+        _, path, head = job
+        return write_checkpoint_master(path, self._joined(path, head["n"]), head, self.fsync, run_id=self.run_id)

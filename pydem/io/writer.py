@@ -16,6 +16,17 @@ Where the time goes, and why it does not stall stepping:
 - NumPy backend: the copies are plain host copies; the writer thread then shares the CPU with
   stepping, so the overlap is what NumPy's GIL-free kernels leave.
 `pydem.io.bench.snapshot_overhead_bench` (`pydem bench --snapshot-overhead`) measures the cost.
+
+Who writes: here one process writes every file (a run on many ranks with contacts gathers, and rank 0
+writes); PartsWriter (pydem/io/parts_writer.py) has each rank write its own part and rank 0 the file
+joining them. Both share this class's queue, thread, error and index handling; they differ only in the
+jobs a snapshot or checkpoint makes (`_snapshot_jobs`, `_checkpoint_jobs`) and how each kind of job
+is written (`_writers`).
+
+What the writers read of the driver they observe (pydem.Simulation, MultiDomainSimulation), all plain
+data: `step`, `time`, `n`, `snapshot_meta(kind)`, `state_deferred()` (a Deferred state),
+`snapshot_with_contacts()` (the state and a Deferred of its contact arrays), `checkpoint_record(spec)`;
+for per-rank parts `local_state_deferred()`, `checkpoint_part()` and `checkpoint_part_head(spec)`.
 """
 from __future__ import annotations
 
@@ -25,33 +36,11 @@ import sys
 import threading
 import time
 
-import numpy as np
-
+from ..deferred import Deferred
 from ..errors import OutputError
-from .checkpoint import capture_checkpoint, snapshot_meta, write_checkpoint_data
-from .forces import contact_data, needs_raw_state
+from .checkpoint import write_checkpoint_data
 from .h5md import value_dtype, write_snapshot
 from .xdmf import entries_from_run, write_xdmf
-
-
-class _Frozen:
-    """What `contact_data` reads from a simulation, copied to the host at one step."""
-
-    def __init__(self, sim, state):
-        f = sim.model.features
-        self.model = sim.model
-        self._state = state
-        self._contacts = sim.contacts()
-        self._raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw_state(f) else None
-
-    def state(self):
-        return self._state
-
-    def contacts(self):
-        return self._contacts
-
-    def raw_state(self):
-        return self._raw
 
 
 def _is_file_error(err: BaseException) -> bool:
@@ -111,13 +100,21 @@ def _wait_for_copies(job):
     """A snapshot job that will not be written: wait for its device-to-host copies anyway, so its
     pinned buffers are not handed out again while a copy still fills them."""
     state = job[2] if job[0] in ("snapshot", "part") else None
-    wait = getattr(state, "wait", None)
-    if wait is not None:
-        wait()
+    if isinstance(state, Deferred):
+        state.wait()
+
+
+def _value(state):
+    """A job's state: as it is, or finished now (a Deferred, or any function returning it)."""
+    return state() if callable(state) else state
 
 
 def snapshot_name(step: int) -> str:
     return f"snap_{step:010d}.h5"
+
+
+def checkpoint_name(step: int) -> str:
+    return f"checkpoint_{step:010d}.h5"
 
 
 class RunWriter:
@@ -141,6 +138,8 @@ class RunWriter:
         self.phase_seconds = dict(state=0.0, file=0.0, index=0.0)   # where the writer's time goes
         self.queue_seconds = 0.0            # time the stepping thread spent taking and queueing snapshots
         self.written: list[Path] = []
+        # how each kind of job is written: job -> the file written (PartsWriter adds its own kinds)
+        self._writers = {"snapshot": self._write_snapshot, "checkpoint": self._write_checkpoint}
         self.background = background
         if background:
             self.q: queue.Queue = queue.Queue(maxsize=max_pending)
@@ -158,24 +157,30 @@ class RunWriter:
 
     def _snapshot(self, sim):
         self._raise()                   # an earlier write failed: stop before taking copies
-        frozen = None
-        if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
-            state = sim.state()
-            state["step"], state["time"] = sim.step, sim.time
-            # the device reads happen here; the contact forces are worked out on the writer thread
-            frozen = _Frozen(sim, state)
-        else:                       # copies now; id order and float64 on the writer thread
-            state = sim.state_deferred()
-        meta = {**snapshot_meta(sim), "write_contacts": self.contacts}
-        path = self.dir / snapshot_name(sim.step)
-        self._submit(("snapshot", path, state, meta, frozen, sim.scene.options.precision))
+        for job in self._snapshot_jobs(sim, self.dir / snapshot_name(sim.step)):
+            self._submit(job)
 
     def checkpoint(self, sim, spec, name: str | None = None, wait: bool = False) -> Path:
-        path = self.dir / (name or f"checkpoint_{sim.step:010d}.h5")
-        self._submit(("checkpoint", path, capture_checkpoint(sim, spec)))
+        """Queue a checkpoint of `sim` at its current step; wait: return once its files are on disk."""
+        path = self.dir / (name or checkpoint_name(sim.step))
+        for job in self._checkpoint_jobs(sim, spec, path):
+            self._submit(job)
         if wait:
             self.flush()
         return path
+
+    # ---- the jobs (kind, path, ...) a snapshot or checkpoint makes: one file each here ---------------
+    def _snapshot_jobs(self, sim, path) -> list:
+        if self.contacts:           # contacts and wall forces (their history reads cost a full pass)
+            # the device reads happen here; the contact forces are worked out on the writer thread
+            state, contacts = sim.snapshot_with_contacts()
+        else:                       # copies now; id order and float64 on the writer thread
+            state, contacts = sim.state_deferred(), None
+        meta = {**sim.snapshot_meta(), "write_contacts": self.contacts}
+        return [("snapshot", path, state, meta, contacts)]
+
+    def _checkpoint_jobs(self, sim, spec, path) -> list:
+        return [("checkpoint", path, sim.checkpoint_record(spec))]
 
     def _submit(self, job):
         if self.error is not None:
@@ -238,19 +243,27 @@ class RunWriter:
 
     def _do(self, job):
         t0 = time.perf_counter()
-        if job[0] == "snapshot":
-            _, path, state, meta, frozen, precision = job
-            if callable(state):
-                state = state()
-            t1 = time.perf_counter()
-            cdata = None if frozen is None else contact_data(frozen, state, pairs=self.contacts)
-            write_snapshot(path, state, meta, cdata, fsync=self.fsync)
-            t2 = time.perf_counter()
-            self._index(path, state["step"], state["time"], len(state["id"]), precision)
-            for k, dt in (("state", t1 - t0), ("file", t2 - t1), ("index", time.perf_counter() - t2)):
-                self.phase_seconds[k] += dt
-        else:
-            _, path, data = job
-            write_checkpoint_data(path, data, fsync=self.fsync)
-        self.written.append(path)
+        written = self._writers[job[0]](job)
+        self.written.append(written)
         self.write_seconds += time.perf_counter() - t0
+
+    def _phase(self, name: str, since: float) -> float:
+        """Add the time since `since` to phase `name`; the time now."""
+        now = time.perf_counter()
+        self.phase_seconds[name] += now - since
+        return now
+
+    def _write_snapshot(self, job) -> Path:
+        _, path, state, meta, contacts = job
+        t = time.perf_counter()
+        state = _value(state)
+        t = self._phase("state", t)
+        write_snapshot(path, state, meta, None if contacts is None else contacts(), fsync=self.fsync)
+        t = self._phase("file", t)
+        self._index(path, state["step"], state["time"], len(state["id"]), meta["precision"])
+        self._phase("index", t)
+        return path
+
+    def _write_checkpoint(self, job) -> Path:
+        _, path, data = job
+        return write_checkpoint_data(path, data, fsync=self.fsync)

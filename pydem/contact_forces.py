@@ -1,5 +1,10 @@
 """Contact quantities of a snapshot: pairs, overlap, normal and tangential force, xi, branch vector,
 and the force on every wall, evaluated from a backend's public output (state, contacts, raw_state).
+pydem.io writes the arrays these functions return (a snapshot's /contacts); it computes nothing.
+
+    contact_forces(model, state, contacts, raw=None)   plain arrays in, contact arrays out
+    contact_data(sim)                                   the same of a driver at its current step
+    deferred_contact_data(sim, state)                   copies now, forces when called (the writer's thread)
 
 They are evaluated at the snapshot's step exactly as the backend's next force evaluation does
 (DESIGN.md section 1): contacts are the touching pairs at the current positions, v(t) is the same
@@ -18,8 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import contact_law as law
-from ..neighbors import CellGrid, build_pairs, wrap_periodic
+from . import contact_law as law
+from .deferred import Deferred
+from .neighbors import CellGrid, build_pairs, wrap_periodic
 
 
 def _match(keys_want, keys_have, values, width):
@@ -39,24 +45,57 @@ def needs_raw_state(features) -> bool:
 
 
 def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
-    """Contacts and wall forces of `sim` at its current step (see the module docstring); with
-    pairs=False only the wall contacts and wall forces (no neighbour search)."""
-    model, f, t = sim.model, sim.model.features, sim.model.tables
+    """Contacts and wall forces of the driver `sim` at its current step (its state(), contacts() and,
+    where needs_raw_state, raw_state()); `state`: its state() already taken."""
     st = state if state is not None else sim.state()
+    raw = sim.raw_state() if needs_raw_state(sim.model.features) else None
+    return contact_forces(sim.model, st, sim.contacts(), raw, pairs)
+
+
+def deferred_contact_data(sim, state: dict) -> Deferred:
+    """contact_data of `sim` as a Deferred: what it reads of the backend is copied to the host now
+    (`state`: its state() taken now), the forces are worked out when it is called."""
+    model, contacts = sim.model, sim.contacts()
+    raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw_state(model.features) else None
+    return Deferred(lambda: contact_forces(model, state, contacts, raw))
+
+
+def _forces_velocities(model, st: dict, raw: dict | None):
+    """(v(t), w(t)) the forces use: state()'s velocities, or the backend's estimate from `raw`."""
+    f = model.features
+    v, w = st["velocity"], st["angular_velocity"]
+    if raw is None:
+        return v, w
+    o = np.argsort(raw["id"])
+
+    def column(key):
+        return np.asarray(raw[key], np.float64)[o] if key in raw else None
+    v = law.velocity_estimate(f, column("v_half"), column("a_prev"), column("a_prev2"), model.dt, 0.5 * model.dt)
+    if "w_half" in raw:
+        w = law.velocity_estimate(f, column("w_half"), column("alpha_prev"), column("alpha_prev2"), model.dt,
+                                  0.5 * model.dt)
+    return v, w
+
+
+def contact_forces(model, state: dict, contacts: dict, raw: dict | None = None, pairs: bool = True) -> dict:
+    """Contacts and wall forces (see the module docstring) of the state() arrays `state`, with the
+    stored history of `contacts` (a backend's contacts()) and, where needs_raw_state, its raw_state()
+    `raw`; with pairs=False only the wall contacts and wall forces (no neighbour search)."""
+    if needs_raw_state(model.features) and raw is None:
+        raise ValueError("this scene's forces use the backend's velocity estimate: pass its raw_state()")
+    v, w = _forces_velocities(model, state, raw)
+    out = _pair_forces(model, state, contacts, v, w, pairs)
+    out.update(_wall_forces(model, state, contacts, v, w))
+    return out
+
+
+def _pair_forces(model, st: dict, hist: dict, v, w, pairs: bool) -> dict:
+    """The pair contacts of contact_forces (v, w: the velocities the forces use)."""
+    f, t = model.features, model.tables
     ids = st["id"]
     x = st["position"].astype(np.float64).copy()
-    v, w = st["velocity"], st["angular_velocity"]
-    if needs_raw_state(f):
-        raw = sim.raw_state()
-        o = np.argsort(raw["id"])
-        get = lambda k: np.asarray(raw[k], np.float64)[o] if k in raw else None
-        v = law.velocity_estimate(f, get("v_half"), get("a_prev"), get("a_prev2"), model.dt, 0.5 * model.dt)
-        if "w_half" in raw:
-            w = law.velocity_estimate(f, get("w_half"), get("alpha_prev"), get("alpha_prev2"), model.dt,
-                                      0.5 * model.dt)
     r, m, mat = st["radius"], st["mass"], st["material"].astype(np.int64)
     n = len(ids)
-    hist = sim.contacts()
     dt = model.dt
 
     lo, hi = model.lo, model.hi
@@ -100,8 +139,15 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
         xi = law.advance_history(xi0, vt, nrm, dt)
         ft, xi = law.coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], fn)
 
-    out = dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
+    return dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
 
+
+def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
+    """The wall contacts and wall forces of contact_forces (v, w: the velocities the forces use)."""
+    f, t = model.features, model.tables
+    ids = st["id"]
+    r, m, mat = st["radius"], st["mass"], st["material"].astype(np.int64)
+    dt = model.dt
     nw = f.walls
     wp, ww, wov, wfn, wft, wxi = [], [], [], [], [], []
     wall_force = np.zeros((nw, 3))
@@ -134,8 +180,9 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
         wall_force[iw] = -(fnv + ftv).sum(axis=0)
         wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])
         wfn.append(fnv); wft.append(ftv); wxi.append(xiv)
-    cat = lambda lst, shape: np.concatenate(lst) if lst else np.zeros(shape)
-    out.update(wall_particle=cat(wp, (0,)).astype(np.int64), wall=cat(ww, (0,)).astype(np.int64),
-               wall_overlap=cat(wov, (0,)), wall_normal_force=cat(wfn, (0, 3)),
-               wall_tangential_force=cat(wft, (0, 3)), wall_xi=cat(wxi, (0, 3)), wall_force=wall_force)
-    return out
+
+    def joined(chunks, empty_shape):
+        return np.concatenate(chunks) if chunks else np.zeros(empty_shape)
+    return dict(wall_particle=joined(wp, (0,)).astype(np.int64), wall=joined(ww, (0,)).astype(np.int64),
+                wall_overlap=joined(wov, (0,)), wall_normal_force=joined(wfn, (0, 3)),
+                wall_tangential_force=joined(wft, (0, 3)), wall_xi=joined(wxi, (0, 3)), wall_force=wall_force)
