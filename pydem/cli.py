@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     warnings.simplefilter("default")
-    warnings.formatwarning = lambda msg, cat, *a, **k: f"pydem: warning: {msg}\n"
+    warnings.formatwarning = lambda msg, category, *_args, **_kw: f"pydem: warning: {msg}\n"
     from .decomposition.launch import abort_all_ranks, launched_ranks
     try:
         return int(args.fn(args) or 0)

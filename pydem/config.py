@@ -189,6 +189,18 @@ def _check_contact_law(prefix, p):
 
 def validate_scene(scene: Scene) -> None:
     """Check every field; raise ConfigError naming the first bad one."""
+    _check_options(scene)
+    _check_materials(scene)
+    lo, hi = _check_domain(scene)
+    _check_walls(scene)
+    _check_particles(scene)
+    _check_placement(scene, lo, hi)
+    if scene.dt is not None:
+        _finite_positive("time.dt", scene.dt)
+    _finite_positive("time.dt_factor", scene.dt_factor)
+
+
+def _check_options(scene: Scene) -> None:
     opt = scene.options
     if opt.backend not in BACKENDS:
         raise ConfigError("run.backend", opt.backend, f"must be one of {BACKENDS}")
@@ -204,6 +216,9 @@ def validate_scene(scene: Scene) -> None:
     _boolean("run.rotation", opt.rotation, allow_none=True)
     _boolean("run.clamp_normal", opt.clamp_normal)
     _boolean("time.allow_large_dt", scene.allow_large_dt)
+
+
+def _check_materials(scene: Scene) -> None:
     if scene.mixing not in MIXING_RULES:
         raise ConfigError("mixing", scene.mixing, f"must be one of {MIXING_RULES}")
     if not scene.materials:
@@ -219,6 +234,9 @@ def validate_scene(scene: Scene) -> None:
                 raise ConfigError(f"pairs[{i}].{side}", v, f"must be a material index in [0, {nmat})")
         _check_contact_law(f"pairs[{i}]", p)
 
+
+def _check_domain(scene: Scene):
+    """The domain and gravity; the domain's (lo, hi) as arrays."""
     d = scene.domain
     lo, hi = np.asarray(d.lo, float), np.asarray(d.hi, float)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(np.isfinite(lo)) or not np.all(np.isfinite(hi)):
@@ -230,7 +248,11 @@ def validate_scene(scene: Scene) -> None:
     g = np.asarray(scene.gravity, float)
     if g.shape != (3,) or not np.all(np.isfinite(g)):
         raise ConfigError("gravity", scene.gravity, "must be three finite numbers [m/s^2]")
+    return lo, hi
 
+
+def _check_walls(scene: Scene) -> None:
+    d, nmat = scene.domain, len(scene.materials)
     planes = []                               # (unit normal, offset) of the walls so far
     for i, w in enumerate(scene.walls):
         n = np.asarray(w.normal, float)
@@ -254,7 +276,10 @@ def validate_scene(scene: Scene) -> None:
                                   "double the contact stiffness")
         planes.append((unit, float(unit @ pt)))
 
-    p = scene.particles
+
+def _check_particles(scene: Scene) -> None:
+    """Every particle array on its own (the placement in the domain: _check_placement)."""
+    p, nmat = scene.particles, len(scene.materials)
     n = len(p)
     if n == 0:
         raise ConfigError("particles", 0, "at least one particle is needed")
@@ -280,6 +305,10 @@ def validate_scene(scene: Scene) -> None:
     if len(np.unique(p.id)) != n:
         raise ConfigError("particles.id", "duplicates", "particle ids must be unique")
 
+
+def _check_placement(scene: Scene, lo, hi) -> None:
+    """Particles inside the domain, in front of every wall, and overlapping no more than the tolerance."""
+    p, d, opt = scene.particles, scene.domain, scene.options
     for ax in range(3):
         x = p.position[:, ax]
         if d.periodic[ax]:
@@ -307,6 +336,3 @@ def validate_scene(scene: Scene) -> None:
     if frac > tol:
         raise ConfigError("particles.position", f"ids {int(p.id[i])} and {int(p.id[j])}",
                           f"initial overlap {frac:.3g} of the smaller radius exceeds overlap_tolerance = {tol}")
-    if scene.dt is not None:
-        _finite_positive("time.dt", scene.dt)
-    _finite_positive("time.dt_factor", scene.dt_factor)

@@ -94,13 +94,7 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
         if caught and launched_ranks() <= 1:    # (under MPI the ranks stop together, after the setup)
             return _stopped_before_start(caught[0], restart, out)
         if restart:
-            sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
-            if ranks.root:
-                how = ["each rank read its own part"] if "decomposition_part" in ck["raw"] else []
-                how += [sim.restored] if sim.restored else []
-                print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
-                      f"{sim.scene.options.precision}, {ranks.size} rank(s){''.join('; ' + h for h in how)})",
-                      file=out)
+            sim, ranks = _continued_driver(restart, ck, spec, backend, out)
         else:
             sim, ranks = make_driver(scene, spec, backend)
         end = _end_step(sim, spec)
@@ -114,25 +108,12 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
                   f"{exc.cause} (exit status {EXIT_OUTPUT})", file=sys.stderr, flush=True)
             ranks.abort(EXIT_OUTPUT)
             return EXIT_OUTPUT
-
-        def check_signal(s):
-            # all ranks stop at the same step: on a signal to any rank, or when any rank's writer failed
-            signalled, failed = ranks.any_of([bool(caught), writer.error is not None])
-            if failed:
-                if writer.error is not None:
-                    writer.flush()                # this rank's failure raises here (execute reports it, exit 74)
-                time.sleep(5)                     # another rank's: let it report its own error first, then stop
-                raise OutputError(spec.output_dir, OSError("another rank could not write its files"))
-            if signalled:
-                if not caught:
-                    caught.append("a signal to another rank")
-                raise _Stop()
-
+        check_signal = _signal_check(ranks, caught, writer, spec)
         observers = []
         if every:
             observers.append((every, writer.snapshot))
         if spec.checkpoint_every:
-            observers.append((int(spec.checkpoint_every), lambda s: writer.checkpoint(s, spec)))
+            observers.append((int(spec.checkpoint_every), lambda sim_now: writer.checkpoint(sim_now, spec)))
         observers.append((max(1, int(signal_check_every)), check_signal))   # last: this step's files first
 
         start_step, t0 = sim.step, time.perf_counter()
@@ -150,6 +131,36 @@ def execute(scene, spec, restart: str | None = None, progress: bool = True, back
             signal.signal(sig, old)
         if writer is not None and writer.background and writer.thread.is_alive():
             writer.q.put(None)
+
+
+def _continued_driver(restart, ck: dict, spec, backend, out):
+    """(driver, RankInfo) continuing the checkpoint `ck` read from `restart`; rank 0 says how."""
+    from .decomposition.launch import make_driver
+    sim, ranks = make_driver(ck["scene"], spec, backend or ck["backend"], raw=ck["raw"], step=ck["step"])
+    if ranks.root:
+        how = ["each rank read its own part"] if "decomposition_part" in ck["raw"] else []
+        how += [sim.restored] if sim.restored else []
+        print(f"pydem: continuing {restart} at step {sim.step} ({sim.backend_name}, "
+              f"{sim.scene.options.precision}, {ranks.size} rank(s){''.join('; ' + h for h in how)})",
+              file=out)
+    return sim, ranks
+
+
+def _signal_check(ranks, caught: list, writer, spec):
+    """The observer that stops every rank at the same step: on a signal to any rank (_Stop), or when
+    any rank's writer failed (OutputError)."""
+    def check_signal(_sim):
+        signalled, failed = ranks.any_of([bool(caught), writer.error is not None])
+        if failed:
+            if writer.error is not None:
+                writer.flush()                # this rank's failure raises here (execute reports it, exit 74)
+            time.sleep(5)                     # another rank's: let it report its own error first, then stop
+            raise OutputError(spec.output_dir, OSError("another rank could not write its files"))
+        if signalled:
+            if not caught:
+                caught.append("a signal to another rank")
+            raise _Stop()
+    return check_signal
 
 
 def _catch_signals(caught: list) -> dict:

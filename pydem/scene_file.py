@@ -190,6 +190,24 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     periodic = _vec3("domain.periodic", dom.get("periodic", [False] * 3), bool)
     domain = Domain(lo, hi, periodic)
 
+    walls = _walls(data, dom, lo, hi, periodic, materials)
+    particles = _particles(data, materials, base)
+
+    tm = data.get("time", {})
+    ro = data.get("run", {})
+    options = Options(**{k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
+                             and k not in ("check_every",) else v) for k, v in ro.items()})
+    scene = Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
+                  gravity=_vec3("gravity", data.get("gravity", [0, 0, 0])),
+                  dt=float(tm["dt"]) if "dt" in tm else None, dt_factor=float(tm.get("dt_factor", 50.0)),
+                  allow_large_dt=bool(tm.get("allow_large_dt", False)), pairs=tuple(pairs),
+                  mixing=data.get("mixing", "mean"), options=options, name=data.get("name", "scene"))
+
+    return scene, _run_spec(data, tm, scene.name)
+
+
+def _walls(data: dict, dom: dict, lo, hi, periodic, materials) -> list:
+    """The [[walls]] entries, then the domain's box walls (domain.box_walls) on its closed axes."""
     walls = []
     for i, t in enumerate(data.get("walls", [])):
         walls.append(Wall(_vec3(f"walls[{i}].point", t.get("point")), _vec3(f"walls[{i}].normal", t.get("normal")),
@@ -204,27 +222,27 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
                 n = [0.0, 0.0, 0.0]
                 n[ax] = -1.0
                 walls.append(Wall(tuple(hi), tuple(n), wm))
+    return walls
 
+
+def _particles(data: dict, materials, base: Path) -> Particles:
+    """Every [[particles]] group, joined (ids 0 .. N-1 unless every group gives its own)."""
     groups = data.get("particles", [])
     if not groups:
         raise ConfigError("particles", [], "at least one [[particles]] group is needed")
     parts = [_particle_group(f"particles[{i}]", t, materials, base) for i, t in enumerate(groups)]
-    cat = lambda k: np.concatenate([p[k] for p in parts])
+
+    def joined(key):
+        return np.concatenate([p[key] for p in parts])
     n_total = sum(len(p["position"]) for p in parts)
-    ids = cat("id") if all("id" in p for p in parts) else np.arange(n_total, dtype=np.int64)
-    particles = Particles(position=cat("position"), radius=cat("radius"), velocity=cat("velocity"),
-                          angular_velocity=cat("angular_velocity"), material=cat("material"), id=ids)
+    ids = joined("id") if all("id" in p for p in parts) else np.arange(n_total, dtype=np.int64)
+    return Particles(position=joined("position"), radius=joined("radius"), velocity=joined("velocity"),
+                     angular_velocity=joined("angular_velocity"), material=joined("material"), id=ids)
 
-    tm = data.get("time", {})
-    ro = data.get("run", {})
-    options = Options(**{k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
-                             and k not in ("check_every",) else v) for k, v in ro.items()})
-    scene = Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
-                  gravity=_vec3("gravity", data.get("gravity", [0, 0, 0])),
-                  dt=float(tm["dt"]) if "dt" in tm else None, dt_factor=float(tm.get("dt_factor", 50.0)),
-                  allow_large_dt=bool(tm.get("allow_large_dt", False)), pairs=tuple(pairs),
-                  mixing=data.get("mixing", "mean"), options=options, name=data.get("name", "scene"))
 
+def _run_spec(data: dict, tm: dict, scene_name: str) -> RunSpec:
+    """The [time], [output] and [decomposition] tables as a RunSpec (1000 steps when neither time.steps
+    nor time.duration is given)."""
     out = data.get("output", {})
     if "steps" in tm and "duration" in tm:
         raise ConfigError("time.steps", tm["steps"], "give time.steps or time.duration, not both")
@@ -243,14 +261,14 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
         raise ConfigError("decomposition.method", dec["method"], "must be 'hilbert' or 'slice'")
     if not dec.get("rebalance_threshold", 1.2) >= 1.0:
         raise ConfigError("decomposition.rebalance_threshold", dec["rebalance_threshold"], "must be >= 1 (max/mean load)")
-    spec = RunSpec(steps=tm.get("steps"), duration=tm.get("duration"), output_dir=out.get("dir", f"runs/{scene.name}"),
+    spec = RunSpec(steps=tm.get("steps"), duration=tm.get("duration"), output_dir=out.get("dir", f"runs/{scene_name}"),
                    snapshot_every=out.get("every"), snapshot_interval=out.get("interval"),
                    contacts=out.get("contacts", False), checkpoint_every=out.get("checkpoint_every"),
                    decomposition=dec.get("method", "hilbert"),
                    rebalance_threshold=float(dec.get("rebalance_threshold", 1.2)))
     if spec.steps is None and spec.duration is None:
         spec = RunSpec(**{**spec.__dict__, "steps": 1000})
-    return scene, spec
+    return spec
 
 
 def _particle_group(where, t, materials, base: Path) -> dict:

@@ -1,4 +1,5 @@
-"""Backends: the same public methods on NumPy (reference) and CUDA (CuPy RawModule kernels)."""
+"""Backends: NumPy (reference) and CUDA (CuPy RawModule kernels), both implementing the interface of
+base.py (`Backend`; their subdomain variants in pydem/decomposition/ implement `SubdomainBackend`)."""
 
 
 def backend_class(name: str):

@@ -408,30 +408,35 @@ class CudaStateIO:
         hxi = np.asarray(raw.get("history_xi", np.zeros((0, 3))))
         self._stepped = "cur" if len(hid) > 0 else False
         if self.f.friction:
-            # rows as list entries (touching) in the current (id) order; the re-sort's build carries them
-            idx = np.searchsorted(ids, hid)
-            counts = np.bincount(idx, minlength=self.n) if len(idx) else np.zeros(self.n, np.int64)
-            need = int(counts.max()) if len(idx) else 0
-            if need > self.slots:
-                if self.fixed_slots:
-                    raise CapacityError(f"a particle has {need} contacts in the restart, more than {self.slots} slots")
-                self._resize(need + 2)
-            elif self.hidx is None:
-                self._resize(max(1, self.slots))
-            S = self.slots
-            ent = np.zeros((S, self.n), np.uint32)
-            xi = np.zeros((3, S, self.n), self.cdt)
-            # a particle's rows fill its slots 0, 1, ... in the order given (vectorised: a restart of 1e8
-            # particles has ~1e9 rows)
-            o = np.argsort(idx, kind="stable")
-            a = idx[o]
-            slot = np.arange(len(a)) - np.searchsorted(a, a, side="left")
-            p = hpart.astype(np.int64)[o]
-            code = np.where(p < 0, wall_code(-1 - p), np.searchsorted(ids, p))
-            ent[slot, a] = code.astype(np.uint32) | np.uint32(SLOT_TOUCH)
-            xi[:, slot, a] = hxi[o].T
-            self.hcount = cp.asarray(counts.astype(np.uint8))
-            self.hidx = cp.asarray(ent)
-            self.hxi = cp.asarray(xi)
+            self._load_history(ids, hid, hpart, hxi)
         self.err.fill(0)
         self._resort()
+
+    def _load_history(self, ids, hid, hpart, hxi):
+        """History rows (id, partner, xi) as list entries (touching) of the rows in id order `ids`; the
+        re-sort's build then carries them."""
+        cp = self.cp
+        idx = np.searchsorted(ids, hid)
+        counts = np.bincount(idx, minlength=self.n) if len(idx) else np.zeros(self.n, np.int64)
+        need = int(counts.max()) if len(idx) else 0
+        if need > self.slots:
+            if self.fixed_slots:
+                raise CapacityError(f"a particle has {need} contacts in the restart, more than {self.slots} slots")
+            self._resize(need + 2)
+        elif self.hidx is None:
+            self._resize(max(1, self.slots))
+        S = self.slots
+        ent = np.zeros((S, self.n), np.uint32)
+        xi = np.zeros((3, S, self.n), self.cdt)
+        # a particle's rows fill its slots 0, 1, ... in the order given (vectorised: a restart of 1e8
+        # particles has ~1e9 rows)
+        by_row = np.argsort(idx, kind="stable")
+        row = idx[by_row]
+        slot = np.arange(len(row)) - np.searchsorted(row, row, side="left")
+        partner = hpart.astype(np.int64)[by_row]
+        code = np.where(partner < 0, wall_code(-1 - partner), np.searchsorted(ids, partner))
+        ent[slot, row] = code.astype(np.uint32) | np.uint32(SLOT_TOUCH)
+        xi[:, slot, row] = hxi[by_row].T
+        self.hcount = cp.asarray(counts.astype(np.uint8))
+        self.hidx = cp.asarray(ent)
+        self.hxi = cp.asarray(xi)

@@ -179,6 +179,7 @@ class NumpyBackend(Backend):
 
     def _forces(self, v, w, commit: bool):
         """Force and torque on every particle at the current positions, with velocities v, w."""
+        # (one function, ~80 lines: the law's steps share a dozen per-contact arrays, in the order of DESIGN.md)
         f = self.model.features
         dt = self.model.dt
         fd = self.fdtype

@@ -32,10 +32,11 @@ from ..backends.cuda_backend import CudaBackend
 from ..deferred import Deferred
 
 # The kernel's rows a ghost refresh carries (X, V and W: the current side of their ping-pong pairs). A
-# partner's thread reads only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH (v_half and the path
-# length) goes too, so that a ghost's path, which the skin test's maximum includes, stays its owner's
-# (a ghost at the halo's edge, integrated with part of its forces, would drift). AP, WH and ALP only
-# feed the ghost's own integration, which the next refresh overwrites: they stay behind.
+# partner's thread reads only X (x, v_est.x), V (v_est.y, v_est.z) and W (omega_est) of a ghost. VH
+# (v_half and the path length) goes too, so that a ghost's path, which the skin test's maximum
+# includes, stays its owner's (a ghost at the halo's edge, integrated with part of its forces, would
+# drift). AP, WH and ALP only feed the ghost's own integration, which the next refresh overwrites:
+# they stay behind.
 _REFRESH = ("X", "V", "VH", "W")
 
 

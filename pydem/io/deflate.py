@@ -89,7 +89,7 @@ def create_deflated(group, name: str, data: np.ndarray, chunks: tuple, level: in
                                 compression="gzip", compression_opts=level, shuffle=True)
     starts = list(product(*(range(0, n, c) for n, c in zip(data.shape, chunks))))
     pool = _executor()
-    encoded = [pool.submit(lambda s=s: encode_chunk(_chunk_at(data, s, chunks), level)) for s in starts]
+    encoded = [pool.submit(lambda at=at: encode_chunk(_chunk_at(data, at, chunks), level)) for at in starts]
     for s, fut in zip(starts, encoded):
         dset.id.write_direct_chunk(s, fut.result())
     return dset

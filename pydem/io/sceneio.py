@@ -56,7 +56,12 @@ def scene_from_parts(meta_json: str, arrays: dict):
     from ..config import Domain, Material, Options, PairParams, Particles, Scene, Wall
     meta = json.loads(meta_json)
     meta.pop("n_particles", None)
-    tup = lambda v: tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
+
+    def tup(value):
+        """JSON lists back as the tuples the Scene was made with (a list of lists: a tuple of tuples)."""
+        if not isinstance(value, list):
+            return value
+        return tuple(tuple(x) if isinstance(x, list) else x for x in value)
     dom = meta.pop("domain")
     domain = Domain(tuple(dom["lo"]), tuple(dom["hi"]), tuple(dom["periodic"]))
     walls = [Wall(tuple(w["point"]), tuple(w["normal"]), w["material"]) for w in meta.pop("walls")]

@@ -34,7 +34,7 @@ def xdmf_text(entries) -> str:
     """entries: dicts with file (relative to the XDMF file), step, time, n, float_bytes (4 or 8)."""
     out = ['<?xml version="1.0" ?>', '<Xdmf Version="3.0">', '<Domain>',
            '<Grid Name="particles" GridType="Collection" CollectionType="Temporal">']
-    for e in sorted(entries, key=lambda e: e["step"]):
+    for e in sorted(entries, key=lambda entry: entry["step"]):
         n, fb, file = int(e["n"]), int(e.get("float_bytes", 8)), e["file"]
         out.append(f'<Grid Name={quoteattr("step_%d" % e["step"])} GridType="Uniform">')
         out.append(f'<Time Value="{float(e["time"])!r}"/>')
