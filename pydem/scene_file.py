@@ -194,7 +194,8 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     domain = Domain(lo, hi, periodic)
 
     walls = _walls(data, dom, lo, hi, periodic, materials)
-    particles = _particles(data.get("particles", []), materials, base)
+    particles = _particles(data, materials, base)
+
     tm = data.get("time", {})
     ro = data.get("run", {})
     options = Options(**{k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
@@ -205,12 +206,11 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
                   allow_large_dt=bool(tm.get("allow_large_dt", False)), pairs=tuple(pairs),
                   mixing=data.get("mixing", "mean"), options=options, name=data.get("name", "scene"))
 
-    spec = _run_spec(data, tm, scene.name)
-    return scene, spec
+    return scene, _run_spec(data, tm, scene.name)
 
 
-def _walls(data, dom, lo, hi, periodic, materials) -> list:
-    """The [[walls]] planes, then a plane on each face of a closed axis when domain.box_walls."""
+def _walls(data: dict, dom: dict, lo, hi, periodic, materials) -> list:
+    """The [[walls]] entries, then the domain's box walls (domain.box_walls) on its closed axes."""
     walls = []
     for i, t in enumerate(data.get("walls", [])):
         walls.append(Wall(_vec3(f"walls[{i}].point", t.get("point")), _vec3(f"walls[{i}].normal", t.get("normal")),
@@ -228,8 +228,9 @@ def _walls(data, dom, lo, hi, periodic, materials) -> list:
     return walls
 
 
-def _particles(groups, materials, base: Path) -> Particles:
-    """Every [[particles]] group, concatenated; ids 0..N-1 unless every group gives its own."""
+def _particles(data: dict, materials, base: Path) -> Particles:
+    """Every [[particles]] group, joined (ids 0 .. N-1 unless every group gives its own)."""
+    groups = data.get("particles", [])
     if not groups:
         raise ConfigError("particles", [], "at least one [[particles]] group is needed")
     parts = [_particle_group(f"particles[{i}]", t, materials, base) for i, t in enumerate(groups)]
@@ -242,9 +243,9 @@ def _particles(groups, materials, base: Path) -> Particles:
                      angular_velocity=joined("angular_velocity"), material=joined("material"), id=ids)
 
 
-def _run_spec(data, tm, scene_name) -> RunSpec:
-    """The [time], [output] and [decomposition] tables as a RunSpec (1000 steps when neither steps nor
-    duration is given)."""
+def _run_spec(data: dict, tm: dict, scene_name: str) -> RunSpec:
+    """The [time], [output] and [decomposition] tables as a RunSpec (1000 steps when neither time.steps
+    nor time.duration is given)."""
     out = data.get("output", {})
     if "steps" in tm and "duration" in tm:
         raise ConfigError("time.steps", tm["steps"], "give time.steps or time.duration, not both")
