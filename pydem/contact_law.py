@@ -2,7 +2,7 @@
 contacts at once, and its declaration (LINEAR, at the end).
 
 The NumPy backend's force loop (through `contact_force`) and the snapshot's contact-force output
-(`pydem.io.forces`) both call these, so the host has one copy of the law; kernels/law_linear.cuh is
+(`pydem.contact_forces`) both call these, so the host has one copy of the law; kernels/law_linear.cuh is
 its CUDA twin, with the same names. Parameters may be scalars (one material) or per-contact arrays.
 """
 from __future__ import annotations
