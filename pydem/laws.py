@@ -14,7 +14,7 @@ scene's material tables (physics.ContactTables). From the declaration come
   struct Law and law_for's table loads, the one-material constants P_LAW_<name>, and the law's own
   switches (`switches`).
 
-The linear law's declaration is pydem.contact_law.LINEAR.
+The linear law's declaration is pydem.contact_law.LINEAR; pydem.model.DECLARED_LAWS lists every law.
 """
 from __future__ import annotations
 
@@ -76,9 +76,3 @@ class LawDeclaration:
         out = [f"-D{self.switch}", "-DLAW_PARAMS=" + "".join(f"LAW_P({n})" for n in self.names)]
         out += [f"-DP_LAW_{n}={lit(t.flat[0])}" for n, t in zip(self.names, law_table)]
         return out + [f"-D{s}" for s in self.switches(self.record(*law_table))]
-
-
-def declared() -> tuple:
-    """Every law declared (each has its header in kernels/ and its switch in contact_laws.cuh)."""
-    from .contact_law import LINEAR
-    return (LINEAR,)

@@ -12,6 +12,9 @@ import numpy as np
 
 from .contact_law import LINEAR
 from .laws import LawDeclaration
+
+# Every law declared (each has its header in kernels/ and its switch in kernels/contact_laws.cuh).
+DECLARED_LAWS = (LINEAR,)
 from .physics import ContactTables, contact_tables, particle_masses, rotation_on
 
 

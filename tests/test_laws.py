@@ -15,15 +15,15 @@ from pydem.backends.cuda_backend import contact_table
 from pydem.backends.numpy_backend import NumpyBackend
 from pydem.bench.scenes import sc_dense
 from pydem.contact_law import LINEAR
-from pydem.laws import LawDeclaration, Param, declared
-from pydem.model import Model, initial_arrays
+from pydem.laws import LawDeclaration, Param
+from pydem.model import DECLARED_LAWS, Model, initial_arrays
 
 GXX = shutil.which("g++")
 
 
 def test_every_declared_law_has_its_header_under_its_switch():
     seam = (kl.kernel_dir() / "contact_laws.cuh").read_text()
-    for law in declared():
+    for law in DECLARED_LAWS:
         assert (kl.kernel_dir() / law.header).is_file(), law.header
         assert re.search(rf"#\s*(el)?if defined\({law.switch}\)\s*\n#include \"{re.escape(law.header)}\"", seam)
         assert "contact_force(" in (kl.kernel_dir() / law.header).read_text()
