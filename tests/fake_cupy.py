@@ -220,8 +220,8 @@ def cpu_build(text: str, folder: Path, stem: str, shared: bool = False, append=N
         r = subprocess.run(cmd + ["-o", str(tmp), str(src)], capture_output=True, text=True)
         if r.returncode:
             raise RuntimeError(f"g++ could not build the kernels for the CPU:\n{r.stderr[-3000:]}")
+        os.replace(src, out.with_name(out.name + ".cpp"))      # the source beside its build
         os.replace(tmp, out)
-        src.unlink()
     return out
 
 
