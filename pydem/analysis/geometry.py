@@ -72,7 +72,8 @@ def sphere_box_volume(centre, radius, lo, hi) -> np.ndarray:
     width = right - left                                           # (m, P)
     z = left[..., None] + width[..., None] * _S                    # (m, P, 8)
     rho = np.sqrt(np.maximum(R[:, None, None] ** 2 - z * z, 0))
-    e = lambda a: a[:, None, None]
-    area = disk_rect_area(e(x1), e(x2), e(y1), e(y2), rho)
+    def per_slab(a):                    # one value a sphere, broadcast over its slabs and sample points
+        return a[:, None, None]
+    area = disk_rect_area(per_slab(x1), per_slab(x2), per_slab(y1), per_slab(y2), rho)
     vol[cut] = np.sum(area * width[..., None] * _DS, axis=(1, 2))
     return vol

@@ -74,8 +74,12 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
     prec = model.precision
     rdt = np.float32 if prec == "float32" else np.float64
     cdt = np.float32 if prec in ("float32", "mixed") else np.float64
-    R = lambda v: _lit(rdt(v))
-    C = lambda v: _lit(cdt(v))
+    def state_literal(value):           # a constant in the state's precision
+        return _lit(rdt(value))
+
+    def contact_literal(value):         # a constant in the contact math's precision
+        return _lit(cdt(value))
+
     out = []
     sw = dict(FRICTION=f.friction, ROTATION=f.rotation, POLY=f.polydisperse, GRAVITY=f.gravity,
               DAMPING=f.damping, CLAMP=f.clamp_normal, EXTRAP=f.extrapolate_velocity,
@@ -85,16 +89,17 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
     out += [f"-D{k}" for k, v in sw.items() if v]
     out += [f"-DNWALLS={int(f.walls)}", f"-DMATERIALS={int(f.materials)}", f"-DSLOTS={int(slots)}"]
     dt = model.dt
-    out += [f"-DP_DT={R(dt)}", f"-DP_HALF={R(0.5 * dt)}", f"-DP_PRIME_HALF={R(0.5 * dt)}"]
+    out += [f"-DP_DT={state_literal(dt)}", f"-DP_HALF={state_literal(0.5 * dt)}",
+            f"-DP_PRIME_HALF={state_literal(0.5 * dt)}"]
     # monodisperse particle constants (numpy computes them in the state precision)
     r0, m0 = rdt(r0), rdt(m0)
     out += [f"-DP_R={_lit(r0)}", f"-DP_M={_lit(m0)}", f"-DP_INVM={_lit(rdt(1.0) / m0)}",
             f"-DP_INVI={_lit(rdt(1.0) / (rdt(0.4) * m0 * r0 * r0))}",
             f"-DP_MEFF={_lit(cdt(m0 * m0 / (m0 + m0)))}"]
     # the contact law: its switch, its parameter list and the one-material constants (pydem.laws)
-    out += model.law.defines(model.law_table(), C)
+    out += model.law.defines(model.law_table(), contact_literal)
     g = model.gravity
-    out += [f"-DP_GX={R(g[0])}", f"-DP_GY={R(g[1])}", f"-DP_GZ={R(g[2])}"]
+    out += [f"-DP_GX={state_literal(g[0])}", f"-DP_GY={state_literal(g[1])}", f"-DP_GZ={state_literal(g[2])}"]
     from ..neighbors import CellGrid
     grid = CellGrid.build(model.lo, model.hi, model.periodic, model.cutoff)
     for ax, a in enumerate("XYZ"):
@@ -102,7 +107,7 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
                 f"-DP_L{a}={_lit(model.hi[ax] - model.lo[ax])}", f"-DP_CW{a}={_lit(grid.width[ax])}",
                 f"-DNC{a}={int(grid.ncell[ax])}"]
     out += [f"-DHBITS={int(grid.bits)}", f"-DP_SKIN={_lit(model.skin)}", f"-DP_STALE={_lit(0.5 * model.skin)}",
-            f"-DP_MAXOV={R(model.max_overlap)}"]
+            f"-DP_MAXOV={state_literal(model.max_overlap)}"]
     if f.walls:
         rows = ["{" + ",".join([_lit(v) for v in model.walls_point[w]] + [_lit(v) for v in model.walls_normal[w]]
                                + [str(int(model.walls_material[w]))]) + "}" for w in range(f.walls)]

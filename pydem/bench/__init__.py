@@ -9,5 +9,5 @@ pydem/cli.py, which dispatches `pydem bench` to pydem.bench.cli.
     work_precision.py    `pydem bench --work-precision`: run time against error
     mpi_check.py         `mpiexec -n 2 python -m pydem.bench.mpi_check`: MPI ranks against one domain
     peers/               `pydem bench --peer-bundle`: DEM-Engine and LAMMPS on sc-dense (scripts shipped here)
-    probes/              one-off probe scripts (GPU calls, A/B tables, stand-in memory, restitution phase)
+    probes/              one-off probe scripts (GPU calls, A/B tables, peak memory on the CPU emulation, restitution phase)
 """

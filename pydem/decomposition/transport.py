@@ -12,7 +12,7 @@ item per hosted subdomain and returns one per hosted subdomain.
     node_rank(rank) -> int           the rank among those of its node (which GPU of the node is its)
     device_packs                     whether packs may hold device arrays (handed over in one process)
 
-LocalTransport hosts every subdomain in one process and hands packs over by copy (the stand-in for
+LocalTransport hosts every subdomain in one process and hands packs over by copy (the model of
 GPUs of one process, where the copy is a peer-to-peer cudaMemcpyPeerAsync on its own stream).
 MPITransport hosts one subdomain per MPI rank (mpi4py, one rank per GPU); packs are staged through
 one contiguous host byte buffer per message (a CUDA-aware MPI could take device buffers instead).
