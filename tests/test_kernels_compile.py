@@ -99,13 +99,8 @@ def _compile(args):
 
 def _compile_all(names, tmp):
     jobs = [(n, f, FLAG_SETS[n], tmp) for n in names for f in kl.kernel_files()
-<<<<<<< HEAD
             if f == "step.cu" or not n.endswith(KNOBS)]
-    with ThreadPoolExecutor(max(2, os.cpu_count() or 1)) as ex:
-=======
-            if f == "step.cu" or not n.endswith(TUNED)]
     with ThreadPoolExecutor(max(8, os.cpu_count() or 1)) as ex:      # nvcc waits on files too: 8 beat 2 on 2 cores
->>>>>>> tests
         bad = [(n, f, err) for n, f, rc, err in ex.map(_compile, jobs) if rc != 0]
     assert not bad, "\n".join(f"{n} {f}:\n{e}" for n, f, e in bad[:3])
 
