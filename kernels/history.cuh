@@ -2,7 +2,9 @@
 // Buffers (slot-major so a warp's accesses coalesce; N particles, S = SLOTS):
 //   hcount[N] uint8   listed partners of each particle (all within r_i + r_j + skin at the last build,
 //                     walls within r + skin in frictional builds)
-//   hidx[S*N] uint32  entry s of particle i at [s*N + i]: SLOT_TOUCH | partner's sorted index (or WALL_CODE)
+//   hidx[S*N] uint32  entry s of particle i at [s*N + i]: SLOT_TOUCH | partner's sorted index (or WALL_CODE);
+//                     SLOT_TOUCH: touching at the last step (all builds; frictionless ones set it at a build
+//                     from the previous positions, x - v_half dt)
 //   hxi[3*S*N] creal  (FRICTION) xi of slot s, component c at [(c*S + s)*N + i]; zero while not touching
 // Built at each re-sort by nlist.cu (xi carried from the old rows, matched through the permutation);
 // the step kernel reads the entries and, through history_keep / history_end, updates xi and the
@@ -64,28 +66,29 @@ __device__ __forceinline__ c3 history_in(const creal* __restrict__ hxi, unsigned
 #endif
 }
 
-// After a step in which slot s touches: its new xi, and the touching bit where it was not set.
+// After a step in which slot s touches: its new xi (FRICTION), and the touching bit where it was not set
+// (all builds: the bit says which contacts touched at the previous step, the law's phase corrections).
 __device__ __forceinline__ void history_keep(unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
                                              unsigned int e, int s, int i, int n, c3 xi)
 {
 #ifdef FRICTION
     xi_store(hxi, s, i, n, xi);
-    if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
 #else
-    (void)hidx; (void)hxi; (void)e; (void)s; (void)i; (void)n; (void)xi;
+    (void)hxi; (void)xi;
 #endif
+    if (!(e & SLOT_TOUCH)) hidx[slot_at(s, i, n)] = e | SLOT_TOUCH;
 }
 
 // After a step in which slot s does not touch: a contact that ended loses its history and its bit.
 __device__ __forceinline__ void history_end(unsigned int* __restrict__ hidx, creal* __restrict__ hxi,
                                             unsigned int e, int s, int i, int n)
 {
-#ifdef FRICTION
     if (e & SLOT_TOUCH) {
+#ifdef FRICTION
         xi_store(hxi, s, i, n, mk3(0, 0, 0));
+#else
+        (void)hxi;
+#endif
         hidx[slot_at(s, i, n)] = e & SLOT_MASK;
     }
-#else
-    (void)hidx; (void)hxi; (void)e; (void)s; (void)i; (void)n;
-#endif
 }

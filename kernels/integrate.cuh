@@ -5,17 +5,18 @@
 //   neither (half_step):     v_est = v_half
 // prime: v_half = v0 - (dt/2) a, x unchanged (and a_prev := a, so extrapolated2's first estimate is v0).
 // Also the per-step checks (finite, inside the box, path length since the last list build < P_STALE).
-// Reads: vh[i] (v_half, w = path length), EXTRAP2: ap[3N] (a(t-dt), SoA); rotation: wh[i], alp[3N].
-// Writes: xn[i], vn[i] (next ping-pong), vh[i], EXTRAP2: ap (a(t)); rotation: wn, wh, alp; maxpath, err.
+// Reads: vh_i (v_half, w = path length; F includes Fe, the ended contacts' corrections), EXTRAP2: ap[3N]
+//        (a(t-dt), SoA); rotation: wh[i], alp[3N].
+// Writes: xn[i], vn[i], vhn[i] (next ping-pong), EXTRAP2: ap (a(t)); rotation: wn, wh, alp; maxpath, err.
 #pragma once
 #include "common.cuh"
 
-__device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2 v2, c3 F, real inv_m,
-        real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vh, real* __restrict__ ap, bool prime,
-        unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err, long long step)
+__device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2 v2, real4 vh_i, c3 F, c3 Fe,
+        real inv_m, real4* __restrict__ xn, real2* __restrict__ vn, real4* __restrict__ vhn, real* __restrict__ ap,
+        bool prime, unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err, long long step)
 {
     const real dt = (real)P_DT, half = (real)P_HALF;
-    real4 v = vh[i];
+    real4 v = vh_i;
 #if defined(EXTRAP2)
     real prev[3];                                   // a(t - dt) (the prime has none)
     if (!prime) { prev[0] = ap[i]; prev[1] = ap[(size_t)n + i]; prev[2] = ap[2 * (size_t)n + i]; }
@@ -33,6 +34,9 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
         v.x += dt * ax; v.y += dt * ay; v.z += dt * az;
         x.x += dt * v.x; x.y += dt * v.y; x.z += dt * v.z;
         v.w += dt * sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
+        // the ended contacts' corrections (in F) are impulses, not a force to extrapolate: the estimates
+        // of v(t + dt) and a_prev leave them out (numpy_backend advance)
+        ax -= (real)Fe.x * inv_m; ay -= (real)Fe.y * inv_m; az -= (real)Fe.z * inv_m;
     }
 #if defined(EXTRAP2)
     real px = ax, py = ay, pz = az;
@@ -49,7 +53,7 @@ __device__ __forceinline__ void integrate_particle(int i, int n, real4 x4, real2
 #endif
     xn[i] = x;
     vn[i] = ve;
-    vh[i] = v;
+    vhn[i] = v;
     // checks: finite, inside closed axes, path below the list's limit (else contacts could be missed)
     const long long s1 = prime ? step : step + 1;
     if (!(isfinite(x.x) && isfinite(x.y) && isfinite(x.z) && isfinite(v.x) && isfinite(v.y) && isfinite(v.z)))

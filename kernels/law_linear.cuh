@@ -6,16 +6,6 @@
 #include "common.cuh"
 
 #ifdef DAMPING
-// gam ddot, except within one step of delta = 0 (delta < |ddot| dt), where the sample is weighted by
-// 1/2 + delta / (|ddot| dt), its step's share of the jump's impulse at contact start and end:
-// gam (ddot / 2 + sign(ddot) delta / dt), no division (pydem/contact_law.py dashpot says why).
-__device__ __forceinline__ creal dashpot(creal gam, creal delta, creal ddot)
-{
-    if (delta < fabs(ddot) * (creal)P_DT)
-        return gam * ((creal)0.5 * ddot + copysign(delta, ddot) * (creal)(1.0 / P_DT));
-    return gam * ddot;
-}
-
 // gamma + 2 beta sqrt(m_eff k) (a pair gives either gamma or beta; HAS_BETA: some pair gives beta)
 __device__ __forceinline__ creal damping_coefficient(const Law& L, creal m_eff)
 {
@@ -28,15 +18,51 @@ __device__ __forceinline__ creal damping_coefficient(const Law& L, creal m_eff)
 }
 #endif
 
-// fn = k delta + the dashpot, unclamped (the Coulomb limit uses max(fn, 0)).
+// fn = k delta + gam ddot, the plain sample, unclamped (the Coulomb limit uses max(fn, 0)).
 __device__ __forceinline__ creal normal_magnitude(const Law& L, creal delta, creal ddot, creal m_eff)
 {
 #ifdef DAMPING
-    return L.k * delta + dashpot(damping_coefficient(L, m_eff), delta, ddot);
+    return L.k * delta + damping_coefficient(L, m_eff) * ddot;
 #else
     (void)ddot; (void)m_eff;
     return L.k * delta;
 #endif
+}
+
+// What a contact's first sample (not touching at the previous step, delta_prev <= 0 there) adds to the
+// plain one: it began u = delta / (delta - delta_prev) of a step ago; the dashpot's jump takes its share
+// of the step window, gam ddot (u - 1/2), and the spring's kink k (delta - delta_prev) (u - 1/2)^2 / 2
+// (pydem/contact_law.py first_sample).
+__device__ __forceinline__ creal first_sample(const Law& L, creal delta, creal delta_prev, creal ddot, creal m_eff)
+{
+    const creal chord = delta - delta_prev;
+    const creal h = delta / chord - (creal)0.5;
+    creal extra = (creal)0.5 * L.k * chord * h * h;
+#ifdef DAMPING
+    extra = extra + damping_coefficient(L, m_eff) * ddot * h;
+#else
+    (void)ddot; (void)m_eff;
+#endif
+    return extra;
+}
+
+// The deferred correction of a contact that ended within the last step (touching at the previous step,
+// delta_prev > 0 there, not now): s = delta_prev / (delta_prev - delta) in [0, 1],
+// gam ddot_c (s - 1/2) + k |ddot_c| dt (s - 1/2)^2 / 2, ddot_c = (delta - delta_prev) / dt
+// (pydem/contact_law.py ended_sample). A normal magnitude (force on i: normal_force), no tangential part.
+__device__ __forceinline__ creal ended_sample(const Law& L, creal delta, creal delta_prev, creal m_eff)
+{
+    const creal chord = delta - delta_prev;
+    creal s = delta_prev / -chord;
+    s = s < (creal)0 ? (creal)0 : (s > (creal)1 ? (creal)1 : s);
+    const creal h = s - (creal)0.5;
+    creal fn = (creal)0.5 * L.k * fabs(chord) * h * h;
+#ifdef DAMPING
+    fn = fn + damping_coefficient(L, m_eff) * (chord * (creal)(1.0 / P_DT)) * h;
+#else
+    (void)m_eff;
+#endif
+    return fn;
 }
 
 // The normal force on i from the magnitude; CLAMP keeps F_n >= 0 (no tensile dashpot tail).
@@ -56,10 +82,16 @@ __device__ __forceinline__ c3 tangential_velocity(c3 vc, c3 nrm)
     return sub(vc, scale(nrm, dot(vc, nrm)));
 }
 
-// xi projected onto the current tangent plane (contacts rotate), then advanced by vt dt.
+// The history at t the force uses: xi projected onto the current tangent plane (contacts rotate), then
+// advanced by vt dt/2 (EXTRAP2: xi is kept at the half step, a midpoint rule; contact_force stores this
+// + vt dt/2 after the Coulomb limit) or by vt dt (the other estimates: xi kept at the previous step).
 __device__ __forceinline__ c3 advance_history(c3 xi, c3 vt, c3 nrm)
 {
+#ifdef EXTRAP2
+    return add(sub(xi, scale(nrm, dot(xi, nrm))), scale(vt, (creal)P_HALF));
+#else
     return add(sub(xi, scale(nrm, dot(xi, nrm))), scale(vt, (creal)P_DT));
+#endif
 }
 
 // Cundall-Strack spring with history and the Coulomb limit. vt: tangential relative velocity,
@@ -84,18 +116,26 @@ __device__ __forceinline__ c3 coulomb(const Law& L, c3& xi, c3 vt, creal fn)
 #endif
 
 // Force and torque on i (radius r) from one touching contact (the terms are Contact's, contact_laws.cuh);
-// xi: the history in, advanced and limited out.
+// xi: the history in, advanced and limited out. first: the contact's first sample (delta_prev its overlap
+// at the previous step, <= 0).
 __device__ __forceinline__ ContactForce contact_force(const Law& L, creal delta, c3 nrm, creal ddot, c3 vc,
-                                                     creal m_eff, creal r, c3& xi)
+                                                     creal m_eff, creal r, c3& xi, bool first, creal delta_prev)
 {
-    const creal fn = normal_magnitude(L, delta, ddot, m_eff);
+    creal fn = normal_magnitude(L, delta, ddot, m_eff);
+    if (first) fn = fn + first_sample(L, delta, delta_prev, ddot, m_eff);
     ContactForce out;
     out.f = normal_force(nrm, fn);
     out.t = mk3(0, 0, 0);
 #ifdef FRICTION
     const c3 vt = tangential_velocity(vc, nrm);
     xi = advance_history(xi, vt, nrm);
+#ifdef EXTRAP2
+    if (first) xi = scale(vt, delta / (delta - delta_prev) * (creal)P_DT);   // stretched since the start, u dt ago
+#endif
     const c3 ft = coulomb(L, xi, vt, fn);
+#ifdef EXTRAP2
+    xi = add(xi, scale(vt, (creal)P_HALF));                                  // stored at the next half step
+#endif
     out.f = add(out.f, ft);
 #ifdef ROTATION
     out.t = scale(cross(nrm, ft), r);
@@ -104,4 +144,10 @@ __device__ __forceinline__ ContactForce contact_force(const Law& L, creal delta,
     (void)vc; (void)r; (void)xi;
 #endif
     return out;
+}
+
+// The force on i of an ended contact's deferred correction (ended_sample along the current normal).
+__device__ __forceinline__ c3 ended_force(const Law& L, creal delta, creal delta_prev, c3 nrm, creal m_eff)
+{
+    return normal_force(nrm, ended_sample(L, delta, delta_prev, m_eff));
 }

@@ -6,20 +6,24 @@
 // old entry e matches candidate j when (e & SLOT_MASK) == perm[j] (perm: new -> old index), walls by code.
 // mode 0: count only (atomicMax of the list length into need[0]; nothing written);
 // mode 1: write the list (the caller made the capacity >= need first; an overflow still flags ERR_SLOTS).
-// Reads:  x[N] real4 (sorted), cells[NCX*NCY*NCZ] int2, POLY: rad[N]; FRICTION: perm[N], hcount, hidx, hxi (old rows).
+// Frictionless builds keep no old rows: the touching bit (the law's phase, history.cuh) is set from the
+// previous positions, x - v_half dt of both (an overlap there > 0, as step.cu prev_overlap).
+// Reads:  x[N] real4 (sorted), cells[NCX*NCY*NCZ] int2, POLY: rad[N]; FRICTION: perm[N], hcount, hidx, hxi
+//         (old rows); not FRICTION: vh[N] real4 (v_half at t - dt/2, sorted).
 // Writes: mode 0: need[1]; mode 1: hcount[N], hidx[S*N], FRICTION: hxi[3*S*N]; err (ERR_SLOTS).
 #include "common.cuh"
 #include "history.cuh"
 #include "walls.cuh"
 
 extern "C" __global__ void __launch_bounds__(128)
-build_list(const real4* __restrict__ x, const real* __restrict__ rad, const int2* __restrict__ cells,
-           const int* __restrict__ perm, unsigned char* __restrict__ hcount, unsigned int* __restrict__ hidx,
-           creal* __restrict__ hxi, unsigned int* __restrict__ need, unsigned long long* __restrict__ err,
-           int n, int mode)
+build_list(const real4* __restrict__ x, const real4* __restrict__ vh, const real* __restrict__ rad,
+           const int2* __restrict__ cells, const int* __restrict__ perm, unsigned char* __restrict__ hcount,
+           unsigned int* __restrict__ hidx, creal* __restrict__ hxi, unsigned int* __restrict__ need,
+           unsigned long long* __restrict__ err, int n, int mode)
 {
     const int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
+    (void)vh;
     const real4 xi4 = x[i];
 #ifdef POLY
     const real r_i = rad[i];
@@ -89,6 +93,14 @@ build_list(const real4* __restrict__ x, const real* __restrict__ rad, const int2
                                 xi = mk3(oxi[s][0], oxi[s][1], oxi[s][2]);
                             }
                         xi_store(hxi, out, i, n, xi);
+#else
+                        (void)xi;
+                        const real4 hi = vh[i], hj = vh[j];
+                        const real dt = (real)P_DT;
+                        const c3 dp = mk3((creal)(((xj4.x - xi4.x) + sx) - dt * (hj.x - hi.x)),
+                                          (creal)(((xj4.y - xi4.y) + sy) - dt * (hj.y - hi.y)),
+                                          (creal)(((xj4.z - xi4.z) + sz) - dt * (hj.z - hi.z)));
+                        if ((creal)(r_i + r_j) - sqrt(dot(dp, dp)) > (creal)0) e |= SLOT_TOUCH;
 #endif
                         hidx[slot_at(out, i, n)] = e;
                     }

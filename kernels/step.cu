@@ -5,13 +5,15 @@
 // ping-pong buffers. The list (history.cuh, built by nlist.cu at each re-sort) holds every partner
 // within r_i + r_j + skin, so it stays complete while no particle's path exceeds skin/2 (P_STALE).
 // Reads:  xc[N] real4 (x, y, z, v_est.x at t), vc[N] real2 (v_est.y, v_est.z),
-//         vh[N] real4 (v_half at t - dt/2, w = path length since the last build),
+//         vh[N] real4 (v_half at t - dt/2, w = path length since the last build; read only: the partner's
+//         on a contact's first and ended steps, the previous positions x - v_half dt),
 //         hcount[N], hidx[S*N] (the list); ROTATION: wc[N] real4 (omega_est at t), wh[N] real4;
 //         POLY: rad[N], mass[N] real; MATERIALS>1: mat[N] int, tab[P*M*M] creal (the law's P parameters);
 //         mode 2: ids[N];
 //         EXTRAP2: ap[3N], alp[3N] (a and alpha at t - dt).
-// Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vh (in place), EXTRAP2: ap, alp,
-//         ROTATION: wn, wh; FRICTION: hxi and the touching bit of hidx (own row only);
+// Writes: xn, vn (the other ping-pong buffers: x and v_est at t + dt), vhn (v_half at t + dt/2: vh's
+//         ping-pong, so a partner's vh is never read after its thread wrote it), EXTRAP2: ap, alp,
+//         ROTATION: wn, wh; FRICTION: hxi; the touching bit of hidx (own row only, all builds);
 //         maxpath[1] (atomicMax of the path length, as float bits), err[32] (common.cuh flags);
 //         mode 2 only: lpart[(S+NWALLS)*lrows], lcount[lrows] (partner ids in contact, for contacts(), of
 //         particles lfirst .. lfirst + lrows - 1: the host lists in chunks when one buffer of N does not fit).
@@ -47,8 +49,14 @@ __device__ __forceinline__ real image(real d, real L)
     return d;
 }
 
-// What a thread knows of its own particle i.
-struct Own { real4 x; real2 v; c3 vel; c3 w; real4 w4; real r; real m; int mat; };
+// What a thread knows of its own particle i (h: v_half at t - dt/2).
+struct Own { real4 x; real2 v; c3 vel; c3 w; real4 w4; real4 h; real r; real m; int mat; };
+
+// The phase of a contact's step (mode 0 only; the prime and the listing take plain samples): first, its
+// first sample (not touching at the previous step by the touch bit, and delta_prev <= 0), with
+// delta_prev its overlap there; Fe sums the ended contacts' deferred corrections (touching at the previous
+// step, not now), which integrate_particle keeps out of the velocity estimates.
+struct Phase { bool on; bool first; creal delta_prev; c3 Fe; };
 
 // Partner data of list slot s (a wall slot loads the particle's own row: in cache, never used).
 // The slot loop loads the next slot through this before it computes the current one: the kernel is
@@ -75,7 +83,7 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
 // paths: fewer registers, no runtime mode branches).
 #define STEP_PARAMS                                                                                  \
     const real4* __restrict__ xc, const real2* __restrict__ vc, real4* __restrict__ xn,            \
-    real2* __restrict__ vn, real4* __restrict__ vh,                                                \
+    real2* __restrict__ vn, const real4* __restrict__ vh, real4* __restrict__ vhn,                 \
     const real4* __restrict__ wc, real4* __restrict__ wn, real4* __restrict__ wh,                  \
     real* __restrict__ ap, real* __restrict__ alp,                                                 \
     const real* __restrict__ rad, const real* __restrict__ mass,                                   \
@@ -84,11 +92,26 @@ __device__ __forceinline__ void fetch_partner(Partner& p, unsigned int e, int s,
     unsigned int* __restrict__ maxpath, unsigned long long* __restrict__ err,                      \
     pid_t_* __restrict__ lpart, unsigned char* __restrict__ lcount, int n, long long step, int lfirst, int lrows
 #define STEP_ARGS \
-    xc, vc, xn, vn, vh, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, \
+    xc, vc, xn, vn, vh, vhn, wc, wn, wh, ap, alp, rad, mass, mat, tab, ids, hcount, hidx, hxi, maxpath, err, lpart, lcount, n, \
     step, lfirst, lrows
 
+// The overlap of i and partner j at the previous step, from x - v_half dt of both: the branch vector at t
+// (minimum image) less dt times the relative v_half (numpy_backend _pair_prev_overlap).
+__device__ __forceinline__ creal prev_overlap(const Own& me, real ddx, real ddy, real ddz, int j, creal rsum,
+                                              const real4* __restrict__ vh)
+{
+    const real4 hj = vh[j];
+    const real dt = (real)P_DT;
+    const c3 d = mk3((creal)(ddx - dt * (hj.x - me.h.x)), (creal)(ddy - dt * (hj.y - me.h.y)),
+                     (creal)(ddz - dt * (hj.z - me.h.z)));
+    return rsum - sqrt(dot(d, d));
+}
+
 // The contact of particle `me` with partner j (its data `cur`), or false where the two do not touch.
-__device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, int j, Contact& c,
+// was: touching at the previous step (the slot's bit); ph: the step's phase (first sample, or an ended
+// contact's correction added to ph.Fe).
+__device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, int j, Contact& c, bool was,
+                                             Phase& ph, const real4* __restrict__ vh,
                                              const real* __restrict__ rad, const real* __restrict__ mass,
                                              const int* __restrict__ mat, const creal* __restrict__ tab)
 {
@@ -111,15 +134,14 @@ __device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, 
     const real r_j = (real)P_R;
 #endif
     const creal rsum = (creal)(me.r + r_j);
-    if (!(dist2 < rsum * rsum)) return false;
+    const bool touch = dist2 < rsum * rsum;
+    ph.first = false;
+    if (!touch && !(ph.on && was)) return false;
     const creal dist = sqrt(dist2);
     const creal inv_dist = (creal)1 / dist;          // one division per contact, not three
     c.nrm = scale(d, inv_dist);
     c.delta = rsum - dist;
     c.rmin = me.r < r_j ? me.r : r_j;
-    const real2 vj2 = cur.v;
-    const c3 dv = mk3((creal)(me.x.w - xj4.w), (creal)(me.v.x - vj2.x), (creal)(me.v.y - vj2.y));
-    c.ddot = dot(dv, c.nrm);
 #if MATERIALS > 1
     c.L = law_for(tab, me.mat, mat[j]);
 #else
@@ -131,6 +153,17 @@ __device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, 
 #else
     c.m_eff = (creal)P_MEFF;
 #endif
+    if (ph.on && (!touch || !was)) {                  // (rare: a first or ended step)
+        ph.delta_prev = prev_overlap(me, ddx, ddy, ddz, j, rsum, vh);
+        if (!touch) {
+            ph.Fe = add(ph.Fe, ended_force(c.L, c.delta, ph.delta_prev, c.nrm, c.m_eff));
+            return false;
+        }
+        ph.first = ph.delta_prev <= (creal)0;
+    }
+    const real2 vj2 = cur.v;
+    const c3 dv = mk3((creal)(me.x.w - xj4.w), (creal)(me.v.x - vj2.x), (creal)(me.v.y - vj2.y));
+    c.ddot = dot(dv, c.nrm);
     c.vc = dv;
 #ifdef ROTATION
     const real4 wj4 = cur.w;
@@ -140,16 +173,36 @@ __device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, 
     return true;
 }
 
-// The contact with wall w (false where the particle does not touch it).
-__device__ __forceinline__ bool wall_contact_of(const Own& me, int w, Contact& c, const creal* __restrict__ tab)
+// The contact with wall w (false where the particle does not touch it). Touching at the previous step:
+// the overlap there > 0, from x - v_half dt (walls are fixed; every build, listed walls or not); ph: the
+// step's phase (first sample, or an ended contact's correction added to ph.Fe).
+__device__ __forceinline__ bool wall_contact_of(const Own& me, int w, Contact& c, Phase& ph,
+                                                const creal* __restrict__ tab)
 {
 #if NWALLS > 0
     const double overlap = wall_overlap(w, me.x.x, me.x.y, me.x.z, me.r);
-    if (!(overlap > 0.0)) return false;
+    const bool touch = overlap > 0.0;
+    ph.first = false;
+    double prev = 0.0;
+    if (ph.on) {
+        const real dt = (real)P_DT;
+        prev = wall_overlap(w, me.x.x - dt * me.h.x, me.x.y - dt * me.h.y, me.x.z - dt * me.h.z, me.r);
+    }
+    if (!touch) {
+        if (ph.on && prev > 0.0) {                   // ended within the last step
+            const Contact e = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+            ph.Fe = add(ph.Fe, ended_force(e.L, e.delta, (creal)prev, e.nrm, e.m_eff));
+        }
+        return false;
+    }
     c = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+    if (ph.on) {
+        ph.delta_prev = (creal)prev;
+        ph.first = !(prev > 0.0);
+    }
     return true;
 #else
-    (void)me; (void)w; (void)c; (void)tab;
+    (void)me; (void)w; (void)c; (void)ph; (void)tab;
     return false;
 #endif
 }
@@ -165,11 +218,12 @@ __device__ __forceinline__ void list_contact(pid_t_ p, int i, int& listed, bool&
 
 // F, T += the law's force and torque on particle i from contact c, after the overlap check; xi: the
 // contact's history in and out.
-__device__ __forceinline__ void add_contact_force(const Own& me, const Contact& c, c3& xi, int i, c3& F, c3& T,
-                                                  unsigned long long* __restrict__ err, long long step)
+__device__ __forceinline__ void add_contact_force(const Own& me, const Contact& c, c3& xi, const Phase& ph, int i,
+                                                  c3& F, c3& T, unsigned long long* __restrict__ err, long long step)
 {
     if (c.delta > (creal)((real)P_MAXOV * c.rmin)) report(err, ERR_OVERLAP, step, i);
-    const ContactForce r = contact_force(c.L, c.delta, c.nrm, c.ddot, c.vc, c.m_eff, (creal)me.r, xi);
+    const ContactForce r = contact_force(c.L, c.delta, c.nrm, c.ddot, c.vc, c.m_eff, (creal)me.r, xi, ph.first,
+                                         ph.delta_prev);
     F = add(F, r.f);
 #ifdef ROTATION
     T = add(T, r.t);
@@ -181,13 +235,13 @@ __device__ __forceinline__ void add_contact_force(const Own& me, const Contact& 
 // and changes nothing.
 template <int mode>
 __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, unsigned int e, int s, int i,
-                                             c3& F, c3& T, int& listed, bool& overflow, STEP_PARAMS)
+                                             c3& F, c3& T, Phase& ph, int& listed, bool& overflow, STEP_PARAMS)
 {
     const unsigned int code = e & SLOT_MASK;
     const bool wall = LISTED_WALLS && IS_WALL(code);
     Contact c;
-    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, tab)
-                            : pair_contact(me, cur, (int)code, c, rad, mass, mat, tab);
+    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, ph, tab)
+                            : pair_contact(me, cur, (int)code, c, (e & SLOT_TOUCH) != 0, ph, vh, rad, mass, mat, tab);
     if (!touch) {
         if (mode == 0) history_end(hidx, hxi, e, s, i, n);
         return;
@@ -198,7 +252,7 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
         return;
     }
     c3 xi = cur.xi;
-    add_contact_force(me, c, xi, i, F, T, err, step);
+    add_contact_force(me, c, xi, ph, i, F, T, err, step);
     if (mode == 0) history_keep(hidx, hxi, e, s, i, n, xi);
 }
 
@@ -227,6 +281,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     me.mat = 0;
 #endif
+    me.h = vh[i];
     me.w = mk3(0, 0, 0);
 #ifdef ROTATION
     me.w4 = wc[i];
@@ -235,6 +290,11 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
     int listed = 0;
     bool overflow = false;
     c3 F = mk3(0, 0, 0), T = mk3(0, 0, 0);
+    Phase ph;
+    ph.on = mode == 0;
+    ph.first = false;
+    ph.delta_prev = 0;
+    ph.Fe = mk3(0, 0, 0);
     const int cnt = hcount[i];
     unsigned int ent[SLOTS];
 #pragma unroll
@@ -248,7 +308,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
         if (s >= cnt) break;
         const Partner cur = next;
         if (s + 1 < SLOTS && s + 1 < cnt) fetch_partner<mode>(next, ent[s + 1], s + 1, i, n, xc, vc, wc, hxi);
-        slot_contact<mode>(me, cur, ent[s], s, i, F, T, listed, overflow, STEP_ARGS);
+        slot_contact<mode>(me, cur, ent[s], s, i, F, T, ph, listed, overflow, STEP_ARGS);
     }
 
 #if NWALLS > 0 && !LISTED_WALLS
@@ -256,13 +316,13 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
         Contact c;
-        if (!wall_contact_of(me, w, c, tab)) continue;
+        if (!wall_contact_of(me, w, c, ph, tab)) continue;
         if (mode == 2) {
             list_contact((pid_t_)(-1 - w), i, listed, overflow, lpart, lfirst, lrows);
             continue;
         }
         c3 xi = mk3(0, 0, 0);
-        add_contact_force(me, c, xi, i, F, T, err, step);
+        add_contact_force(me, c, xi, ph, i, F, T, err, step);
     }
 #endif
 
@@ -277,7 +337,8 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #else
     const real inv_m = (real)P_INVM;
 #endif
-    integrate_particle(i, n, me.x, me.v, F, inv_m, xn, vn, vh, ap, prime, maxpath, err, step);
+    F = add(F, ph.Fe);
+    integrate_particle(i, n, me.x, me.v, me.h, F, ph.Fe, inv_m, xn, vn, vhn, ap, prime, maxpath, err, step);
 #ifdef ROTATION
 #ifdef POLY
     const real inv_I = (real)1 / ((real)0.4 * me.m * me.r * me.r);

@@ -52,29 +52,41 @@ def law_damping(gamma, two_beta, m_eff, k):
 
 
 def normal_magnitude(k, delta, gamma_eff=None, ddot=None, dt=None):
-    """k delta + the dashpot (`dashpot`, which needs the step dt): the repulsive magnitude (force on i is
-    -N times this)."""
+    """k delta + gamma ddot, the plain sample (force on i is -N times this). dt is not used (kept for the
+    callers that pass it); the phase of a contact's first and last step is the business of
+    `first_sample` and `ended_sample`."""
     if gamma_eff is None:
         return k * delta
-    return k * delta + dashpot(gamma_eff, delta, ddot, dt)
+    return k * delta + gamma_eff * ddot
 
 
-def dashpot(gamma_eff, delta, ddot, dt: float):
-    """gamma ddot, except within one step of delta = 0.
+def first_sample(k, delta, delta_prev, gamma_eff=None, ddot=None, dt=None):
+    """What a contact's first sample (touching now, not at the previous step, delta_prev <= 0) adds to
+    the plain k delta + gamma ddot. The contact began u = delta / (delta - delta_prev) of a step ago: the
+    dashpot's jump is weighted by its share of the step window [t - dt/2, t + dt/2], gamma ddot (u - 1/2),
+    and the spring's kink by k ddot_c dt (u - 1/2)^2 / 2 (ddot_c dt = delta - delta_prev, exact for the
+    leapfrog). With both, the sampled impulse is the start's integral to second order."""
+    chord = delta - delta_prev
+    u = delta / chord
+    h = u - 0.5
+    extra = 0.5 * k * chord * h * h
+    if gamma_eff is not None:
+        extra = extra + gamma_eff * ddot * h
+    return extra
 
-    The dashpot jumps by gamma ddot where a contact begins and where it ends, and one force sample a step
-    stands for the impulse of its whole step: sampled as it is, the jump leaves an impulse error of up to
-    gamma ddot dt/2 (restitution first order in dt unless t_c/dt is whole). A sample with delta < |ddot| dt
-    (the contact began, or ends, delta/|ddot| away) is weighted by 1/2 + delta/(|ddot| dt), the share of
-    its step and of the step before (or after) spent in contact: gamma (ddot/2 + sign(ddot) delta/dt), so
-    the sampled impulse is the jump's integral to second order. dt is the step in double (1/dt is taken
-    there, then cast, as kernels/contact_laws.cuh does)."""
-    full = gamma_eff * ddot
-    real = np.asarray(delta).dtype.type
-    near = delta < np.abs(ddot) * real(dt)
-    if not np.any(near):
-        return full
-    return np.where(near, gamma_eff * (real(0.5) * ddot + np.copysign(delta, ddot) * real(1.0 / dt)), full)
+
+def ended_sample(k, delta, delta_prev, gamma_eff=None, inv_dt=1.0):
+    """The deferred correction of a contact that ended within the last step (touching at the previous
+    step, not now): the end's share of the step window, s = delta_prev / (delta_prev - delta) in [0, 1],
+    gamma ddot_c (s - 1/2) + k |ddot_c| dt (s - 1/2)^2 / 2 with the chord rate ddot_c = (delta -
+    delta_prev) / dt (inv_dt = 1/dt, taken in double and cast, as the kernels do). A normal magnitude as any (force on i: -N times it), no tangential force."""
+    chord = delta - delta_prev
+    s = np.clip(delta_prev / -chord, 0.0, 1.0).astype(np.asarray(delta).dtype, copy=False)
+    h = s - 0.5
+    fn = 0.5 * k * np.abs(chord) * h * h
+    if gamma_eff is not None:
+        fn = fn + gamma_eff * (chord * inv_dt) * h
+    return fn
 
 
 def normal_force(nrm, fn, clamp: bool):
@@ -86,9 +98,13 @@ def tangential_velocity(vc, nrm):
     return vc - dot_rows(vc, nrm)[:, None] * nrm
 
 
-def advance_history(xi, vt, nrm, dt):
-    """Project xi onto the current tangent plane (contacts rotate), then add v_t dt."""
-    return xi - dot_rows(xi, nrm)[:, None] * nrm + vt * dt
+def advance_history(xi, vt, nrm, dt, half_step=True):
+    """The history at t the force uses: project xi onto the current tangent plane (contacts rotate), then
+    add v_t dt/2 (half_step: xi is kept at the half step t - dt/2, a midpoint rule like the positions';
+    the stored one is this + v_t dt/2 after the Coulomb limit, `contact_force`), or v_t dt (xi kept at the
+    previous step: the velocity estimates other than extrapolated2, under which the half-step history
+    is unstable without tangential damping)."""
+    return xi - dot_rows(xi, nrm)[:, None] * nrm + vt * (0.5 * dt if half_step else dt)
 
 
 def coulomb(xi, vt, kt, gamma_t, mu, fn):
@@ -105,25 +121,47 @@ def coulomb(xi, vt, kt, gamma_t, mu, fn):
     return ft, xi
 
 
-def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features):
+def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=None, first=None):
     """The law's force on i from touching contacts (rows), as kernels/law_linear.cuh contact_force.
 
     L: the parameters (LINEAR.record of scalars or per-contact arrays); delta > 0 the overlaps; nrm the
     unit normals from i towards the partner; ddot = (v_i - v_j).nrm (read with damping); vc the relative
-    velocities of the contact points and xi the histories (read with friction); m_eff the effective
-    masses; dt the step. Returns (force on i, n x F_t (i's torque per unit of its radius; None without
-    rotation or friction), the updated xi)."""
-    if features.damping:
-        fn = normal_magnitude(L.k, delta, law_damping(L.gamma, L.two_beta, m_eff, L.k), ddot, dt)
-    else:
-        fn = normal_magnitude(L.k, delta)
+    velocities of the contact points and xi the histories at the half step (read with friction); m_eff
+    the effective masses; dt the step; first (optional mask) the contacts' first samples, delta_prev their
+    overlaps at the previous step (`first_sample`). Returns (force on i, n x F_t (i's torque per unit of its
+    radius; None without rotation or friction), the updated xi (at the next half step))."""
+    gam = law_damping(L.gamma, L.two_beta, m_eff, L.k) if features.damping else None
+    fn = normal_magnitude(L.k, delta, gam, ddot)
+    if first is not None and np.any(first):
+        sel = lambda a: a if np.ndim(a) == 0 else np.asarray(a)[first]
+        extra = first_sample(sel(L.k), delta[first], delta_prev[first], None if gam is None else sel(gam),
+                             None if gam is None else ddot[first])
+        fn = fn.copy()
+        fn[first] += extra
     force = normal_force(nrm, fn, features.clamp_normal)
     if not features.friction:
         return force, None, xi
     vt = tangential_velocity(vc, nrm)
-    xi = advance_history(xi, vt, nrm, np.asarray(delta).dtype.type(dt))
+    real = np.asarray(delta).dtype.type
+    midpoint = features.extrapolate_linear              # the half-step history (extrapolated2 only)
+    xi = advance_history(xi, vt, nrm, real(dt), midpoint)
+    if midpoint and first is not None and np.any(first):
+        # a first sample: the spring has stretched since the start, u dt ago (its history is zero)
+        u = delta[first] / (delta[first] - delta_prev[first])
+        xi = xi.copy()
+        xi[first] = vt[first] * (u * real(dt))[:, None]
     ft, xi = coulomb(xi, vt, L.kt, L.gamma_t, L.mu, fn)
+    if midpoint:
+        xi = (xi + vt * real(0.5 * dt)).astype(xi.dtype, copy=False)
     return force + ft, (cross_rows(nrm, ft) if features.rotation else None), xi
+
+
+def ended_force(L, delta, delta_prev, nrm, m_eff, dt, features):
+    """Force on i of the ended samples (rows: touching at the previous step, not now): `ended_sample`
+    along the current normal, clamped as any normal force; no tangential part."""
+    gam = law_damping(L.gamma, L.two_beta, m_eff, L.k) if features.damping else None
+    inv_dt = np.asarray(delta).dtype.type(1.0 / dt)
+    return normal_force(nrm, ended_sample(L.k, delta, delta_prev, gam, inv_dt), features.clamp_normal)
 
 
 # The law's parameters, from the material tables (physics.ContactTables), in the order of the kernels'
@@ -132,5 +170,5 @@ LINEAR = LawDeclaration(
     name="linear", header="law_linear.cuh",
     params=(Param("k", lambda t: t.k), Param("gamma", lambda t: t.gamma), Param("two_beta", lambda t: 2.0 * t.beta),
             Param("kt", lambda t: t.kt), Param("gamma_t", lambda t: t.gamma_t), Param("mu", lambda t: t.mu)),
-    contact_force=contact_force,
+    contact_force=contact_force, ended_force=ended_force,
     switches=lambda p: ("HAS_BETA",) if np.any(p.two_beta > 0) else ())

@@ -38,6 +38,7 @@ class LawDeclaration:
     header: str                 # in kernels/, included by contact_laws.cuh under the switch
     params: tuple               # Param, in table order
     contact_force: Callable     # the host twin's evaluator
+    ended_force: Callable = None  # the host twin's deferred correction of contacts ended within the last step
     switches: Callable = lambda law_table: ()    # -D switches the law's device code reads, from its table
     record: type = field(init=False, repr=False, compare=False)
 

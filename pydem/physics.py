@@ -191,25 +191,32 @@ COLLECTIVE_MODE_FACTOR = 1.77
 
 def _amplification(h: float, zeta: float, estimate: str, history: bool = False) -> np.ndarray:
     """One leapfrog step of x'' = -x - 2 zeta x' (omega0 = 1, step h) on (x, v_half, a_prev, a_prev2).
-    history: x is a tangential spring's history xi, advanced by the velocity estimate before the force
-    (xi += h v_est, as contact_law.advance_history), not from the positions after it."""
+    history: x is a tangential spring's history xi, advanced by the velocity estimate, not from the
+    positions after it (contact_law.advance_history): under extrapolated2 xi is kept at the half step, the
+    force reads xi + h/2 v_est and the stored one becomes xi + h v_est; under the others xi += h v_est
+    before the force."""
     if estimate == "half_step":
         est = np.array([0.0, 1.0, 0.0, 0.0])
     elif estimate == "extrapolated2":
         est = np.array([0.0, 1.0, h, -h / 2])
     else:
         est = np.array([0.0, 1.0, h / 2, 0.0])
-    x_at_force = np.array([1.0, 0.0, 0.0, 0.0]) + (h * est if history else 0.0)
+    midpoint = history and estimate == "extrapolated2"
+    x_at_force = np.array([1.0, 0.0, 0.0, 0.0]) + ((0.5 * h if midpoint else h) * est if history else 0.0)
     acc = -x_at_force - 2 * zeta * est
     v_new = np.array([0.0, 1.0, 0.0, 0.0]) + h * acc
-    x_new = x_at_force if history else np.array([1.0, 0.0, 0.0, 0.0]) + h * v_new
+    if not history:
+        x_new = np.array([1.0, 0.0, 0.0, 0.0]) + h * v_new
+    else:
+        x_new = x_at_force + 0.5 * h * est if midpoint else x_at_force
     return np.array([x_new, v_new, acc, [0.0, 0.0, 1.0, 0.0]])
 
 
 def stable_step_limit(zeta: float, estimate: str = "extrapolated", history: bool = False) -> float:
     """Largest omega0 * dt for which one damped contact stays stable under the given velocity estimate
     (spectral radius of the step's amplification matrix <= 1); 2 for the undamped normal contact.
-    history: the tangential spring (its history advanced by the estimate), 1 undamped under extrapolated2."""
+    history: the tangential spring (its history advanced by the estimate), 2/sqrt(3) undamped under
+    extrapolated2 (a half-step history), sqrt(2) under extrapolated, 2 under half_step."""
     stable = lambda h: np.max(np.abs(np.linalg.eigvals(_amplification(h, zeta, estimate, history)))) <= 1 + 1e-9
     lo, hi = 0.0, 2.0
     for h in np.linspace(0.01, 2.0, 200):      # first unstable point, then bisect below it

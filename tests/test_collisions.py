@@ -70,8 +70,8 @@ def test_extrapolated_velocity_is_second_order():
 def test_restitution_is_second_order_when_tc_over_dt_is_not_whole():
     """The dashpot jumps by gamma v at delta = 0; sampled once a step as it is, that leaves an impulse
     error that depends on where in the step the contact begins and ends (1.2% at t_c/50.37 for e = 0.5,
-    first order). The sample within one step of delta = 0 is weighted by its step's share of the contact
-    (contact_law.dashpot). Against the analytic e (equal spheres, e = 0.5, 6 start phases): below
+    first order). A contact's first sample and the step after its end take their shares of the step
+    window (contact_law.first_sample, ended_sample). Against the analytic e (equal spheres, e = 0.5, 6 start phases): below
     1e-3 at t_c/50.37 and more than 10 times less at 4 times the steps (second order)."""
     import sys
     from pathlib import Path

@@ -362,8 +362,9 @@ def _rolling_on_floor(dt, allow):
 
 
 def test_guard_counts_the_tangential_spring():
-    """The history xi is advanced by the velocity estimate, so a tangential spring is stable only for
-    omega_t dt < 1 under extrapolated2 (omega_t = sqrt(3.5 kt / m) with rotation). With kt = k that is
+    """The history xi is kept at the half step and advanced by the velocity estimate, so a tangential
+    spring is stable only for omega_t dt < 2/sqrt(3) under extrapolated2 (omega_t = sqrt(3.5 kt / m) with
+    rotation; it was 1 when xi was advanced before the force). With kt = k that is
     tighter than t_c/5: the guard refuses t_c/5, and the sticking contact blows up just past the
     single-contact limit and keeps its energy bounded just inside it (NumPy backend, 1,000 steps)."""
     from pydem.physics import stable_step_limit
@@ -375,7 +376,7 @@ def test_guard_counts_the_tangential_spring():
     assert "tangential" in str(exc.value)
     omega_t = math.sqrt(3.5 * k / m)
     single = stable_step_limit(0.0, "extrapolated2", history=True) / omega_t    # gamma_t = 0
-    assert single == pytest.approx(1.0 / omega_t, rel=1e-6)
+    assert single == pytest.approx(2.0 / math.sqrt(3.0) / omega_t, rel=1e-6)
     energies = {}
     for factor in (0.9, 1.1):
         sim = Simulation(_rolling_on_floor(factor * single, True))

@@ -3,7 +3,9 @@
 Device layout (sorted by the Hilbert key of each particle's cell; N particles, S list slots):
   X[2]  (N, 4) real   x, y, z, v_est.x at t         ping-pong: the step reads X[cur], writes X[nxt]
   V[2]  (N, 2) real   v_est.y, v_est.z               ping-pong
-  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build (own thread only)
+  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build; the step writes the
+                      next one into VHN and the two swap (a partner's is read on a contact's first and
+                      ended steps, so none may be written in place)
   AP    (3, N) real   a(t - dt) (velocity estimate extrapolated2 only: v_est = v_half + dt a - dt/2 a_prev)
   W[2], WH, ALP       the same for angular velocity (rotation only)
   rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (P, M, M) (law parameters; several materials only)
@@ -185,7 +187,7 @@ class CudaBackend(CudaStateIO):
         r, c, i = np.dtype(self.rdt).itemsize, np.dtype(self.cdt).itemsize, np.dtype(self.idt).itemsize
         f = self.f
         lin = 3 * r if f.extrapolate_linear else 0
-        b = 4 * r * 2 + 2 * r * 2 + 4 * r + i + lin
+        b = 4 * r * 2 + 2 * r * 2 + 4 * r * 2 + i + lin          # X, V, VH: ping-pong pairs
         if f.rotation:
             b += 4 * r * 3 + lin
         if f.polydisperse:
@@ -412,7 +414,7 @@ class CudaBackend(CudaStateIO):
         self._path_prev, self._since_check = 0.0, 0
 
     def _build_args(self, perm, cells, mode):
-        return (self.X[self.cur], self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
+        return (self.X[self.cur], self.VH, self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
                 self.err, np.int32(self.n), np.int32(mode))
 
     def _build(self, perm, cells):
@@ -476,13 +478,18 @@ class CudaBackend(CudaStateIO):
         c, nx = self.cur, 1 - self.cur
         X = self.X[c] if xbuf is None else xbuf
         rows = self.n if rows is None else rows
-        args = (X, self.V[c], self.X[nx], self.V[nx], self.VH,
+        vhn = getattr(self, "VHN", None)
+        if mode != 2 and (vhn is None or vhn.shape != self.VH.shape or vhn.dtype != self.VH.dtype):
+            vhn = self.VHN = self.cp.empty_like(self.VH)
+        args = (X, self.V[c], self.X[nx], self.V[nx], self.VH, self.VH if mode == 2 else vhn,
                 self.W[c], self.W[nx], self.WH, self.AP, self.ALP, self.rad, self.mass, self.mat, self.tab,
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(first), np.int32(rows))
         b = self.step_block
         threads = rows if mode == 2 else self.n                          # one thread per particle
         self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
+        if mode != 2:                                                    # (the listing writes no v_half)
+            self.VH, self.VHN = vhn, self.VH
 
     def _swap(self):
         self.cur = 1 - self.cur

@@ -171,6 +171,7 @@ class NumpyBackend:
         dt = self.model.dt
         fd = self.fdtype
         n = len(self.x)
+        self.f_ended = None                        # (n, 3) the ended contacts' deferred corrections, if any
         if n == 0:                                 # a subdomain holding no particle (nor ghost)
             return np.zeros((0, 3), self.dtype), (np.zeros((0, 3), self.dtype) if f.rotation else None)
         pi, pj = self.pi, self.pj
@@ -193,6 +194,18 @@ class NumpyBackend:
         nrm = d / dist[:, None]
         delta = rsum - dist
         self._check_overlap(delta, ci, cj, rmin=self.r[0] if mono else None)
+        # the phase of a contact's first and last step (not in the prime: plain samples there), by the
+        # touch state of the previous step and the overlap there, from x - v_half dt of both
+        first = delta_prev = None
+        phase = commit and self.law.ended_force is not None
+        if phase:
+            new_rows = np.flatnonzero(~self.pair_contact[c])
+            if len(new_rows):
+                rows = np.arange(len(pi))[c][new_rows]
+                delta_prev = np.zeros_like(delta)
+                delta_prev[new_rows] = self._pair_prev_overlap(rows, rsum if mono else rsum[new_rows])
+                first = np.zeros(len(delta), bool)
+                first[new_rows] = delta_prev[new_rows] <= 0
         dv = (v[ci] - v[cj]).astype(fd)
         ddot = m_eff = vc = xi = None              # (what the law reads only with damping, friction)
         if f.damping:
@@ -212,7 +225,9 @@ class NumpyBackend:
                 vc = dv + law.cross_rows(ri * w[ci].astype(fd) + rj * w[cj].astype(fd), nrm)
             xi = self.pair_xi[c]
         fpair, nxf, xi = self.law.contact_force(self._law(self.mat[ci], self.mat[cj]), delta, nrm, ddot, vc, m_eff,
-                                                xi, dt, f)            # force on i
+                                                xi, dt, f, delta_prev, first)            # force on i
+        if phase and np.any(self.pair_contact & ~touch):     # ended within the last step: deferred correction
+            self.f_ended = self._pair_ended(touch, n)
         torque_i = torque_j = None
         if f.friction:
             if f.rotation:
@@ -238,7 +253,43 @@ class NumpyBackend:
                                                                                             minlength=n)
         if f.walls:
             self._wall_forces(v, w, F, T, commit)
+        if self.f_ended is not None:
+            F += self.f_ended
         return F, T
+
+    def _pair_prev_overlap(self, rows, rsum):
+        """Overlap of pair-list rows at the previous step, from x - v_half dt of both (the branch vector
+        less dt times the relative half-step velocity), as kernels/step.cu prev_overlap."""
+        pi, pj = self.pi[rows], self.pj[rows]
+        d = self.x[pj] - self.x[pi]
+        if self.shift is not None:
+            d += self.shift[rows]
+        d = (d - self.dtype(self.model.dt) * (self.v[pj] - self.v[pi])).astype(self.fdtype, copy=False)
+        return rsum - np.sqrt(law.dot_rows(d, d))
+
+    def _pair_ended(self, touch, n):
+        """The deferred corrections of the pairs that touched at the previous step and not now: the force
+        on each particle (n, 3)."""
+        f, fd = self.model.features, self.fdtype
+        rows = np.flatnonzero(self.pair_contact & ~touch)
+        ei, ej = self.pi[rows], self.pj[rows]
+        d = self.x[ej] - self.x[ei]
+        if self.shift is not None:
+            d += self.shift[rows]
+        d = d.astype(fd, copy=False)
+        dist = np.sqrt(law.dot_rows(d, d))
+        rsum = (self.r[ei] + self.r[ej]).astype(fd)
+        delta = rsum - dist
+        nrm = d / dist[:, None]
+        delta_prev = self._pair_prev_overlap(rows, rsum)
+        mi, mj = self.m[ei], self.m[ej]
+        m_eff = (mi * mj / (mi + mj)).astype(fd)
+        fe = self.law.ended_force(self._law(self.mat[ei], self.mat[ej]), delta, delta_prev, nrm, m_eff,
+                                  self.model.dt, f)
+        F = np.empty((n, 3), self.dtype)
+        for ax in range(3):
+            F[:, ax] = np.bincount(ei, fe[:, ax], minlength=n) - np.bincount(ej, fe[:, ax], minlength=n)
+        return F
 
     def _wall_forces(self, v, w, F, T, commit):
         m, f, fd = self.model, self.model.features, self.fdtype
@@ -250,6 +301,26 @@ class NumpyBackend:
             c = cand[touch]
             if commit:
                 self.wall_contact[cand, iw] = touch
+            first = delta_prev = None
+            if commit and self.law.ended_force is not None:
+                # the phase of the first and last step: touching at the previous step is an overlap there
+                # > 0, from x - v_half dt (walls are fixed; every build, as the kernels, whose
+                # frictionless walls keep no touch state)
+                x_prev = self.x[cand] - self.dtype(m.dt) * self.v[cand]
+                prev_all = self.r[cand] - (x_prev - m.walls_point[iw]) @ nrm_w
+                before = prev_all > 0
+                ended = ~touch & before
+                if np.any(ended):
+                    e = cand[ended]
+                    nrm_e = np.broadcast_to((-nrm_w).astype(fd), (len(e), 3))
+                    L = self.law.at(self.law_table, m.walls_material[iw], self.mat[e], fd)
+                    fe = self.law.ended_force(L, delta_all[ended].astype(fd), prev_all[ended].astype(fd), nrm_e,
+                                              self.m[e].astype(fd), m.dt, f)
+                    if self.f_ended is None:
+                        self.f_ended = np.zeros((len(self.x), 3), self.dtype)
+                    self.f_ended[e] += fe
+                delta_prev = prev_all[touch].astype(fd)
+                first = ~before[touch]
             if len(c) == 0:
                 if commit and self.wall_xi is not None:
                     self.wall_xi[cand, iw] = 0
@@ -268,7 +339,7 @@ class NumpyBackend:
                     vc = vi + law.cross_rows(ri[:, None] * w[c].astype(fd), nrm)
                 xi = self.wall_xi[c, iw]
             L = self.law.at(self.law_table, m.walls_material[iw], self.mat[c], fd)
-            fw, nxf, xi = self.law.contact_force(L, delta, nrm, ddot, vc, m_eff, xi, m.dt, f)
+            fw, nxf, xi = self.law.contact_force(L, delta, nrm, ddot, vc, m_eff, xi, m.dt, f, delta_prev, first)
             if f.friction:
                 if f.rotation:
                     T[c] += ri[:, None] * nxf
@@ -325,6 +396,10 @@ class NumpyBackend:
             a = F * self.inv_m[:, None] + self.g
             self.v += dt * a
             self.x += dt * self.v
+            if self.f_ended is not None:
+                # the ended contacts' corrections are impulses (what the samples before missed), not a
+                # force to extrapolate: the estimates of v(t) leave them out (kernels/integrate.cuh)
+                a = a - self.f_ended * self.inv_m[:, None]
             if linear:
                 self.a_prev2 = self.a_prev
             self.a_prev = a

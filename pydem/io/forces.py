@@ -97,7 +97,7 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
         base = int(ids.max()) + 1          # pair key id_i * base + id_j (ids < 3e9 fit in int64)
         hk = np.asarray(hist["i"], np.int64) * base + np.asarray(hist["j"], np.int64)
         xi0 = _match(ids[i] * base + ids[j], hk, np.asarray(hist["xi"], np.float64), 3)
-        xi = law.advance_history(xi0, vt, nrm, dt)
+        xi = law.advance_history(xi0, vt, nrm, dt, f.extrapolate_linear)
         ft, xi = law.coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], fn)
 
     out = dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
@@ -129,7 +129,7 @@ def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
             sel = np.asarray(hist["wall"]) == iw
             xi0 = _match(ids[c], np.asarray(hist["wall_particle"], np.int64)[sel],
                          np.asarray(hist["wall_xi"], np.float64)[sel], 3)
-            xiv = law.advance_history(xi0, vt, nrm_c, dt)
+            xiv = law.advance_history(xi0, vt, nrm_c, dt, f.extrapolate_linear)
             ftv, xiv = law.coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], fnw)
         wall_force[iw] = -(fnv + ftv).sum(axis=0)
         wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])

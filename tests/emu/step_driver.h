@@ -44,7 +44,7 @@ int main(int argc, char** argv)
     // IN_ARRAYS: X V VH W WH ap alp rad mass mat tab ids hcount hidx hxi (X, V, W: the current buffers)
     std::vector<real4> X[2] = {emu_read<real4>(n), std::vector<real4>(n)};
     std::vector<real2> V[2] = {emu_read<real2>(n), std::vector<real2>(n)};
-    std::vector<real4> VH = emu_read<real4>(n);
+    std::vector<real4> VH = emu_read<real4>(n), VHN(n);     // v_half and the step's next one (they swap)
     std::vector<real4> W[2] = {emu_read<real4>(n), std::vector<real4>(n)};
     std::vector<real4> WH = emu_read<real4>(n);
     std::vector<real> ap = emu_read<real>(3 * (size_t)n), alp = emu_read<real>(3 * (size_t)n);
@@ -67,11 +67,13 @@ int main(int argc, char** argv)
         const int grid = (n + STEP_BLOCK - 1) / STEP_BLOCK;        // one thread per particle, as CudaBackend._launch
         auto kernel = mode == 0 ? dem_step : mode == 1 ? dem_prime : dem_contacts;
         emu_launch(grid, STEP_BLOCK, [&]() {
-            kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), W[cur].data(), W[nx].data(),
+            kernel(X[cur].data(), V[cur].data(), X[nx].data(), V[nx].data(), VH.data(), mode == 2 ? VH.data() : VHN.data(),
+                   W[cur].data(), W[nx].data(),
                    WH.data(), ap.data(), alp.data(), rad.data(), mass.data(), mat.data(), tab.data(), ids.data(),
                    hcount.data(), hidx.data(), hxi.data(), maxpath.data(), err.data(), lpart.data(), lcount.data(),
                    n, step, 0, n);
         });
+        if (mode != 2) std::swap(VH, VHN);
     };
     auto gather = [&](auto& v, const std::vector<int>& perm, size_t row) {    // v[r*n + k] = v[r*n + perm[k]]
         for (size_t r = 0; r < v.size() / row; ++r) {
@@ -98,7 +100,7 @@ int main(int argc, char** argv)
         std::vector<unsigned int> need(1, 0);
         auto build = [&](int mode) {
             emu_launch(grid, 128, [&]() {
-                build_list(X[cur].data(), rad.data(), cells.data(), perm.data(), hcount.data(), hidx.data(),
+                build_list(X[cur].data(), VH.data(), rad.data(), cells.data(), perm.data(), hcount.data(), hidx.data(),
                            hxi.data(), need.data(), err.data(), n, mode);
             });
         };
