@@ -12,6 +12,7 @@ import warnings
 import numpy as np
 import pytest
 
+from gpu_util import gpu  # noqa: F401  (fixture)
 from pydem import Domain, Material, Options, Particles, Scene, Simulation, Wall
 from pydem.physics import beta_from_restitution, contact_time
 
@@ -151,3 +152,16 @@ def test_tangential_history_is_second_order():
     errs = [np.abs(tangential_reversal(div) - 1).max() for div in (50, 200, 800)]
     assert errs[0] <= 2e-3, errs
     assert errs[0] / max(errs[1], 1e-9) >= 8 and errs[1] / max(errs[2], 1e-9) >= 8, errs
+
+
+@pytest.mark.gpu
+def test_cuda_phase_scan(gpu):
+    """The kernels' phase corrections (on the CPU stand-in where PYDEM_FAKE_CUPY=1): the pair scan at
+    e = 0.1, 100 phases, within 0.1% of e at every phase and the NumPy reference's numbers."""
+    e = 0.1
+    scene = pair_scene(e, 50, phases(100))
+    rest, tc, peak, _ = collide(scene, True, backend="cuda")
+    rest_np, tc_np, peak_np, _ = collide(scene, True)
+    assert np.abs(rest / e - 1).max() <= 1e-3
+    assert np.allclose(rest, rest_np, rtol=1e-9) and np.allclose(tc, tc_np, rtol=1e-9)
+    assert np.allclose(peak, peak_np, rtol=1e-9)
