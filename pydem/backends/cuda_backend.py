@@ -495,7 +495,10 @@ class CudaBackend(CudaStateIO):
         self.cur = 1 - self.cur
 
     def prime(self):
-        """v(0) -> v(-dt/2) with a(0), as the NumPy reference (no history written)."""
+        """v(0) -> v(-dt/2) with a(0), as the NumPy reference (no history written). A fresh start: no
+        contact touched at a previous step (a frictionless list build set the touching bits from x - v0 dt)."""
+        if not self.f.friction and self.hidx is not None:
+            self.hidx &= np.uint32(0x7FFFFFFF)
         self._launch(1, self.step)
         self._swap()
         self._stepped = False

@@ -115,6 +115,9 @@ int main(int argc, char** argv)
     };
     if (resort_every > 0) resort();
     if (prime) {                     // prime, then swap (CudaBackend.prime)
+#ifndef FRICTION
+        for (auto& e : hidx) e &= SLOT_MASK;     // a fresh start: nothing touched before
+#endif
         run(1, step0);
         cur = 1 - cur;
     }
