@@ -3,7 +3,9 @@
 Device layout (sorted by the Hilbert key of each particle's cell; N particles, S list slots):
   X[2]  (N, 4) real   x, y, z, v_est.x at t         ping-pong: the step reads X[cur], writes X[nxt]
   V[2]  (N, 2) real   v_est.y, v_est.z               ping-pong
-  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build (own thread only)
+  VH    (N, 4) real   v_half (t - dt/2), w = path length since the last list build; the step writes the
+                      next one into VHN and the two swap (a partner's is read on a contact's first and
+                      ended steps, so none may be written in place)
   AP    (3, N) real   a(t - dt) (velocity estimate extrapolated2 only: v_est = v_half + dt a - dt/2 a_prev)
   W[2], WH, ALP       the same for angular velocity (rotation only)
   rad, mass (N,) real (polydisperse only); mat (N,) int32 and tab (P, M, M) (law parameters; several materials only)
@@ -38,7 +40,7 @@ from . import kernel_loader as kl
 from .base import Backend
 from .cuda_codes import (BLOCK, ERR_FLAG_BITS, ERR_FLAG_MASK, ERR_LEFT_X, ERR_LEFT_Y, ERR_LEFT_Z, ERR_NONFINITE,
                          ERR_OVERLAP, ERR_RECORDS, ERR_REPORTS_AT, ERR_SLOTS, ERR_STALE, ERR_WORDS, MAX_SLOTS,
-                         MODE_CONTACTS, MODE_PRIME, MODE_STEP, STEP_ENTRY)
+                         MODE_CONTACTS, MODE_PRIME, MODE_STEP, SLOT_MASK, STEP_ENTRY)
 from .cuda_resort import CudaResort, sort_key_shift
 from .cuda_state import CudaStateIO, _dense
 
@@ -183,7 +185,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
         r, c, i = np.dtype(self.rdt).itemsize, np.dtype(self.cdt).itemsize, np.dtype(self.idt).itemsize
         f = self.f
         lin = 3 * r if f.extrapolate_linear else 0
-        b = 4 * r * 2 + 2 * r * 2 + 4 * r + i + lin
+        b = 4 * r * 2 + 2 * r * 2 + 4 * r * 2 + i + lin          # X, V, VH: ping-pong pairs
         if f.rotation:
             b += 4 * r * 3 + lin
         if f.polydisperse:
@@ -238,6 +240,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
         self.X = [cp.asarray(h["X"]), cp.empty((n, 4), rdt)]
         self.V = [cp.asarray(h["V"]), cp.empty((n, 2), rdt)]
         self.VH = cp.asarray(h["VH"])
+        self.VHN = None                            # the step's v_half output, allocated at the first step
         self.cur = 0
         if f.rotation:
             self.W = [cp.asarray(h["W"]), cp.empty((n, 4), rdt)]
@@ -277,19 +280,27 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
         c, nx = self.cur, 1 - self.cur
         X = self.X[c] if xbuf is None else xbuf
         rows = self.n if rows is None else rows
-        args = (X, self.V[c], self.X[nx], self.V[nx], self.VH,
+        vhn = self.VHN
+        if mode != MODE_CONTACTS and (vhn is None or vhn.shape != self.VH.shape or vhn.dtype != self.VH.dtype):
+            vhn = self.VHN = self.cp.empty_like(self.VH)
+        args = (X, self.V[c], self.X[nx], self.V[nx], self.VH, self.VH if mode == MODE_CONTACTS else vhn,
                 self.W[c], self.W[nx], self.WH, self.AP, self.ALP, self.rad, self.mass, self.mat, self.tab,
                 self.ids, self.hcount, self.hidx, self.hxi, self.maxpath, self.err,
                 lpart, lcount, np.int32(self.n), np.int64(step), np.int32(first), np.int32(rows))
         b = self.step_block
         threads = rows if mode == MODE_CONTACTS else self.n      # one thread per particle
         self.k_step[mode](((threads + b - 1) // b,), (b,), tuple(self._null if a is None else a for a in args))
+        if mode != MODE_CONTACTS:                                        # (the listing writes no v_half)
+            self.VH, self.VHN = vhn, self.VH
 
     def _swap(self):
         self.cur = 1 - self.cur
 
     def prime(self):
-        """v(0) -> v(-dt/2) with a(0), as the NumPy reference (no history written)."""
+        """v(0) -> v(-dt/2) with a(0), as the NumPy reference (no history written). A fresh start: no
+        contact touched at a previous step (a frictionless list build set the touching bits from x - v0 dt)."""
+        if not self.f.friction and self.hidx is not None:
+            self.hidx &= np.uint32(SLOT_MASK)
         self._launch(MODE_PRIME, self.step)
         self._swap()
         self._stepped = False

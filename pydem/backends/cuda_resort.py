@@ -178,7 +178,7 @@ class CudaResort:
 
     def _launch_build(self, perm, cells, mode):
         """One pass of the list build (mode: BUILD_COUNT or BUILD_WRITE)."""
-        args = (self.X[self.cur], self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
+        args = (self.X[self.cur], self.VH, self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
                 self.err, np.int32(self.n), np.int32(mode))
         self.k_build(*self._grid(), tuple(self._null if a is None else a for a in args))
 
