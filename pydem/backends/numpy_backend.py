@@ -22,6 +22,7 @@ from ..model import Model
 from ..neighbors import CellGrid, build_pairs, wrap_periodic
 from ..physics import kinetic_energy_of
 from .base import Backend
+from .numpy_phases import NumpyContactPhases, pair_sums
 
 EMPTY = np.iinfo(np.int64).min
 # every per-particle array (None where this build keeps none), in one place: re-sorts carry them all
@@ -29,7 +30,7 @@ ROW_ARRAYS = ("id", "x", "v", "r", "m", "mat", "a_prev", "a_prev2", "inv_m", "w"
               "alpha_prev2", "inv_I", "wall_xi", "wall_contact")
 
 
-class NumpyBackend(Backend):
+class NumpyBackend(NumpyContactPhases, Backend):
     name = "numpy"
     restart_from_raw = "lists rebuilt at x_ref"
 
@@ -180,7 +181,6 @@ class NumpyBackend(Backend):
 
     def _forces(self, v, w, commit: bool):
         """Force and torque on every particle at the current positions, with velocities v, w."""
-        # (one function, ~80 lines: the law's steps share a dozen per-contact arrays, in the order of DESIGN.md)
         f = self.model.features
         dt = self.model.dt
         fd = self.fdtype
@@ -208,18 +208,8 @@ class NumpyBackend(Backend):
         nrm = d / dist[:, None]
         delta = rsum - dist
         self._check_overlap(delta, ci, cj, rmin=self.r[0] if mono else None)
-        # the phase of a contact's first and last step (not in the prime: plain samples there), by the
-        # touch state of the previous step and the overlap there, from x - v_half dt of both
-        first = delta_prev = None
-        phase = commit and self.law.ended_force is not None
-        if phase:
-            new_rows = np.flatnonzero(~self.pair_contact[c])
-            if len(new_rows):
-                rows = np.arange(len(pi))[c][new_rows]
-                delta_prev = np.zeros_like(delta)
-                delta_prev[new_rows] = self._pair_prev_overlap(rows, rsum if mono else rsum[new_rows])
-                first = np.zeros(len(delta), bool)
-                first[new_rows] = delta_prev[new_rows] <= 0
+        phase = commit and self.law.ended_force is not None     # (the prime takes plain samples)
+        delta_prev, first = self._pair_phase(c, delta, rsum, mono) if phase else (None, None)
         dv = (v[ci] - v[cj]).astype(fd)
         ddot = m_eff = vc = xi = None              # (what the law reads only with damping, friction)
         if f.damping:
@@ -255,55 +245,16 @@ class NumpyBackend(Backend):
         if commit:
             self.pair_contact[:] = touch
         # gather: the force on each particle is the sum of its pairs' (i side +f, j side -f)
-        F = np.empty((n, 3), self.dtype)
-        for ax in range(3):
-            F[:, ax] = np.bincount(ci, fpair[:, ax], minlength=n) - np.bincount(cj, fpair[:, ax], minlength=n)
+        F = pair_sums(ci, cj, fpair, -fpair, n, self.dtype)
         T = None
         if f.rotation:
-            T = np.zeros((n, 3), self.dtype)
-            if torque_i is not None:
-                for ax in range(3):
-                    T[:, ax] = np.bincount(ci, torque_i[:, ax], minlength=n) + np.bincount(cj, torque_j[:, ax],
-                                                                                            minlength=n)
+            T = np.zeros((n, 3), self.dtype) if torque_i is None else pair_sums(ci, cj, torque_i, torque_j, n,
+                                                                                 self.dtype)
         if f.walls:
             self._wall_forces(v, w, F, T, commit)
         if self.f_ended is not None:
             F += self.f_ended
         return F, T
-
-    def _pair_prev_overlap(self, rows, rsum):
-        """Overlap of pair-list rows at the previous step, from x - v_half dt of both (the branch vector
-        less dt times the relative half-step velocity), as kernels/step.cu prev_overlap."""
-        pi, pj = self.pi[rows], self.pj[rows]
-        d = self.x[pj] - self.x[pi]
-        if self.shift is not None:
-            d += self.shift[rows]
-        d = (d - self.dtype(self.model.dt) * (self.v[pj] - self.v[pi])).astype(self.fdtype, copy=False)
-        return rsum - np.sqrt(law.dot_rows(d, d))
-
-    def _pair_ended(self, touch, n):
-        """The deferred corrections of the pairs that touched at the previous step and not now: the force
-        on each particle (n, 3)."""
-        f, fd = self.model.features, self.fdtype
-        rows = np.flatnonzero(self.pair_contact & ~touch)
-        ei, ej = self.pi[rows], self.pj[rows]
-        d = self.x[ej] - self.x[ei]
-        if self.shift is not None:
-            d += self.shift[rows]
-        d = d.astype(fd, copy=False)
-        dist = np.sqrt(law.dot_rows(d, d))
-        rsum = (self.r[ei] + self.r[ej]).astype(fd)
-        delta = rsum - dist
-        nrm = d / dist[:, None]
-        delta_prev = self._pair_prev_overlap(rows, rsum)
-        mi, mj = self.m[ei], self.m[ej]
-        m_eff = (mi * mj / (mi + mj)).astype(fd)
-        fe = self.law.ended_force(self._law(self.mat[ei], self.mat[ej]), delta, delta_prev, nrm, m_eff,
-                                  self.model.dt, f)
-        F = np.empty((n, 3), self.dtype)
-        for ax in range(3):
-            F[:, ax] = np.bincount(ei, fe[:, ax], minlength=n) - np.bincount(ej, fe[:, ax], minlength=n)
-        return F
 
     def _wall_forces(self, v, w, F, T, commit):
         m, f, fd = self.model, self.model.features, self.fdtype
