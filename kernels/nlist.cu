@@ -10,7 +10,7 @@
 // previous positions, x - v_half dt of both (an overlap there > 0, as step.cu prev_overlap).
 // Reads:  x[N] real4 (sorted), cells[NCX*NCY*NCZ] int2, POLY: rad[N]; FRICTION: perm[N], hcount, hidx, hxi
 //         (old rows); not FRICTION: vh[N] real4 (v_half at t - dt/2, sorted).
-// Writes: mode 0: need[1]; mode 1: hcount[N], hidx[S*N], FRICTION: hxi[3*S*N]; err (ERR_SLOTS).
+// step: the build's (the walls' time). Writes: mode 0: need[1]; mode 1: hcount[N], hidx[S*N], FRICTION: hxi[3*S*N]; err (ERR_SLOTS).
 #include "common.cuh"
 #include "history.cuh"
 #include "walls.cuh"
@@ -19,11 +19,12 @@ extern "C" __global__ void __launch_bounds__(128)
 build_list(const real4* __restrict__ x, const real4* __restrict__ vh, const real* __restrict__ rad,
            const int2* __restrict__ cells, const int* __restrict__ perm, unsigned char* __restrict__ hcount,
            unsigned int* __restrict__ hidx, creal* __restrict__ hxi, unsigned int* __restrict__ need,
-           unsigned long long* __restrict__ err, int n, int mode)
+           unsigned long long* __restrict__ err, int n, int mode, long long step)
 {
     const int i = blockIdx.x * blockDim.x + threadIdx.x;
     if (i >= n) return;
     (void)vh;
+    (void)step;
     const real4 xi4 = x[i];
 #ifdef POLY
     const real r_i = rad[i];
@@ -111,7 +112,8 @@ build_list(const real4* __restrict__ x, const real4* __restrict__ vh, const real
     }
 #if defined(FRICTION) && NWALLS > 0
     for (int w = 0; w < NWALLS; ++w) {
-        if (!(wall_overlap(w, xi4.x, xi4.y, xi4.z, r_i) > -(double)P_SKIN)) continue;     // within r + skin
+        // within r + skin of the wall where it is at the build's step
+        if (!(wall_overlap(w, xi4.x, xi4.y, xi4.z, r_i, (double)step * (double)P_DT) > -(double)P_SKIN)) continue;
         if (mode == 1 && out < SLOTS) {
             unsigned int e = WALL_CODE(w);
             c3 xi = mk3(0, 0, 0);

@@ -173,36 +173,42 @@ __device__ __forceinline__ bool pair_contact(const Own& me, const Partner& cur, 
     return true;
 }
 
-// The contact with wall w (false where the particle does not touch it). Touching at the previous step:
-// the overlap there > 0, from x - v_half dt (walls are fixed; every build, listed walls or not); ph: the
-// step's phase (first sample, or an ended contact's correction added to ph.Fe).
+// The contact with wall w at step `step` (false where the particle does not touch it). Touching at the
+// previous step: the overlap there > 0, from x - v_half dt and the wall then (every build, listed walls
+// or not); ph: the step's phase (first sample, or an ended contact's correction added to ph.Fe). A wall
+// taken away ends its contacts with no correction.
 __device__ __forceinline__ bool wall_contact_of(const Own& me, int w, Contact& c, Phase& ph,
-                                                const creal* __restrict__ tab)
+                                                const creal* __restrict__ tab, long long step)
 {
 #if NWALLS > 0
-    const double overlap = wall_overlap(w, me.x.x, me.x.y, me.x.z, me.r);
-    const bool touch = overlap > 0.0;
+    const double t = (double)step * (double)P_DT;
+    const WallTouch h = wall_touch(w, (double)me.x.x, (double)me.x.y, (double)me.x.z, (double)me.r, t);
+    const bool touch = h.overlap > 0.0;
     ph.first = false;
     double prev = 0.0;
     if (ph.on) {
         const real dt = (real)P_DT;
-        prev = wall_overlap(w, me.x.x - dt * me.h.x, me.x.y - dt * me.h.y, me.x.z - dt * me.h.z, me.r);
+        prev = wall_overlap(w, me.x.x - dt * me.h.x, me.x.y - dt * me.h.y, me.x.z - dt * me.h.z, me.r,
+                            t - (double)P_DT);
+#ifdef WALL_MOTION
+        if (!(t < WALL_UNTIL[w])) prev = 0.0;
+#endif
     }
     if (!touch) {
         if (ph.on && prev > 0.0) {                   // ended within the last step
-            const Contact e = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+            const Contact e = wall_contact(w, h, tab, me.mat, me.vel, me.w, me.r, me.m, t);
             ph.Fe = add(ph.Fe, ended_force(e.L, e.delta, (creal)prev, e.nrm, e.m_eff));
         }
         return false;
     }
-    c = wall_contact(w, overlap, tab, me.mat, me.vel, me.w, me.r, me.m);
+    c = wall_contact(w, h, tab, me.mat, me.vel, me.w, me.r, me.m, t);
     if (ph.on) {
         ph.delta_prev = (creal)prev;
         ph.first = !(prev > 0.0);
     }
     return true;
 #else
-    (void)me; (void)w; (void)c; (void)ph; (void)tab;
+    (void)me; (void)w; (void)c; (void)ph; (void)tab; (void)step;
     return false;
 #endif
 }
@@ -240,7 +246,7 @@ __device__ __forceinline__ void slot_contact(const Own& me, const Partner& cur, 
     const unsigned int code = e & SLOT_MASK;
     const bool wall = LISTED_WALLS && IS_WALL(code);
     Contact c;
-    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, ph, tab)
+    const bool touch = wall ? wall_contact_of(me, (int)(SLOT_MASK - code), c, ph, tab, step)
                             : pair_contact(me, cur, (int)code, c, (e & SLOT_TOUCH) != 0, ph, vh, rad, mass, mat, tab);
     if (!touch) {
         if (mode == 0) history_end(hidx, hxi, e, s, i, n);
@@ -316,7 +322,7 @@ __device__ __forceinline__ void step_body(STEP_PARAMS)
 #pragma unroll
     for (int w = 0; w < NWALLS; ++w) {
         Contact c;
-        if (!wall_contact_of(me, w, c, ph, tab)) continue;
+        if (!wall_contact_of(me, w, c, ph, tab, step)) continue;
         if (mode == 2) {
             list_contact((pid_t_)(-1 - w), i, listed, overflow, lpart, lfirst, lrows);
             continue;

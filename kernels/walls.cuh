@@ -1,31 +1,102 @@
-// walls.cuh: plane walls (point p, unit normal n into the domain), as numpy_backend `_wall_forces`:
-// overlap r - (x - p).n in double, contact normal -n, m_eff = m_i, law from the (wall material,
-// particle material) entry; history under partner id -1 - wall (in the caller's list slots).
-// Reads/writes no buffers.
+// walls.cuh: the walls (pydem/walls.py is the host twin): each wall's geometry row (wall_geometry.cuh:
+// planes, plates with an orifice, cylinders, cones), material and, with WALL_MOTION, its motion. The
+// contact is with the wall's closest point, in double: overlap r - distance, contact normal from the
+// centre toward that point, m_eff = m_i, law from the (wall material, particle material) entry; history
+// under partner id -1 - wall (in the caller's list slots). Reads/writes no buffers.
 #pragma once
 #include "contact_laws.cuh"
 
 #if NWALLS > 0
-__constant__ double WALLS[NWALLS][7] = WALLS_INIT;
+#include "wall_geometry.cuh"
 
-// r - (x - p).n of wall w: the particle touches it where this is > 0 (the one wall test: the step,
-// the contact listing and the list build all use it).
-__device__ __forceinline__ double wall_overlap(int w, real px, real py, real pz, real r)
+__constant__ double WALLS[NWALLS][WALL_ROW_WIDTH] = WALLS_INIT;
+__constant__ int WALL_MAT[NWALLS] = WALL_MAT_INIT;
+
+#ifdef WALL_MOTION
+// per wall: anchor point and unit axis (a spin turns about them); the motion segments (start, velocity,
+// spin; start = inf where a wall has fewer); the time it is taken away (inf: never)
+__constant__ double WALL_AXIS[NWALLS][6] = WALL_AXIS_INIT;
+__constant__ double WALL_SEGS[NWALLS][WALL_NSEG][5] = WALL_SEGS_INIT;
+__constant__ double WALL_UNTIL[NWALLS] = WALL_UNTIL_INIT;
+
+// displacement of wall w from its place at t = 0 (velocity piecewise constant: exact in t)
+__device__ __forceinline__ void wall_offset(int w, double t, double& ox, double& oy, double& oz)
 {
-    const double dist = ((double)px - WALLS[w][0]) * WALLS[w][3] + ((double)py - WALLS[w][1]) * WALLS[w][4]
-                      + ((double)pz - WALLS[w][2]) * WALLS[w][5];
-    return (double)r - dist;
+    ox = oy = oz = 0.0;
+    for (int k = 0; k < WALL_NSEG; ++k) {
+        const double s0 = WALL_SEGS[w][k][0];
+        if (!(s0 < t)) break;
+        const double s1 = k + 1 < WALL_NSEG ? WALL_SEGS[w][k + 1][0] : t;
+        const double dur = (s1 < t ? s1 : t) - s0;
+        ox += dur * WALL_SEGS[w][k][1];
+        oy += dur * WALL_SEGS[w][k][2];
+        oz += dur * WALL_SEGS[w][k][3];
+    }
+}
+#endif
+
+// Where a centre stands against wall w at time t: overlap r - distance (> 0: touching), n the unit
+// normal from the centre toward the wall, c the contact (closest) point.
+struct WallTouch { double overlap; double nx, ny, nz; double cx, cy, cz; };
+
+__device__ __forceinline__ WallTouch wall_touch(int w, double px, double py, double pz, double r, double t)
+{
+    WallTouch h;
+    double ox = 0.0, oy = 0.0, oz = 0.0;
+#ifdef WALL_MOTION
+    wall_offset(w, t, ox, oy, oz);
+#else
+    (void)t;
+#endif
+    double nx, ny, nz, cx, cy, cz;
+    const double dist = wall_closest(WALLS[w], px - ox, py - oy, pz - oz, &nx, &ny, &nz, &cx, &cy, &cz);
+    h.overlap = r - dist;
+#ifdef WALL_MOTION
+    if (!(t < WALL_UNTIL[w])) h.overlap = -1.0e300;       // taken away
+#endif
+    h.nx = -nx; h.ny = -ny; h.nz = -nz;
+    h.cx = cx + ox; h.cy = cy + oy; h.cz = cz + oz;
+    return h;
 }
 
-// The contact of a particle (velocity vi, spin wi, radius r, mass m, material pmat) with wall w at
-// overlap `overlap` > 0 (the wall does not move).
-__device__ __forceinline__ Contact wall_contact(int w, double overlap, const creal* __restrict__ tab, int pmat,
-                                                c3 vi, c3 wi, real r, real m)
+// r - distance to wall w at time t: the particle touches it where this is > 0 (the one wall test: the
+// step, the contact listing and the list build all use it).
+__device__ __forceinline__ double wall_overlap(int w, real px, real py, real pz, real r, double t)
+{
+    return wall_touch(w, (double)px, (double)py, (double)pz, (double)r, t).overlap;
+}
+
+// The contact of a particle (velocity vi, spin wi, radius r, mass m, material pmat) with wall w where
+// wall_touch gave h (h.overlap > 0) at time t.
+__device__ __forceinline__ Contact wall_contact(int w, const WallTouch& h, const creal* __restrict__ tab, int pmat,
+                                                c3 vi, c3 wi, real r, real m, double t)
 {
     Contact c;
-    c.delta = (creal)overlap;
-    c.nrm = mk3((creal)-WALLS[w][3], (creal)-WALLS[w][4], (creal)-WALLS[w][5]);
-    c.L = law_for(tab, (int)WALLS[w][6], pmat);
+    c.delta = (creal)h.overlap;
+    c.nrm = mk3((creal)h.nx, (creal)h.ny, (creal)h.nz);
+    c.L = law_for(tab, WALL_MAT[w], pmat);
+#ifdef WALL_MOTION
+    {   // relative to the wall's surface at the contact point: translation + spin x (c - axis point)
+        double vx = 0.0, vy = 0.0, vz = 0.0, spin = 0.0;
+        for (int k = 0; k < WALL_NSEG; ++k) {
+            if (!(WALL_SEGS[w][k][0] <= t)) break;
+            vx = WALL_SEGS[w][k][1]; vy = WALL_SEGS[w][k][2]; vz = WALL_SEGS[w][k][3]; spin = WALL_SEGS[w][k][4];
+        }
+        if (spin != 0.0) {
+            double ox, oy, oz;
+            wall_offset(w, t, ox, oy, oz);
+            const double rx = h.cx - (WALL_AXIS[w][0] + ox), ry = h.cy - (WALL_AXIS[w][1] + oy),
+                         rz = h.cz - (WALL_AXIS[w][2] + oz);
+            const double ax = WALL_AXIS[w][3], ay = WALL_AXIS[w][4], az = WALL_AXIS[w][5];
+            vx += spin * (ay * rz - az * ry);
+            vy += spin * (az * rx - ax * rz);
+            vz += spin * (ax * ry - ay * rx);
+        }
+        vi = sub(vi, mk3((creal)vx, (creal)vy, (creal)vz));
+    }
+#else
+    (void)t;
+#endif
     c.ddot = dot(vi, c.nrm);
     c.vc = vi;
 #ifdef ROTATION

@@ -46,12 +46,50 @@ class PairParams:
     mu: float | None = None
 
 
+WALL_SHAPES = ("plane", "cylinder", "cone")
+
+
+@dataclass(frozen=True)
+class WallMotion:
+    """From time `start` on (until the next segment's start), the wall translates at `velocity` [m/s]
+    and spins at `angular_velocity` [rad/s] about its own axis (a plane's: its normal through `point`)."""
+    start: float = 0.0
+    velocity: tuple = (0.0, 0.0, 0.0)
+    angular_velocity: float = 0.0
+
+
 @dataclass(frozen=True)
 class Wall:
-    """A plane through `point` with unit `normal` pointing into the domain."""
+    """A wall surface (pydem/walls.py has its geometry and motion).
+
+    - plane: through `point`, unit `normal` pointing into the domain; with `hole_radius` a circular
+      orifice centred at `point`, with `slot` = (direction, half_length, half_width) a rectangular one
+      (direction: the slot's long axis, in the plane); a plate with an orifice is touched from both sides,
+      its rim included.
+    - cylinder: `axis` through `point`, `radius`; infinite unless `z_range` = (z0, z1) along the axis from
+      `point`, then with end discs where `caps` says; an infinite one keeps its particles `inside` (or
+      outside), a finite one is touched from both sides.
+    - cone: the frustum between radius `radii[0]` at `z_range[0]` and `radii[1]` at `z_range[1]`.
+    `motion`: WallMotion segments by start time (none: fixed); `until`: the time the wall is taken
+    away (a shutter); None: never.
+    """
     point: tuple = (0.0, 0.0, 0.0)
-    normal: tuple = (0.0, 0.0, 1.0)
+    normal: tuple | None = (0.0, 0.0, 1.0)
     material: int = 0
+    shape: str = "plane"
+    axis: tuple | None = None
+    radius: float | None = None
+    radii: tuple | None = None
+    z_range: tuple | None = None
+    caps: tuple = (False, False)
+    inside: bool = True
+    hole_radius: float | None = None
+    slot: tuple | None = None
+    motion: tuple = ()
+    until: float | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "motion", tuple(self.motion))
 
 
 @dataclass(frozen=True)
@@ -252,29 +290,8 @@ def _check_domain(scene: Scene):
 
 
 def _check_walls(scene: Scene) -> None:
-    d, nmat = scene.domain, len(scene.materials)
-    planes = []                               # (unit normal, offset) of the walls so far
-    for i, w in enumerate(scene.walls):
-        n = np.asarray(w.normal, float)
-        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) == 0:
-            raise ConfigError(f"walls[{i}].normal", w.normal, "must be a non-zero 3-vector")
-        pt = np.asarray(w.point, float)
-        if pt.shape != (3,) or not np.all(np.isfinite(pt)):
-            raise ConfigError(f"walls[{i}].point", w.point, "must be a finite 3-vector")
-        if not (0 <= w.material < nmat):
-            raise ConfigError(f"walls[{i}].material", w.material, f"must be a material index in [0, {nmat})")
-        unit = n / np.linalg.norm(n)
-        for ax in range(3):
-            if d.periodic[ax] and abs(unit[ax]) > 1e-12:
-                raise ConfigError(f"walls[{i}].normal", w.normal, f"has a component along the periodic axis "
-                                  f"{'xyz'[ax]}: a plane tilted across a periodic axis is not periodic (its "
-                                  f"images do not meet at the boundary); tilt it about that axis instead")
-        for j, (u, off) in enumerate(planes):
-            if np.allclose(u, unit, rtol=0, atol=1e-12) and math.isclose(off, unit @ pt, rel_tol=1e-12, abs_tol=1e-15):
-                raise ConfigError(f"walls[{i}]", (tuple(w.point), tuple(w.normal)), f"is the plane of walls[{j}] "
-                                  "again (a domain.box_walls wall and a [[walls]] entry?): two walls there would "
-                                  "double the contact stiffness")
-        planes.append((unit, float(unit @ pt)))
+    from .wall_checks import check_walls
+    check_walls(scene)
 
 
 def _check_particles(scene: Scene) -> None:
@@ -318,19 +335,19 @@ def _check_placement(scene: Scene, lo, hi) -> None:
             raise ConfigError(f"particles.position[{out[0]}]", p.position[out[0]].tolist(),
                               f"must lie inside the domain [{lo[ax]}, {hi[ax]}] on axis {'xyz'[ax]}")
     tol = opt.overlap_tolerance
-    for i, w in enumerate(scene.walls):
-        nrm = np.asarray(w.normal, float) / np.linalg.norm(w.normal)
-        dist = (p.position - np.asarray(w.point, float)) @ nrm
-        if np.any(dist < 0):
-            bad = int(np.argmin(dist))
-            raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
-                              f"is outside wall {i} (centre behind the plane)")
-        over = (p.radius - dist) / p.radius
-        if np.any(over > tol):
-            bad = int(np.argmax(over))
-            raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
-                              f"overlaps wall {i} by {over[bad]:.3g} of its radius (rule: at most "
-                              f"overlap_tolerance = {tol})")
+    if scene.walls:
+        from .walls import WallSet
+        walls = WallSet.from_scene(scene)
+        for i in range(len(scene.walls)):
+            over = walls.overlap(i, p.position, p.radius, 0.0) / p.radius
+            if np.any(over > tol):
+                bad = int(np.argmax(over))
+                if over[bad] > 1:
+                    raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
+                                      f"is outside wall {i} (its centre is behind the wall)")
+                raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
+                                  f"overlaps wall {i} by {over[bad]:.3g} of its radius (rule: at most "
+                                  f"overlap_tolerance = {tol})")
     from .neighbors import max_initial_overlap
     frac, i, j = max_initial_overlap(p.position, p.radius, lo, hi, d.periodic)
     if frac > tol:

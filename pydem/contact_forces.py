@@ -17,7 +17,8 @@ rounding (tests/test_io.py checks it).
 
 Sign conventions: `normal_force` and `tangential_force` are the force on particle i (the smaller id)
 from j; `branch` is x_j - x_i (periodic image included). For walls, forces are on the particle, and
-`wall_force[w]` is the total force the particles exert on wall w (minus the sum).
+`wall_force[w]` is the total force the particles exert on wall w (minus the sum), `wall_torque[w]` their
+torque on it about its point (where it is at the snapshot's time).
 """
 from __future__ import annotations
 
@@ -151,19 +152,24 @@ def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
     nw = f.walls
     wp, ww, wov, wfn, wft, wxi = [], [], [], [], [], []
     wall_force = np.zeros((nw, 3))
+    wall_torque = np.zeros((nw, 3))
+    walls = model.walls
+    time = float(st["time"]) if "time" in st else 0.0
+    offsets = walls.offset(time)
     for iw in range(nw):
-        nw_ = model.walls_normal[iw]
-        dist_w = (st["position"] - model.walls_point[iw]) @ nw_
-        dl = r - dist_w
+        dl, nrm_all, point = walls.contact(iw, st["position"], r, time)
         c = np.flatnonzero(dl > 0)
         if len(c) == 0:
             continue
-        nrm_c = np.broadcast_to(-nw_, (len(c), 3))
+        nrm_c, point = nrm_all[c], point[c]
         vi = v[c]
-        wm, pm = int(model.walls_material[iw]), mat[c]
+        if f.moving_walls:                              # relative to the wall's surface
+            vi = vi - walls.surface_velocity(iw, point, time)
+        wm, pm = int(walls.material[iw]), mat[c]
         k, gamma, beta = t.k[wm, pm], t.gamma[wm, pm], t.beta[wm, pm]
         if f.damping:                                   # m_eff = m_i at a wall
-            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k), vi @ -nw_, dt)
+            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k),
+                                      law.dot_rows(vi, nrm_c), dt)
         else:
             fnw = law.normal_magnitude(k, dl[c])
         fnv = law.normal_force(nrm_c, fnw, f.clamp_normal)
@@ -178,6 +184,7 @@ def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
             xiv = law.advance_history(xi0, vt, nrm_c, dt, f.extrapolate_linear)
             ftv, xiv = law.coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], fnw)
         wall_force[iw] = -(fnv + ftv).sum(axis=0)
+        wall_torque[iw] = -np.cross(point - (walls.anchor[iw] + offsets[iw]), fnv + ftv).sum(axis=0)
         wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])
         wfn.append(fnv); wft.append(ftv); wxi.append(xiv)
 
@@ -185,4 +192,5 @@ def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
         return np.concatenate(chunks) if chunks else np.zeros(empty_shape)
     return dict(wall_particle=joined(wp, (0,)).astype(np.int64), wall=joined(ww, (0,)).astype(np.int64),
                 wall_overlap=joined(wov, (0,)), wall_normal_force=joined(wfn, (0, 3)),
-                wall_tangential_force=joined(wft, (0, 3)), wall_xi=joined(wxi, (0, 3)), wall_force=wall_force)
+                wall_tangential_force=joined(wft, (0, 3)), wall_xi=joined(wxi, (0, 3)), wall_force=wall_force,
+                wall_torque=wall_torque)

@@ -16,6 +16,7 @@ from .laws import LawDeclaration
 # Every law declared (each has its header in kernels/ and its switch in kernels/contact_laws.cuh).
 DECLARED_LAWS = (LINEAR,)
 from .physics import ContactTables, contact_tables, particle_masses, rotation_on
+from .walls import WallSet
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,8 @@ class Features:
     clamp_normal: bool
     extrapolate_velocity: bool
     extrapolate_linear: bool = False   # velocity_estimate "extrapolated2": v + dt/2 (2 a(t-dt) - a(t-2dt))
+    wall_kinds: tuple = ()             # wall_geometry kinds present (a plane-only scene: (PLANE,))
+    moving_walls: bool = False         # a wall translates, spins or is taken away
 
     def as_dict(self):
         return asdict(self)
@@ -42,9 +45,7 @@ class Model:
     tables: ContactTables
     dt: float
     gravity: np.ndarray
-    walls_point: np.ndarray    # (W, 3)
-    walls_normal: np.ndarray   # (W, 3) unit
-    walls_material: np.ndarray # (W,)
+    walls: WallSet             # geometry, material and motion of each wall
     lo: np.ndarray
     hi: np.ndarray
     periodic: np.ndarray
@@ -68,6 +69,7 @@ class Model:
         p = scene.particles
         r_max = float(p.radius.max())
         rotation = rotation_on(opt, tables)
+        walls = WallSet.from_scene(scene)
         feats = Features(
             friction=tables.friction,
             rotation=rotation,
@@ -81,17 +83,11 @@ class Model:
             clamp_normal=bool(opt.clamp_normal),
             extrapolate_velocity=opt.velocity_estimate == "extrapolated",
             extrapolate_linear=opt.velocity_estimate == "extrapolated2",
+            wall_kinds=walls.kinds,
+            moving_walls=walls.moving,
         )
-        if scene.walls:
-            pts = np.array([w.point for w in scene.walls], float)
-            nrm = np.array([w.normal for w in scene.walls], float)
-            nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
-            wm = np.array([w.material for w in scene.walls], np.int32)
-        else:
-            pts = nrm = np.zeros((0, 3))
-            wm = np.zeros(0, np.int32)
         skin = opt.skin * 2 * r_max
-        return cls(feats, tables, float(scene.dt), np.asarray(scene.gravity, float), pts, nrm, wm,
+        return cls(feats, tables, float(scene.dt), np.asarray(scene.gravity, float), walls,
                    np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
                    np.asarray(scene.domain.periodic, bool), skin, 2 * r_max + skin, r_max,
                    float(opt.max_overlap), int(opt.check_every), opt.precision, float(particle_masses(scene)[0]))

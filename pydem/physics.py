@@ -275,6 +275,9 @@ def check_time_step(scene) -> None:
                               f"'{scene.options.velocity_estimate}' velocity estimate for the lightest, most damped "
                               f"contact in a dense packing (normal k, gamma; tangential kt, gamma_t); use a smaller dt, another run.velocity_estimate, or set "
                               "time.allow_large_dt = true")
+    if any(w.motion for w in scene.walls):
+        from .wall_checks import check_wall_speeds
+        check_wall_speeds(scene, scene.options.skin * 2 * float(scene.particles.radius.max()))
     if dt > tc / 20:
         warnings.warn(f"time.dt = {dt:.4g} s exceeds t_c/20 = {tc / 20:.4g} s; DEM practice is about t_c/50",
                       stacklevel=3)

@@ -14,7 +14,7 @@ import tomllib
 import numpy as np
 
 from . import generators
-from .config import Domain, Material, Options, PairParams, Particles, Scene, Wall
+from .config import Domain, Material, Options, PairParams, Particles, Scene, Wall, WallMotion
 from .errors import ConfigError
 
 _NUM = (int, float)
@@ -37,7 +37,7 @@ class RunSpec:
 # the [[particles]] keys each generator reads (besides generator, material, velocity, angular_velocity)
 _GENERATOR_KEYS = {"lattice": ("counts", "spacing", "origin", "jitter", "radius", "seed"),
                    "random": ("count", "lo", "hi", "radius", "seed"), "file": ("file",)}
-_GROUP_KEYS = ("generator", "material", "velocity", "angular_velocity")
+_GROUP_KEYS = ("generator", "material", "velocity", "angular_velocity", "clear_of_walls")
 
 _SCHEMA = {
     "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
@@ -48,10 +48,14 @@ _SCHEMA = {
                   "gamma_t": _NUM, "mu": _NUM},
     "pairs": {"a": (int, str), "b": (int, str), "k": _NUM, "gamma": _NUM, "restitution": _NUM, "kt": _NUM,
               "gamma_t": _NUM, "mu": _NUM},
-    "walls": {"point": list, "normal": list, "material": (int, str)},
+    "walls": {"shape": str, "point": list, "normal": list, "axis": list, "material": (int, str), "radius": _NUM,
+              "radii": list, "z_range": list, "caps": list, "inside": bool, "hole_radius": _NUM, "slot": dict,
+              "velocity": list, "angular_velocity": _NUM, "motion": list, "until": _NUM},
+    "walls.slot": {"direction": list, "half_length": _NUM, "half_width": _NUM},
+    "walls.motion": {"start": _NUM, "velocity": list, "angular_velocity": _NUM},
     "particles": {"generator": str, "material": (int, str), "radius": (int, float, dict), "velocity": list,
                   "angular_velocity": list, "seed": int, "counts": list, "spacing": _NUM, "origin": list,
-                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str},
+                  "jitter": _NUM, "count": int, "lo": list, "hi": list, "file": str, "clear_of_walls": bool},
     "time": {"dt": _NUM, "dt_factor": _NUM, "duration": _NUM, "steps": int, "allow_large_dt": bool},
     "output": {"dir": str, "every": int, "interval": _NUM, "contacts": bool, "checkpoint_every": int},
     "run": {"backend": str, "precision": str, "skin": _NUM, "velocity_estimate": str, "clamp_normal": bool,
@@ -143,7 +147,7 @@ def scene_identity(path: str | Path) -> tuple[str, int]:
         data = tomllib.loads(path.read_bytes().decode("utf-8"))
         n = 0
         for t in data["particles"]:
-            gen = t["generator"]
+            gen = t["generator"] if not t.get("clear_of_walls") else None     # (its count needs the walls)
             if gen == "lattice":
                 counts = t["counts"]
                 if not (len(counts) == 3 and all(isinstance(c, int) and not isinstance(c, bool) and c >= 1
@@ -194,7 +198,7 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     domain = Domain(lo, hi, periodic)
 
     walls = _walls(data, dom, lo, hi, periodic, materials)
-    particles = _particles(data, materials, base)
+    particles = _particles(data, materials, base, walls)
 
     tm = data.get("time", {})
     ro = data.get("run", {})
@@ -209,12 +213,46 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     return scene, _run_spec(data, tm, scene.name)
 
 
+def _wall(i: int, t: dict, materials) -> Wall:
+    """One [[walls]] entry (wall_checks validates the values; here the keys and their types)."""
+    at = f"walls[{i}]"
+    shape = t.get("shape", "plane")
+    need = {"plane": ("normal",), "cylinder": ("axis", "radius"), "cone": ("axis", "radii", "z_range")}.get(shape, ())
+    for key in ("point",) + need:
+        if key not in t:
+            raise ConfigError(f"{at}.{key}", None, f"is required for a {shape} wall")
+    slot = None
+    if "slot" in t:
+        _check_table(f"{at}.slot", "walls.slot", t["slot"])
+        sl = t["slot"]
+        slot = (_vec3(f"{at}.slot.direction", sl.get("direction")), sl.get("half_length"), sl.get("half_width"))
+    if "motion" in t and ("velocity" in t or "angular_velocity" in t):
+        raise ConfigError(f"{at}.motion", t["motion"], "give motion segments or a constant velocity/angular_velocity, "
+                          "not both")
+    segs = t.get("motion", [])
+    if "velocity" in t or "angular_velocity" in t:
+        segs = [{"start": 0.0, "velocity": t.get("velocity", [0.0, 0.0, 0.0]),
+                 "angular_velocity": t.get("angular_velocity", 0.0)}]
+    motion = []
+    for k, seg in enumerate(segs):
+        if not isinstance(seg, dict):
+            raise ConfigError(f"{at}.motion[{k}]", seg, "must be a table {start, velocity, angular_velocity}")
+        _check_table(f"{at}.motion[{k}]", "walls.motion", seg)
+        motion.append(WallMotion(float(seg.get("start", 0.0)), _vec3(f"{at}.motion[{k}].velocity",
+                                                                      seg.get("velocity", [0.0, 0.0, 0.0])),
+                                 float(seg.get("angular_velocity", 0.0))))
+    vec = {key: _vec3(f"{at}.{key}", t[key]) for key in ("normal", "axis") if key in t}
+    pairs = {key: tuple(t[key]) for key in ("radii", "z_range") if key in t}
+    return Wall(_vec3(f"{at}.point", t["point"]), vec.get("normal"), _material_index(f"{at}.material",
+                t.get("material", 0), materials), shape=shape, axis=vec.get("axis"), radius=t.get("radius"),
+                radii=pairs.get("radii"), z_range=pairs.get("z_range"),
+                caps=tuple(t.get("caps", (False, False))), inside=t.get("inside", True),
+                hole_radius=t.get("hole_radius"), slot=slot, motion=tuple(motion), until=t.get("until"))
+
+
 def _walls(data: dict, dom: dict, lo, hi, periodic, materials) -> list:
     """The [[walls]] entries, then the domain's box walls (domain.box_walls) on its closed axes."""
-    walls = []
-    for i, t in enumerate(data.get("walls", [])):
-        walls.append(Wall(_vec3(f"walls[{i}].point", t.get("point")), _vec3(f"walls[{i}].normal", t.get("normal")),
-                          _material_index(f"walls[{i}].material", t.get("material", 0), materials)))
+    walls = [_wall(i, t, materials) for i, t in enumerate(data.get("walls", []))]
     if dom.get("box_walls", False):
         wm = _material_index("domain.wall_material", dom.get("wall_material", 0), materials)
         for ax in range(3):
@@ -228,12 +266,30 @@ def _walls(data: dict, dom: dict, lo, hi, periodic, materials) -> list:
     return walls
 
 
-def _particles(data: dict, materials, base: Path) -> Particles:
-    """Every [[particles]] group, joined (ids 0 .. N-1 unless every group gives its own)."""
+def _drop_touching_walls(part: dict, walls) -> None:
+    """Keep the group's particles that touch no wall (a lattice filling a cylinder or a cone)."""
+    if not walls or not len(part["position"]):
+        return
+    from .walls import WallSet
+    ws = WallSet.from_walls(walls)
+    keep = np.ones(len(part["position"]), bool)
+    for iw in range(len(ws)):
+        keep &= ws.overlap(iw, part["position"], part["radius"], 0.0) <= 0
+    for key, val in part.items():
+        if isinstance(val, np.ndarray) and len(val) == len(keep):
+            part[key] = val[keep]
+
+
+def _particles(data: dict, materials, base: Path, walls=()) -> Particles:
+    """Every [[particles]] group, joined (ids 0 .. N-1 unless every group gives its own); a group with
+    clear_of_walls keeps only its particles that touch no wall."""
     groups = data.get("particles", [])
     if not groups:
         raise ConfigError("particles", [], "at least one [[particles]] group is needed")
     parts = [_particle_group(f"particles[{i}]", t, materials, base) for i, t in enumerate(groups)]
+    for t, part in zip(groups, parts):
+        if t.get("clear_of_walls", False):
+            _drop_touching_walls(part, walls)
 
     def joined(key):
         return np.concatenate([p[key] for p in parts])

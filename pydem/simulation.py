@@ -157,6 +157,7 @@ class Simulation(Driver):
         cls = backend_class(self.backend_name)
         self.backend: Backend = cls(self.model, initial_arrays(scene))
         self.step = int(_step)
+        self.backend.step = self.step          # (the walls' time: a restart finds them where they were)
         if _raw is None:
             self.backend.prime()
         else:

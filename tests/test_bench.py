@@ -21,8 +21,8 @@ def test_gpu_bench_build_equals_the_validated_scene(name, fn):
     scene = fn(6, backend="numpy")
     ref = Model.from_scene(scene)
     assert np.array_equal(arrays["position"], scene.particles.position)
-    assert np.array_equal(model.hi, ref.hi) and np.array_equal(model.walls_point, ref.walls_point)
-    assert np.array_equal(model.walls_normal, ref.walls_normal) and model.features == ref.features
+    assert np.array_equal(model.hi, ref.hi) and np.array_equal(model.walls.rows, ref.walls.rows)
+    assert model.features == ref.features
     assert model.dt == ref.dt and model.skin == ref.skin
 
 

@@ -89,7 +89,7 @@ def test_contact_forces_sum_to_backend_forces():
     for p, fn, ft, w in zip(c["wall_particle"], c["wall_normal_force"], c["wall_tangential_force"], c["wall"]):
         ip = pos[int(p)]
         F[ip] += fn + ft
-        T[ip] += r[ip] * np.cross(-s.model.walls_normal[w], ft)
+        T[ip] += r[ip] * np.cross(-s.model.walls.axis[w], ft)     # (planes: the axis is the normal)
     be = s.backend
     Fb, Tb = be._forces(*be.velocity_estimate(), commit=False)
     o = np.argsort(be.id)

@@ -156,6 +156,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
         self.n_rebuilds = 0
         self.phase_events = None                  # a list to time the re-sort's phases into (pydem bench)
         self.step = 0
+        self.build_step = 0                       # the step of the last list build (the walls' place then)
         self._stepped = False
         if sort:
             self._resort()
@@ -331,7 +332,11 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
             # re-sort at 0.4 skin, or sooner when the next check could already find the path past the list's
             # limit (skin/2): fast particles move a good part of the skin in one step
             step_rate = (p - self._path_prev) / self._since_check if self._since_check else 0.0
-            if p > half_skin or p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
+            # a moving wall: its travel from the list build to the end of the next interval (exact in t)
+            wall = self.model.walls.travel(self.build_step * self.model.dt,
+                                           (step0 + s + max(interval, 1)) * self.model.dt) if self.f.moving_walls else 0.0
+            if p > half_skin or wall > half_skin or \
+                    p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
                 # (_path_max raised what was recorded: its row indices are in the order before this re-sort)
                 self._resort()
                 p = 0.0
@@ -345,6 +350,9 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
                     interval = int(max(1, min(16, (half_skin - p) / (4.0 * rate))))
                 elif k:
                     interval = 8
+                while self.f.moving_walls and interval > 1 and self.model.walls.travel(
+                        self.build_step * self.model.dt, (step0 + s + interval) * self.model.dt) > half_skin:
+                    interval //= 2                 # a wall near the list's reach: check sooner
                 self._path_prev, self._since_check = p, 0
             todo = min(interval, nsteps - s)
             for q in range(todo):

@@ -175,11 +175,12 @@ class CudaResort:
         self.maxpath.fill(0)
         self.n_rebuilds += 1
         self._path_prev, self._since_check = 0.0, 0
+        self.build_step = self.step
 
     def _launch_build(self, perm, cells, mode):
         """One pass of the list build (mode: BUILD_COUNT or BUILD_WRITE)."""
         args = (self.X[self.cur], self.VH, self.rad, cells, perm, self.hcount, self.hidx, self.hxi, self.need,
-                self.err, np.int32(self.n), np.int32(mode))
+                self.err, np.int32(self.n), np.int32(mode), np.int64(self.step))
         self.k_build(*self._grid(), tuple(self._null if a is None else a for a in args))
 
     def _build(self, perm, cells):

@@ -264,8 +264,10 @@ class CudaStateIO:
         wsel = rpart < 0
         wp, ww, wxi = rid[wsel], (-1 - rpart[wsel]).astype(np.int64), rxi[wsel]
         wi = np.searchsorted(sid, wp)
-        wov = np.array([r[a] - (pos[a] - m.walls_point[w]) @ m.walls_normal[w] for a, w in zip(wi, ww)],
-                       dtype=np.float64).reshape(-1)
+        wov = np.zeros(len(wi))
+        for w in np.unique(ww):
+            sel = ww == w
+            wov[sel] = m.walls.overlap(int(w), pos[wi[sel]], r[wi[sel]], self.step * m.dt)
         ow = np.lexsort((ww, wp))
         return dict(i=i[o], j=j[o], overlap=ov[o], xi=xi[o], wall_particle=wp[ow], wall=ww[ow],
                     wall_overlap=wov[ow], wall_xi=wxi[ow])
@@ -311,7 +313,8 @@ class CudaStateIO:
             bufs["Xprev"] = self.X[1 - self.cur]
         out = {f"cuda_rows_{k}": v.get() for k, v in bufs.items() if v is not None}
         out["cuda_rows_id"] = out["cuda_rows_id"].astype(np.int64)
-        out["cuda_rows_check"] = np.array([self._path_prev, self._since_check, 1.0 if self._stepped else 0.0])
+        out["cuda_rows_check"] = np.array([self._path_prev, self._since_check, 1.0 if self._stepped else 0.0,
+                                           float(self.build_step)])
         return out
 
     def _load_device_rows(self, raw: dict) -> bool:
@@ -350,6 +353,8 @@ class CudaStateIO:
         self.maxpath[...] = cp.asarray(g["maxpath"])
         self._path_prev, self._since_check = float(g["check"][0]), int(g["check"][1])
         self._stepped = ("prev" if "Xprev" in g else "cur") if g["check"][2] else False
+        if len(g["check"]) > 3:                 # the list build's step (where the walls were then)
+            self.build_step = int(g["check"][3])
         self.err.fill(0)
         return True
 

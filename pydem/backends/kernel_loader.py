@@ -109,9 +109,31 @@ def defines(model, r0: float, m0: float, slots: int = 12, id64: bool = False, fe
     out += [f"-DHBITS={int(grid.bits)}", f"-DP_SKIN={_lit(model.skin)}", f"-DP_STALE={_lit(0.5 * model.skin)}",
             f"-DP_MAXOV={state_literal(model.max_overlap)}"]
     if f.walls:
-        rows = ["{" + ",".join([_lit(v) for v in model.walls_point[w]] + [_lit(v) for v in model.walls_normal[w]]
-                               + [str(int(model.walls_material[w]))]) + "}" for w in range(f.walls)]
-        out.append("-DWALLS_INIT={" + ",".join(rows) + "}")
+        out += wall_defines(model.walls, f.moving_walls)
+    return out
+
+
+def _c_array(values) -> str:
+    """A C initializer of nested lists of floats; an infinity becomes +-1e300 (no inf literal in a
+    constant initializer; the geometry and the time tests treat 1e300 as never reached)."""
+    if isinstance(values, (list, tuple, np.ndarray)):
+        return "{" + ",".join(_c_array(v) for v in values) + "}"
+    v = float(values)
+    return _lit(v) if np.isfinite(v) else ("1e300" if v > 0 else "-1e300")
+
+
+def wall_defines(walls, moving: bool) -> list[str]:
+    """The walls' -D flags: geometry rows, materials, the kinds present and, for a scene whose walls move,
+    their motion (a scene of fixed planes compiles none of the rest)."""
+    from ..wall_geometry import wall_geometry_defines
+    out = ["-DWALLS_INIT=" + _c_array(walls.rows),
+           "-DWALL_MAT_INIT={" + ",".join(str(int(m)) for m in walls.material) + "}"]
+    out += list(wall_geometry_defines(walls.rows))
+    if moving:
+        segs = np.concatenate([walls.seg_start[:, :, None], walls.seg_velocity, walls.seg_spin[:, :, None]], axis=2)
+        out += ["-DWALL_MOTION", f"-DWALL_NSEG={segs.shape[1]}",
+                "-DWALL_AXIS_INIT=" + _c_array(np.concatenate([walls.anchor, walls.axis], axis=1)),
+                "-DWALL_SEGS_INIT=" + _c_array(segs), "-DWALL_UNTIL_INIT=" + _c_array(walls.until)]
     return out
 
 
@@ -158,7 +180,8 @@ def define_value(flags, name: str, default: int) -> int:
 
 # switches that defines() sets from the scene (with P_*, NC*, PERIODIC_*): not tuning knobs
 SCENE_KEYS = ("FRICTION", "ROTATION", "POLY", "NWALLS", "GRAVITY", "DAMPING", "MATERIALS", "CLAMP", "EXTRAP",
-              "EXTRAP2", "HAS_BETA", "REAL_DOUBLE", "CREAL_DOUBLE", "ID64", "SLOTS", "HBITS", "WALLS_INIT")
+              "EXTRAP2", "HAS_BETA", "REAL_DOUBLE", "CREAL_DOUBLE", "ID64", "SLOTS", "HBITS", "WALLS_INIT",
+              "WALL_MOTION")
 # the step kernels' launch knobs, each a positive integer; the host reads STEP_BLOCK for its launches
 INTEGER_KNOBS = ("STEP_BLOCK", "STEP_MINBLOCKS")
 
@@ -174,7 +197,7 @@ def tuning_defines() -> tuple:
         raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: only -D flags are allowed, not {bad[0]!r}")
     for f in extra:
         key, v = split_define(f)
-        if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_", "LAW_")):
+        if key in SCENE_KEYS or key.startswith(("P_", "NC", "PERIODIC_", "LAW_", "WALL")):
             raise ValueError(f"PYDEM_KERNEL_DEFINES = {env!r}: {key} is set by the scene (kernel_loader.defines); "
                              "a tuning flag may not change it (the host's buffers follow the scene's value)")
         if key not in INTEGER_KNOBS:

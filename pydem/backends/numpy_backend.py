@@ -70,8 +70,9 @@ class NumpyBackend(NumpyContactPhases, Backend):
         self._rebuild(history=None)
 
     # ---- pair list ------------------------------------------------------------------------------
-    def _rebuild(self, history, x_ref=None):
-        """Sort by (cell key, id), rebuild pairs, and carry history rows over by partner id."""
+    def _rebuild(self, history, x_ref=None, build_step=None):
+        """Sort by (cell key, id), rebuild pairs, and carry history rows over by partner id; build_step:
+        the step x_ref is from (default now: a restart passes the original build's)."""
         if history is None and self.pi is not None:
             history = self.history_rows()
         if x_ref is None:
@@ -88,8 +89,11 @@ class NumpyBackend(NumpyContactPhases, Backend):
                                               self.id, keys[order], cell[order], self.model.skin)
         self.shift = shift.astype(self.dtype) if np.any(self.model.periodic) else None
         # walls: only particles within r + skin of a wall at the rebuild can touch it before the next one
-        self.wall_cand = [np.flatnonzero(self.r - (x_ref - m_p) @ m_n > -self.model.skin)
-                          for m_p, m_n in zip(self.model.walls_point, self.model.walls_normal)]
+        self.build_step = self.step if build_step is None else int(build_step)
+        walls, t = self.model.walls, self.build_step * self.model.dt
+        self.t_build = t
+        self.wall_cand = [np.flatnonzero(walls.overlap(iw, x_ref, self.r, t) > -self.model.skin)
+                          for iw in range(len(walls))]
         self.pair_contact = np.zeros(len(self.pi), bool)
         self.pair_xi = np.zeros((len(self.pi), 3), self.fdtype) if self.model.features.friction else None
         self.n_rebuilds += 1
@@ -106,8 +110,13 @@ class NumpyBackend(NumpyContactPhases, Backend):
             setattr(self, name, val[order])
 
     def _needs_rebuild(self) -> bool:
+        """A particle moved more than half the skin since the list build, or a wall did (the wall lists
+        hold what was within the skin of a wall then: the two halves keep them complete)."""
+        m = self.model
+        if m.features.moving_walls and m.walls.travel(self.t_build, self.step * m.dt) > 0.5 * m.skin:
+            return True
         d = self.x - self.x_ref
-        return float(np.max(np.einsum("ij,ij->i", d, d))) > (0.5 * self.model.skin) ** 2
+        return float(np.max(np.einsum("ij,ij->i", d, d))) > (0.5 * m.skin) ** 2
 
     def _check_inside(self, step=None, x=None, ids=None):
         """Stop with the step and ids of the rows of x (default: all) outside the domain on a closed axis."""
@@ -258,32 +267,25 @@ class NumpyBackend(NumpyContactPhases, Backend):
 
     def _wall_forces(self, v, w, F, T, commit):
         m, f, fd = self.model, self.model.features, self.fdtype
+        walls, t = m.walls, self.step * m.dt
         for iw in range(f.walls):
-            nrm_w = m.walls_normal[iw]
             cand = self.wall_cand[iw]
-            delta_all = self.r[cand] - (self.x[cand] - m.walls_point[iw]) @ nrm_w
+            delta_all, nrm_all, point_all = walls.contact(iw, self.x[cand], self.r[cand], t)
             touch = delta_all > 0
             c = cand[touch]
             if commit:
                 self.wall_contact[cand, iw] = touch
             first = delta_prev = None
-            if commit and self.law.ended_force is not None:
+            if commit and self.law.ended_force is not None and walls.present(iw, t):
                 # the phase of the first and last step: touching at the previous step is an overlap there
-                # > 0, from x - v_half dt (walls are fixed; every build, as the kernels, whose
-                # frictionless walls keep no touch state)
+                # > 0, from x - v_half dt and the wall then (every build, as the kernels, whose frictionless
+                # walls keep no touch state); a wall taken away ends its contacts with no correction
                 x_prev = self.x[cand] - self.dtype(m.dt) * self.v[cand]
-                prev_all = self.r[cand] - (x_prev - m.walls_point[iw]) @ nrm_w
+                prev_all = walls.overlap(iw, x_prev, self.r[cand], t - m.dt)
                 before = prev_all > 0
                 ended = ~touch & before
                 if np.any(ended):
-                    e = cand[ended]
-                    nrm_e = np.broadcast_to((-nrm_w).astype(fd), (len(e), 3))
-                    L = self.law.at(self.law_table, m.walls_material[iw], self.mat[e], fd)
-                    fe = self.law.ended_force(L, delta_all[ended].astype(fd), prev_all[ended].astype(fd), nrm_e,
-                                              self.m[e].astype(fd), m.dt, f)
-                    if self.f_ended is None:
-                        self.f_ended = np.zeros((len(self.x), 3), self.dtype)
-                    self.f_ended[e] += fe
+                    self._wall_ended(iw, cand[ended], delta_all[ended], prev_all[ended], nrm_all[ended])
                 delta_prev = prev_all[touch].astype(fd)
                 first = ~before[touch]
             if len(c) == 0:
@@ -292,18 +294,20 @@ class NumpyBackend(NumpyContactPhases, Backend):
                 continue
             delta = delta_all[touch].astype(fd)
             self._check_overlap(delta, c, None)
-            nrm = np.broadcast_to((-nrm_w).astype(fd), (len(c), 3))   # N points from particle to wall
+            nrm = nrm_all[touch].astype(fd)                            # N points from particle to wall
             vi = v[c].astype(fd)
+            if f.moving_walls:                                         # relative to the wall's surface
+                vi = vi - walls.surface_velocity(iw, point_all[touch], t).astype(fd)
             ddot = m_eff = vc = xi = None
             if f.damping:                                              # m_eff = m_i at a wall
-                m_eff, ddot = self.m[c].astype(fd), vi @ (-nrm_w).astype(fd)
+                m_eff, ddot = self.m[c].astype(fd), law.dot_rows(vi, nrm)
             if f.friction:
                 ri = self.r[c].astype(fd)
                 vc = vi
                 if f.rotation:
                     vc = vi + law.cross_rows(ri[:, None] * w[c].astype(fd), nrm)
                 xi = self.wall_xi[c, iw]
-            L = self.law.at(self.law_table, m.walls_material[iw], self.mat[c], fd)
+            L = self.law.at(self.law_table, walls.material[iw], self.mat[c], fd)
             fw, nxf, xi = self.law.contact_force(L, delta, nrm, ddot, vc, m_eff, xi, m.dt, f, delta_prev, first)
             if f.friction:
                 if f.rotation:
@@ -312,6 +316,16 @@ class NumpyBackend(NumpyContactPhases, Backend):
                     self.wall_xi[cand, iw] = 0
                     self.wall_xi[c, iw] = xi
             F[c] += fw
+
+    def _wall_ended(self, iw, e, delta, prev, nrm):
+        """Add the deferred corrections of the contacts of rows e with wall iw that ended in this step."""
+        fd = self.fdtype
+        L = self.law.at(self.law_table, self.model.walls.material[iw], self.mat[e], fd)
+        fe = self.law.ended_force(L, delta.astype(fd), prev.astype(fd), nrm.astype(fd), self.m[e].astype(fd),
+                                  self.model.dt, self.model.features)
+        if self.f_ended is None:
+            self.f_ended = np.zeros((len(self.x), 3), self.dtype)
+        self.f_ended[e] += fe
 
     def _check_overlap(self, delta, ci, cj, rmin=None):
         if rmin is None:
@@ -424,13 +438,21 @@ class NumpyBackend(NumpyContactPhases, Backend):
         ov = (self.r[pi] + self.r[pj]).astype(np.float64) - np.linalg.norm(d, axis=1)
         xi = self.pair_xi[c].astype(np.float64) if self.pair_xi is not None else np.zeros((len(c), 3))
         wi, ww = np.nonzero(self.wall_contact)
-        wov = np.array([self.r[i] - (self.x[i] - self.model.walls_point[w]) @ self.model.walls_normal[w]
-                        for i, w in zip(wi, ww)], dtype=np.float64).reshape(-1)
+        wov = self.wall_overlaps(wi, ww)
         wxi = self.wall_xi[wi, ww].astype(np.float64) if self.wall_xi is not None else np.zeros((len(wi), 3))
         o = np.lexsort((self.id[pj], self.id[pi]))
         ow = np.lexsort((ww, self.id[wi]))
         return dict(i=self.id[pi][o], j=self.id[pj][o], overlap=ov[o], xi=xi[o],
                     wall_particle=self.id[wi][ow], wall=ww[ow].astype(np.int64), wall_overlap=wov[ow], wall_xi=wxi[ow])
+
+    def wall_overlaps(self, rows, walls) -> np.ndarray:
+        """The overlap of each (row, wall) pair given, at the current positions and time."""
+        out = np.zeros(len(rows))
+        t = self.step * self.model.dt
+        for iw in np.unique(walls):
+            sel = walls == iw
+            out[sel] = self.model.walls.overlap(int(iw), self.x[rows[sel]], self.r[rows[sel]], t)
+        return out
 
     # ---- checkpoint / restore (exact continuation) -----------------------------------------------
     def raw_state(self) -> dict:
@@ -443,6 +465,8 @@ class NumpyBackend(NumpyContactPhases, Backend):
             out["a_prev2"] = self.a_prev2[o]
             if self.w is not None:
                 out["alpha_prev2"] = self.alpha_prev2[o]
+        if self.model.features.moving_walls:       # where the walls were at the build (their lists' skin)
+            out["build_step"] = np.full(len(o), self.build_step, np.int64)
         hist = self.history_rows()
         out.update({f"history_{k}": v for k, v in hist.items()})
         return out
@@ -469,4 +493,5 @@ class NumpyBackend(NumpyContactPhases, Backend):
             self.wall_xi = np.zeros((n, nw, 3), self.fdtype)
         self.pi = None
         hist = {k[len("history_"):]: np.asarray(v) for k, v in raw.items() if k.startswith("history_")}
-        self._rebuild(history=hist, x_ref=np.asarray(raw["x_ref"], self.dtype)[o])
+        build_step = int(np.min(raw["build_step"])) if len(raw.get("build_step", ())) else None
+        self._rebuild(history=hist, x_ref=np.asarray(raw["x_ref"], self.dtype)[o], build_step=build_step)

@@ -29,6 +29,7 @@ import numpy as np
 
 from . import scenes as bench_scenes
 from ..model import Model
+from ..walls import WallSet
 from ..physics import particle_masses
 
 
@@ -39,8 +40,7 @@ def build(scene_name, n_side, precision, friction):
     pos, hi = bench_scenes.positions(scene_name, n_side)
     hi = np.asarray(hi, float)
     n = len(pos)
-    pts = np.array([w.point for w in bench_scenes._box_walls(tuple(hi))], float)
-    model = replace(m, hi=hi, walls_point=pts)
+    model = replace(m, hi=hi, walls=WallSet.from_walls(bench_scenes._box_walls(tuple(hi))))
     mass = float(particle_masses(small)[0])
     arrays = dict(id=np.arange(n, dtype=np.int64), position=pos, velocity=np.zeros((n, 3)),
                   angular_velocity=np.zeros((n, 3)), radius=np.full(n, 0.5e-3), mass=np.full(n, mass),

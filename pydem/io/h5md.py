@@ -10,6 +10,7 @@
                                also on the element group, as before) and on each `time` (s); id and
                                material have a `description` instead (no unit)
     /observables/wall_force/{step,time,value (1, W, 3)}     when the scene has walls
+    /observables/wall_torque/{step,time,value (1, W, 3)}    the same, torque about each wall's point
     /contacts/...              optional: i, j, overlap, normal_force, tangential_force, xi, branch,
                                wall_particle, wall, wall_overlap, wall_normal_force,
                                wall_tangential_force, wall_xi (see pydem/contact_forces.py for conventions);
@@ -143,6 +144,14 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
         g["time"].attrs["unit"] = "s"
         g["value"].attrs["unit"] = g.attrs["unit"] = "N"
         g.attrs["meaning"] = "total force the particles exert on each wall (scene order)"
+    if contacts is not None and "wall_torque" in contacts and len(contacts["wall_torque"]):
+        g = f.create_group("observables/wall_torque")
+        g.create_dataset("step", data=np.array([step], np.int64))
+        g.create_dataset("time", data=np.array([time], np.float64))
+        g.create_dataset("value", data=np.asarray(contacts["wall_torque"], np.float64)[None])
+        g["time"].attrs["unit"] = "s"
+        g["value"].attrs["unit"] = g.attrs["unit"] = "N m"
+        g.attrs["meaning"] = "torque the particles exert on each wall about its point at this time (scene order)"
     if contacts is not None and meta.get("write_contacts", True):
         c = f.create_group("contacts")
         c.attrs["step"], c.attrs["time"] = step, time
@@ -277,6 +286,8 @@ def read_h5md(f, path, contacts: bool = True) -> dict:
             if b is not None else (False,) * 3
     if "observables/wall_force/value" in f:
         out["wall_force"] = _read(f, path, "observables/wall_force/value")[-1]
+    if "observables/wall_torque/value" in f:
+        out["wall_torque"] = _read(f, path, "observables/wall_torque/value")[-1]
     if contacts and "contacts" in f:
         out["contacts"] = {k: _read(f, path, f"contacts/{k}") for k in CONTACT_FIELDS}
     return out

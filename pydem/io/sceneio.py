@@ -53,7 +53,7 @@ def scene_arrays(scene) -> dict:
 
 
 def scene_from_parts(meta_json: str, arrays: dict):
-    from ..config import Domain, Material, Options, PairParams, Particles, Scene, Wall
+    from ..config import Domain, Material, Options, PairParams, Particles, Scene
     meta = json.loads(meta_json)
     meta.pop("n_particles", None)
 
@@ -64,7 +64,7 @@ def scene_from_parts(meta_json: str, arrays: dict):
         return tuple(tuple(x) if isinstance(x, list) else x for x in value)
     dom = meta.pop("domain")
     domain = Domain(tuple(dom["lo"]), tuple(dom["hi"]), tuple(dom["periodic"]))
-    walls = [Wall(tuple(w["point"]), tuple(w["normal"]), w["material"]) for w in meta.pop("walls")]
+    walls = [_wall(w) for w in meta.pop("walls")]
     materials = [Material(**m) for m in meta.pop("materials")]
     pairs = [PairParams(**p) for p in meta.pop("pairs")]
     options = Options(**meta.pop("options"))
@@ -72,6 +72,21 @@ def scene_from_parts(meta_json: str, arrays: dict):
     meta["gravity"] = tup(meta["gravity"])
     return Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
                  pairs=tuple(pairs), options=options, **meta)
+
+
+def _wall(d: dict):
+    """A Wall from its asdict() form (older files hold only point, normal and material)."""
+    from ..config import Wall, WallMotion
+
+    def vec(v):
+        return None if v is None else tuple(v)
+    slot = d.get("slot")
+    return Wall(tuple(d["point"]), vec(d.get("normal")), d["material"], shape=d.get("shape", "plane"),
+                axis=vec(d.get("axis")), radius=d.get("radius"), radii=vec(d.get("radii")),
+                z_range=vec(d.get("z_range")), caps=tuple(d.get("caps", (False, False))), inside=d.get("inside", True),
+                hole_radius=d.get("hole_radius"), slot=None if slot is None else (tuple(slot[0]), slot[1], slot[2]),
+                motion=tuple(WallMotion(m["start"], tuple(m["velocity"]), m["angular_velocity"])
+                             for m in d.get("motion", ())), until=d.get("until"))
 
 
 def spec_json(spec) -> str:
