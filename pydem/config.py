@@ -149,6 +149,7 @@ class Options:
     overlap_tolerance: float = 0.02       # allowed initial overlap / smaller radius
     max_overlap: float = 0.5              # overlap / smaller radius that stops the run
     check_every: int = 1                  # steps between stability checks (numpy backend)
+    flow_every: int = 50                  # steps between inlet / outlet events
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,11 +166,15 @@ class Scene:
     mixing: str = "mean"
     options: Options = field(default_factory=Options)
     name: str = "scene"
+    inlets: tuple = ()                    # pydem.inlets.Inlet entries
+    outlets: tuple = ()                   # pydem.outlets.Outlet entries
 
     def __post_init__(self):
         object.__setattr__(self, "materials", tuple(self.materials))
         object.__setattr__(self, "walls", tuple(self.walls))
         object.__setattr__(self, "pairs", tuple(self.pairs))
+        object.__setattr__(self, "inlets", tuple(self.inlets))
+        object.__setattr__(self, "outlets", tuple(self.outlets))
         validate_scene(self)
         if self.dt is None:
             from .physics import contact_tables, min_contact_time
@@ -233,6 +238,9 @@ def validate_scene(scene: Scene) -> None:
     _check_walls(scene)
     _check_particles(scene)
     _check_placement(scene, lo, hi)
+    if scene.inlets or scene.outlets:
+        from .flow_checks import check_flow
+        check_flow(scene)
     if scene.dt is not None:
         _finite_positive("time.dt", scene.dt)
     _finite_positive("time.dt_factor", scene.dt_factor)
@@ -251,6 +259,7 @@ def _check_options(scene: Scene) -> None:
     _finite_positive("run.overlap_tolerance", opt.overlap_tolerance, allow_zero=True)
     _finite_positive("run.max_overlap", opt.max_overlap)
     _int_at_least("run.check_every", opt.check_every, 1)
+    _int_at_least("run.flow_every", opt.flow_every, 1)
     _boolean("run.rotation", opt.rotation, allow_none=True)
     _boolean("run.clamp_normal", opt.clamp_normal)
     _boolean("time.allow_large_dt", scene.allow_large_dt)
@@ -298,8 +307,8 @@ def _check_particles(scene: Scene) -> None:
     """Every particle array on its own (the placement in the domain: _check_placement)."""
     p, nmat = scene.particles, len(scene.materials)
     n = len(p)
-    if n == 0:
-        raise ConfigError("particles", 0, "at least one particle is needed")
+    if n == 0 and not scene.inlets:
+        raise ConfigError("particles", 0, "at least one particle is needed (or an inlet that adds them)")
     if not np.all(np.isfinite(p.position)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(p.position), axis=1))[0])
         raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(), "must be finite")
@@ -348,6 +357,8 @@ def _check_placement(scene: Scene, lo, hi) -> None:
                 raise ConfigError(f"particles.position[{bad}]", p.position[bad].tolist(),
                                   f"overlaps wall {i} by {over[bad]:.3g} of its radius (rule: at most "
                                   f"overlap_tolerance = {tol})")
+    if len(p) < 2:
+        return
     from .neighbors import max_initial_overlap
     frac, i, j = max_initial_overlap(p.position, p.radius, lo, hi, d.periodic)
     if frac > tol:

@@ -15,7 +15,7 @@ from .laws import LawDeclaration
 
 # Every law declared (each has its header in kernels/ and its switch in kernels/contact_laws.cuh).
 DECLARED_LAWS = (LINEAR,)
-from .physics import ContactTables, contact_tables, particle_masses, rotation_on
+from .physics import ContactTables, contact_tables, particle_masses, possible_particles, rotation_on
 from .walls import WallSet
 
 
@@ -66,15 +66,15 @@ class Model:
     def from_scene(cls, scene) -> "Model":
         opt = scene.options
         tables = contact_tables(scene)
-        p = scene.particles
-        r_max = float(p.radius.max())
+        radius, mass, material = possible_particles(scene)      # (with what inlets insert)
+        r_max = float(radius.max())
         rotation = rotation_on(opt, tables)
         walls = WallSet.from_scene(scene)
         feats = Features(
             friction=tables.friction,
             rotation=rotation,
-            polydisperse=bool(np.any(p.radius != p.radius[0])) or (p.mass is not None and bool(np.any(p.mass != p.mass[0])))
-            or len(np.unique(p.material)) > 1,
+            polydisperse=bool(np.any(radius != radius[0])) or bool(np.any(mass != mass[0]))
+            or len(np.unique(material)) > 1,
             walls=len(scene.walls),
             periodic=tuple(bool(b) for b in scene.domain.periodic),
             gravity=bool(np.any(np.asarray(scene.gravity) != 0)),
@@ -90,7 +90,7 @@ class Model:
         return cls(feats, tables, float(scene.dt), np.asarray(scene.gravity, float), walls,
                    np.asarray(scene.domain.lo, float), np.asarray(scene.domain.hi, float),
                    np.asarray(scene.domain.periodic, bool), skin, 2 * r_max + skin, r_max,
-                   float(opt.max_overlap), int(opt.check_every), opt.precision, float(particle_masses(scene)[0]))
+                   float(opt.max_overlap), int(opt.check_every), opt.precision, float(mass[0]))
 
 
 def initial_arrays(scene):

@@ -153,18 +153,31 @@ def particle_masses(scene) -> np.ndarray:
     return dens * (4.0 / 3.0) * math.pi * p.radius ** 3
 
 
+def possible_particles(scene) -> tuple:
+    """(radius, mass, material) arrays of the initial particles and of the smallest and largest each
+    inlet inserts: what the contact time, the cells and the build must allow for."""
+    p = scene.particles
+    r, m, mat = [p.radius], [particle_masses(scene)], [p.material]
+    for inlet in scene.inlets:
+        lo, hi = (inlet.radius, inlet.radius) if inlet.radius is not None else inlet.radius_range
+        rr = np.array([lo, hi], float)
+        r.append(rr)
+        m.append(scene.materials[inlet.material].density * (4.0 / 3.0) * math.pi * rr ** 3)
+        mat.append(np.full(2, inlet.material, np.int32))
+    return np.concatenate(r), np.concatenate(m), np.concatenate(mat).astype(np.int32)
+
+
 def _lightest_contacts(scene):
     """(material a, material b, m_eff) of the lightest contact each material pair can form."""
-    p = scene.particles
-    mass = particle_masses(scene)
-    present = np.unique(p.material)
-    mmin = {int(a): float(mass[p.material == a].min()) for a in present}
+    _, mass, material = possible_particles(scene)
+    present = np.unique(material)
+    mmin = {int(a): float(mass[material == a].min()) for a in present}
     out = []
     for a in present:
         for b in present:
             if a <= b:
                 ma, mb = mmin[int(a)], mmin[int(b)]
-                if len(p) > 1 or a != b:
+                if len(scene.particles) > 1 or a != b or scene.inlets:
                     out.append((int(a), int(b), ma * mb / (ma + mb)))
     for w in scene.walls:
         for a in present:
@@ -277,7 +290,7 @@ def check_time_step(scene) -> None:
                               "time.allow_large_dt = true")
     if any(w.motion for w in scene.walls):
         from .wall_checks import check_wall_speeds
-        check_wall_speeds(scene, scene.options.skin * 2 * float(scene.particles.radius.max()))
+        check_wall_speeds(scene, scene.options.skin * 2 * float(possible_particles(scene)[0].max()))
     if dt > tc / 20:
         warnings.warn(f"time.dt = {dt:.4g} s exceeds t_c/20 = {tc / 20:.4g} s; DEM practice is about t_c/50",
                       stacklevel=3)

@@ -23,7 +23,8 @@ def simulation_from_checkpoint(path, backend: str | None = None):
     """(Simulation continued exactly from the checkpoint, the checkpoint dict)."""
     from .simulation import Simulation
     ck = read_checkpoint(path)
-    sim = Simulation(ck["scene"], backend=backend or ck["backend"], _raw=ck["raw"], _step=ck["step"])
+    sim = Simulation(ck["scene"], backend=backend or ck["backend"], _raw=ck["raw"], _step=ck["step"],
+                     _flow=ck.get("flow"))
     if ck["rng_state"] != "none" and sim.rng is not None:
         sim.rng.bit_generator.state = json.loads(ck["rng_state"])
     return sim, ck

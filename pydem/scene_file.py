@@ -15,6 +15,8 @@ import numpy as np
 
 from . import generators
 from .config import Domain, Material, Options, PairParams, Particles, Scene, Wall, WallMotion
+from .inlets import Inlet
+from .outlets import Outlet
 from .errors import ConfigError
 
 _NUM = (int, float)
@@ -41,7 +43,8 @@ _GROUP_KEYS = ("generator", "material", "velocity", "angular_velocity", "clear_o
 
 _SCHEMA = {
     "": {"name": str, "gravity": list, "mixing": str, "domain": dict, "materials": list, "pairs": list,
-         "walls": list, "particles": list, "time": dict, "output": dict, "run": dict, "decomposition": dict},
+         "walls": list, "particles": list, "time": dict, "output": dict, "run": dict, "decomposition": dict,
+         "inlets": list, "outlets": list},
     "decomposition": {"method": str, "rebalance_threshold": _NUM},
     "domain": {"lo": list, "hi": list, "periodic": list, "box_walls": bool, "wall_material": (int, str)},
     "materials": {"name": str, "density": _NUM, "k": _NUM, "gamma": _NUM, "restitution": _NUM, "kt": _NUM,
@@ -59,7 +62,13 @@ _SCHEMA = {
     "time": {"dt": _NUM, "dt_factor": _NUM, "duration": _NUM, "steps": int, "allow_large_dt": bool},
     "output": {"dir": str, "every": int, "interval": _NUM, "contacts": bool, "checkpoint_every": int},
     "run": {"backend": str, "precision": str, "skin": _NUM, "velocity_estimate": str, "clamp_normal": bool,
-            "rotation": bool, "overlap_tolerance": _NUM, "max_overlap": _NUM, "check_every": int},
+            "rotation": bool, "overlap_tolerance": _NUM, "max_overlap": _NUM, "check_every": int,
+            "flow_every": int},
+    "inlets": {"region": str, "lo": list, "hi": list, "centre": list, "normal": list, "disc_radius": _NUM,
+               "particles_per_s": _NUM, "kg_per_s": _NUM, "radius": _NUM, "radius_range": list,
+               "material": (int, str), "velocity": list, "seed": int, "start": _NUM, "stop": _NUM, "attempts": int,
+               "max_per_step": int},
+    "outlets": {"region": str, "lo": list, "hi": list, "point": list, "normal": list},
 }
 
 
@@ -173,7 +182,7 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     _check_table("", "", data)
     for sec in ("domain", "time", "output", "run", "decomposition"):
         _check_table(sec, sec, data.get(sec, {}))
-    for sec in ("materials", "pairs", "walls", "particles"):
+    for sec in ("materials", "pairs", "walls", "particles", "inlets", "outlets"):
         for i, t in enumerate(data.get(sec, [])):
             if not isinstance(t, dict):
                 raise ConfigError(f"{sec}[{i}]", t, "must be a table ([[...]] in TOML)")
@@ -203,8 +212,12 @@ def scene_from_dict(data: dict, base: Path = Path(".")) -> tuple[Scene, RunSpec]
     tm = data.get("time", {})
     ro = data.get("run", {})
     options = Options(**{k: (float(v) if isinstance(v, (int, float)) and not isinstance(v, bool)
-                             and k not in ("check_every",) else v) for k, v in ro.items()})
+                             and k not in ("check_every", "flow_every") else v) for k, v in ro.items()})
+    inlets = [_inlet(i, t, materials) for i, t in enumerate(data.get("inlets", []))]
+    outlets = [Outlet(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in t.items()})
+               for t in data.get("outlets", [])]
     scene = Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
+                  inlets=tuple(inlets), outlets=tuple(outlets),
                   gravity=_vec3("gravity", data.get("gravity", [0, 0, 0])),
                   dt=float(tm["dt"]) if "dt" in tm else None, dt_factor=float(tm.get("dt_factor", 50.0)),
                   allow_large_dt=bool(tm.get("allow_large_dt", False)), pairs=tuple(pairs),
@@ -266,15 +279,24 @@ def _walls(data: dict, dom: dict, lo, hi, periodic, materials) -> list:
     return walls
 
 
+def _inlet(i: int, t: dict, materials) -> Inlet:
+    """One [[inlets]] entry (pydem.inlets.check_inlet validates the values)."""
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in t.items()}
+    if "material" in kw:
+        kw["material"] = _material_index(f"inlets[{i}].material", kw["material"], materials)
+    return Inlet(**kw)
+
+
 def _drop_touching_walls(part: dict, walls) -> None:
-    """Keep the group's particles that touch no wall (a lattice filling a cylinder or a cone)."""
+    """Keep the group's particles that touch no wall and are on the kept side of every cylinder and
+    cone at their height (a lattice filling a silo or a drum)."""
     if not walls or not len(part["position"]):
         return
     from .walls import WallSet
     ws = WallSet.from_walls(walls)
     keep = np.ones(len(part["position"]), bool)
     for iw in range(len(ws)):
-        keep &= ws.overlap(iw, part["position"], part["radius"], 0.0) <= 0
+        keep &= (ws.overlap(iw, part["position"], part["radius"], 0.0) <= 0) & ws.encloses(iw, part["position"])
     for key, val in part.items():
         if isinstance(val, np.ndarray) and len(val) == len(keep):
             part[key] = val[keep]
@@ -284,8 +306,10 @@ def _particles(data: dict, materials, base: Path, walls=()) -> Particles:
     """Every [[particles]] group, joined (ids 0 .. N-1 unless every group gives its own); a group with
     clear_of_walls keeps only its particles that touch no wall."""
     groups = data.get("particles", [])
+    if not groups and data.get("inlets"):
+        return Particles(position=np.zeros((0, 3)), radius=np.zeros(0))
     if not groups:
-        raise ConfigError("particles", [], "at least one [[particles]] group is needed")
+        raise ConfigError("particles", [], "at least one [[particles]] group is needed (or an [[inlets]] entry)")
     parts = [_particle_group(f"particles[{i}]", t, materials, base) for i, t in enumerate(groups)]
     for t, part in zip(groups, parts):
         if t.get("clear_of_walls", False):

@@ -18,10 +18,11 @@ import time as _time
 import numpy as np
 
 from .backends import backend_class
-from .backends.base import Backend
+from .backends.base import Backend, arrays_of_raw
 from .config import Scene
 from .deferred import Deferred
 from .errors import ConfigError
+from .flow import Flow
 from .model import Model, initial_arrays
 
 
@@ -62,6 +63,17 @@ class Driver:
     def _advance(self, nsteps: int) -> None:
         raise NotImplementedError
 
+    def _next_event(self, step: int) -> int | None:
+        """The next step at which particles enter or leave (None: never; pydem/flow.py)."""
+        return None
+
+    def _flow_event(self) -> None:
+        """Remove and insert particles where this step is an inlet / outlet event."""
+
+    def flow_record(self) -> dict | None:
+        """The inlets' states and the insertion / removal log (checkpoints and snapshots keep it)."""
+        return None
+
     def run(self, steps: int | None = None, until: float | None = None, observers=(), chunk: int = 100,
             progress: bool = False):
         """Advance `steps` steps, or up to time `until`; call each observer (every, fn) on schedule."""
@@ -87,11 +99,15 @@ class Driver:
                 for every, _ in observers:
                     nxt = min(nxt, (self.step // every + 1) * every)
                 nxt = min(nxt, self.step + chunk)
+                event = self._next_event(self.step)
+                if event is not None:
+                    nxt = min(nxt, event)
                 t0 = _time.perf_counter()
                 done = nxt - self.step
                 self._advance(done)
-                self.wall_time += _time.perf_counter() - t0
                 self.step = nxt
+                self._flow_event()
+                self.wall_time += _time.perf_counter() - t0
                 if bar:
                     bar.update(done, self.time)
                 for every, fn in observers:
@@ -119,7 +135,11 @@ class Driver:
     # ---- what the writers take (plain data; pydem/io/writer.py) --------------------------------------
     def snapshot_meta(self, kind: str = "snapshot") -> dict:
         from .io.checkpoint import run_meta          # (pydem.io, and h5py with it, only when writing)
-        return run_meta(self.scene, self.backend_name, self.dt, self.model.features.as_dict(), kind)
+        meta = run_meta(self.scene, self.backend_name, self.dt, self.model.features.as_dict(), kind)
+        flow = self.flow_record()
+        if flow is not None:
+            meta["flow"] = flow
+        return meta
 
     def rng_state(self) -> str:
         """The random generator's state as JSON, or "none"."""
@@ -150,12 +170,16 @@ class Driver:
 
 
 class Simulation(Driver):
-    def __init__(self, scene: Scene, backend: str | None = None, _raw: dict | None = None, _step: int = 0):
+    def __init__(self, scene: Scene, backend: str | None = None, _raw: dict | None = None, _step: int = 0,
+                 _flow: dict | None = None):
         self.scene = scene
         self.model = Model.from_scene(scene)
         self.backend_name = backend or scene.options.backend
         cls = backend_class(self.backend_name)
-        self.backend: Backend = cls(self.model, initial_arrays(scene))
+        # a restart after inlets or outlets changed the count holds the rows of its raw state
+        arrays = initial_arrays(scene) if _raw is None or len(_raw["id"]) == len(scene.particles) \
+            else arrays_of_raw(_raw)
+        self.backend: Backend = cls(self.model, arrays)
         self.step = int(_step)
         self.backend.step = self.step          # (the walls' time: a restart finds them where they were)
         if _raw is None:
@@ -163,6 +187,21 @@ class Simulation(Driver):
         else:
             self.backend.load_raw_state(_raw)
         self.wall_time = 0.0
+        self.flow = Flow(scene, self.model, _flow) if (scene.inlets or scene.outlets) else None
+
+    @property
+    def n(self) -> int:
+        return len(self.scene.particles) if self.flow is None else len(self.backend.state()["id"])
+
+    def _flow_event(self) -> None:
+        if self.flow is not None and self.step % self.flow.every == 0:
+            self.backend = self.flow.apply(self.backend, self.step)
+
+    def _next_event(self, step: int) -> int | None:
+        return None if self.flow is None else self.flow.next_event(step)
+
+    def flow_record(self) -> dict | None:
+        return None if self.flow is None else self.flow.record()
 
     @property
     def rng(self):

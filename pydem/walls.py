@@ -128,6 +128,26 @@ class WallSet:
     def overlap(self, iw: int, x, r, t: float) -> np.ndarray:
         return self.contact(iw, x, r, t)[0]
 
+    def encloses(self, iw: int, x: np.ndarray) -> np.ndarray:
+        """(N,) bool at t = 0: for a cylinder or cone, whether each centre is on the side it keeps
+        particles (inside; an outside cylinder: outside) where it is at the centre's height; other walls
+        and heights beyond the shape: True. A fill that must start within a silo uses it."""
+        row = self.rows[iw]
+        kind = int(row[0])
+        if kind not in (geom.CYLINDER, geom.CONE):
+            return np.ones(len(x), bool)
+        rel = np.asarray(x, np.float64) - row[1:4]
+        z = rel @ row[4:7]
+        rho = np.linalg.norm(rel - z[:, None] * row[4:7], axis=1)
+        if kind == geom.CYLINDER:
+            lo = -np.inf if row[16] == geom.END_INFINITE else row[14]
+            hi = np.inf if row[17] == geom.END_INFINITE else row[15]
+            side = rho < row[13] if row[18] else rho > row[13]
+        else:
+            lo, hi = row[14], row[15]
+            side = rho < row[13] + (z - lo) / (hi - lo) * (row[16] - row[13])
+        return side | (z < lo) | (z > hi)
+
     def surface_velocity(self, iw: int, point: np.ndarray, t: float) -> np.ndarray:
         """(N, 3) velocity of wall iw's surface at `point` at time t."""
         v, spin = self.velocity(t)

@@ -27,6 +27,15 @@ import numpy as np
 from ..deferred import Deferred
 
 
+def arrays_of_raw(raw: dict) -> dict:
+    """A backend's constructor arrays holding the rows of raw_state() arrays (load_raw_state then sets
+    the state itself)."""
+    n = len(raw["id"])
+    arrays = dict(id=raw["id"], position=raw["x"], velocity=raw["v_half"], radius=raw["radius"], mass=raw["mass"],
+                  material=raw["material"], angular_velocity=raw.get("w_half", np.zeros((n, 3))))
+    return {k: np.asarray(v) for k, v in arrays.items()}
+
+
 class Backend(abc.ABC):
     name: str = ""            # "numpy" | "cuda" (subdomain variants: "numpy-subdomain", "cuda-subdomain")
     step: int = 0             # the step the state is at
@@ -86,6 +95,14 @@ class Backend(abc.ABC):
         """The backend's own buffers in their order, which a checkpoint stores beside raw_state() for a
         bit-exact restart on the same backend; none here (raw_state() is all a restart needs)."""
         return {}
+
+    def reloaded(self, raw: dict) -> "Backend":
+        """A backend of this kind and model holding the rows of `raw` (raw_state() arrays whose particle
+        count may differ: inlets and outlets change it), at this backend's step."""
+        new = type(self)(self.model, arrays_of_raw(raw))
+        new.step = self.step
+        new.load_raw_state(raw)
+        return new
 
 
 class SubdomainBackend(Backend):

@@ -325,6 +325,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
     def advance(self, nsteps: int, step0: int):
         self._release_finished_copies()
         half_skin = 0.4 * self.model.skin      # re-sort trigger; the list holds up to skin/2 (ERR_STALE)
+        moving = self.model.features.moving_walls
         s = 0
         interval = 1
         while s < nsteps:
@@ -334,7 +335,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
             step_rate = (p - self._path_prev) / self._since_check if self._since_check else 0.0
             # a moving wall: its travel from the list build to the end of the next interval (exact in t)
             wall = self.model.walls.travel(self.build_step * self.model.dt,
-                                           (step0 + s + max(interval, 1)) * self.model.dt) if self.f.moving_walls else 0.0
+                                           (step0 + s + max(interval, 1)) * self.model.dt) if moving else 0.0
             if p > half_skin or wall > half_skin or \
                     p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
                 # (_path_max raised what was recorded: its row indices are in the order before this re-sort)
@@ -350,7 +351,7 @@ class CudaBackend(CudaResort, CudaStateIO, Backend):
                     interval = int(max(1, min(16, (half_skin - p) / (4.0 * rate))))
                 elif k:
                     interval = 8
-                while self.f.moving_walls and interval > 1 and self.model.walls.travel(
+                while moving and interval > 1 and self.model.walls.travel(
                         self.build_step * self.model.dt, (step0 + s + interval) * self.model.dt) > half_skin:
                     interval //= 2                 # a wall near the list's reach: check sooner
                 self._path_prev, self._since_check = p, 0

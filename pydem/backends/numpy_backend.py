@@ -116,7 +116,7 @@ class NumpyBackend(NumpyContactPhases, Backend):
         if m.features.moving_walls and m.walls.travel(self.t_build, self.step * m.dt) > 0.5 * m.skin:
             return True
         d = self.x - self.x_ref
-        return float(np.max(np.einsum("ij,ij->i", d, d))) > (0.5 * m.skin) ** 2
+        return float(np.max(np.einsum("ij,ij->i", d, d), initial=0.0)) > (0.5 * m.skin) ** 2
 
     def _check_inside(self, step=None, x=None, ids=None):
         """Stop with the step and ids of the rows of x (default: all) outside the domain on a closed axis."""

@@ -94,6 +94,10 @@ class MultiDomainSimulation(Driver):
                  backend: str = "numpy", _raw: dict | None = None, _step: int = 0):
         if backend not in SUBDOMAIN_BACKENDS:
             raise ConfigError("run.backend", backend, f"a subdomain runs on {' or '.join(SUBDOMAIN_BACKENDS)}")
+        if scene.inlets or scene.outlets:
+            raise ConfigError("inlets" if scene.inlets else "outlets", len(scene.inlets or scene.outlets),
+                              "inlets and outlets run in one process on one GPU or the NumPy backend for now; "
+                              "a decomposed run (MPI ranks or several subdomains) cannot take them yet")
         if transport is None:
             transport = LocalTransport(n_domains or 1)
         if n_domains is not None and transport.size != n_domains:

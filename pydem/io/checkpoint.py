@@ -27,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .h5md import SnapshotError, _read, open_h5, write_h5md_file
+from .h5md import SnapshotError, _read, open_h5, read_flow, write_h5md_file
 from .parallel import part_name
 from .raw import join_raw, ranks_that_wrote
 from .sceneio import scene_arrays, scene_from_parts, scene_json, spec_from_json, spec_json
@@ -125,7 +125,8 @@ def read_checkpoint(path, rank: tuple | None = None) -> dict:
         meta_json = f["scene"].attrs["json"]
         out = dict(step=int(c.attrs["step"]), backend=str(c.attrs["backend"]), precision=str(c.attrs["precision"]),
                    rng_state=str(c.attrs.get("rng_state", "none")), spec=spec_from_json(str(c.attrs["spec"])),
-                   raw=raw, decomposition=dict(f["decomposition"].attrs) if "decomposition" in f else {})
+                   raw=raw, decomposition=dict(f["decomposition"].attrs) if "decomposition" in f else {},
+                   flow=read_flow(f))
     try:
         out["scene"] = scene_from_parts(meta_json, arrays)
     except (KeyError, TypeError, json.JSONDecodeError) as exc:

@@ -11,6 +11,8 @@
                                material have a `description` instead (no unit)
     /observables/wall_force/{step,time,value (1, W, 3)}     when the scene has walls
     /observables/wall_torque/{step,time,value (1, W, 3)}    the same, torque about each wall's point
+    /flow/inserted/{id,step,inlet,mass}, /flow/removed/{id,step,mass,velocity,outlet}
+                               with inlets or outlets: every particle added and removed so far
     /contacts/...              optional: i, j, overlap, normal_force, tangential_force, xi, branch,
                                wall_particle, wall, wall_overlap, wall_normal_force,
                                wall_tangential_force, wall_xi (see pydem/contact_forces.py for conventions);
@@ -163,6 +165,8 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
             d.attrs["description"] = CONTACT_DESCRIPTIONS[k]
             if k in CONTACT_UNITS:
                 d.attrs["unit"] = CONTACT_UNITS[k]
+    if meta.get("flow") is not None:
+        write_flow(f, meta["flow"])
     p = f.create_group("parameters")
     for k in ("kind", "backend", "precision", "scene", "features", "scene_name"):
         if k in meta:
@@ -173,6 +177,33 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
     p.attrs["pydem_version"] = _version()
     p.attrs["format_version"] = FORMAT_VERSION
     p.attrs["compression"] = "gzip level 1 + shuffle" if compress else "none"
+
+
+def write_flow(f, record: dict) -> None:
+    """/flow: what entered and left the run up to this step (pydem/flow.py's record): inserted/{id, step,
+    inlet, mass}, removed/{id, step, mass, velocity, outlet}; attributes next_id and the inlets' states."""
+    g = f.create_group("flow")
+    g.attrs["next_id"] = int(record["next_id"])
+    g.attrs["inlet_states"] = json.dumps(record["states"])
+    g.attrs["meaning"] = "every particle inserted by an inlet and removed by an outlet up to this step"
+    for part in ("inserted", "removed"):
+        sub = g.create_group(part)
+        for k, v in record[part].items():
+            d = sub.create_dataset(k, data=np.asarray(v))
+            if k == "mass":
+                d.attrs["unit"] = "kg"
+            elif k == "velocity":
+                d.attrs["unit"] = "m s-1"
+
+
+def read_flow(f) -> dict | None:
+    """The /flow record of an open file (None where the run has no inlets or outlets)."""
+    if "flow" not in f:
+        return None
+    g = f["flow"]
+    return dict(next_id=int(g.attrs["next_id"]), states=json.loads(g.attrs["inlet_states"]),
+                inserted={k: g["inserted"][k][()] for k in g["inserted"]},
+                removed={k: g["removed"][k][()] for k in g["removed"]})
 
 
 def write_h5md_file(path, state: dict, meta: dict, contacts: dict | None = None, compress: bool = True,
@@ -290,6 +321,9 @@ def read_h5md(f, path, contacts: bool = True) -> dict:
         out["wall_torque"] = _read(f, path, "observables/wall_torque/value")[-1]
     if contacts and "contacts" in f:
         out["contacts"] = {k: _read(f, path, f"contacts/{k}") for k in CONTACT_FIELDS}
+    flow = read_flow(f)
+    if flow is not None:
+        out["flow"] = flow
     return out
 
 

@@ -34,7 +34,7 @@ def scene_meta(scene) -> dict:
         if f.name == "particles":
             continue
         val = getattr(scene, f.name)
-        if f.name in ("materials", "walls", "pairs"):
+        if f.name in ("materials", "walls", "pairs", "inlets", "outlets"):
             val = [asdict(v) for v in val]
         elif f.name in ("domain", "options"):
             val = asdict(val)
@@ -68,10 +68,14 @@ def scene_from_parts(meta_json: str, arrays: dict):
     materials = [Material(**m) for m in meta.pop("materials")]
     pairs = [PairParams(**p) for p in meta.pop("pairs")]
     options = Options(**meta.pop("options"))
+    from ..inlets import Inlet
+    from ..outlets import Outlet
+    inlets = [Inlet(**{k: tup(v) if isinstance(v, list) else v for k, v in d.items()}) for d in meta.pop("inlets", [])]
+    outlets = [Outlet(**{k: tup(v) if isinstance(v, list) else v for k, v in d.items()}) for d in meta.pop("outlets", [])]
     particles = Particles(**{k: np.asarray(v) for k, v in arrays.items() if k in PARTICLE_FIELDS})
     meta["gravity"] = tup(meta["gravity"])
     return Scene(particles=particles, materials=tuple(materials), walls=tuple(walls), domain=domain,
-                 pairs=tuple(pairs), options=options, **meta)
+                 pairs=tuple(pairs), options=options, inlets=tuple(inlets), outlets=tuple(outlets), **meta)
 
 
 def _wall(d: dict):

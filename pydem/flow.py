@@ -1,0 +1,138 @@
+"""Particles entering and leaving a run: the driver's side of inlets (pydem/inlets.py) and outlets
+(pydem/outlets.py).
+
+At every step that is a multiple of run.flow_every, the driver removes the particles whose centres are
+in an outlet, then lets each inlet in turn add what it is behind its rate (each sees the particles the
+inlets before it added). The backend is then reloaded with its rows changed (raw_state with rows
+dropped and appended), so the rest of a step never sees a particle count change. Every insertion and
+removal is logged (a line on stdout and the run's log arrays, which snapshots and checkpoints carry);
+the events fall on fixed steps and each inlet's draws depend only on its seed and the step, so a
+restart from a checkpoint continues bit for bit.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .inlets import InletState, Insertion, plan_insertion
+from .outlets import Removal, concat_removals, gather_removed
+
+# per-particle raw_state keys of a new particle: what each is at its first step (v: velocity, g: gravity)
+_ZERO3 = ("w_half", "alpha_prev", "alpha_prev2", "cuda_w_est")
+
+
+def _new_rows(key: str, ins: Insertion, g: np.ndarray, dt: float, like: np.ndarray, build_step: int):
+    k = len(ins)
+    rows = {"id": ins.id, "x": ins.position, "x_ref": ins.position, "radius": ins.radius, "mass": ins.mass,
+            "material": ins.material, "cuda_v_est": ins.velocity,
+            # leapfrog holds v(t - dt/2); a free particle's a is g, so v_est(t) = v0 for every estimate
+            "v_half": ins.velocity - 0.5 * dt * g, "a_prev": np.tile(g, (k, 1)), "a_prev2": np.tile(g, (k, 1)),
+            "build_step": np.full(k, build_step, np.int64)}
+    if key in _ZERO3:
+        return np.zeros((k, 3), like.dtype)
+    if key not in rows:
+        raise RuntimeError(f"an inserted particle has no value for the backend's raw array {key!r}")
+    return np.asarray(rows[key]).astype(like.dtype, copy=False).reshape((k,) + like.shape[1:])
+
+
+def changed_raw(raw: dict, removed_ids: np.ndarray, insertions, g, dt: float) -> dict:
+    """raw_state() arrays without the rows (and contact history) of `removed_ids`, with the rows of
+    `insertions` appended, in id order."""
+    ids = np.asarray(raw["id"])
+    n = len(ids)
+    keep = ~np.isin(ids, removed_ids)
+    hist = {k for k in raw if k.startswith("history_")}
+    out = {}
+    if hist:
+        hid, hpart = np.asarray(raw["history_id"]), np.asarray(raw["history_partner"])
+        hkeep = ~np.isin(hid, removed_ids) & ~np.isin(hpart, removed_ids)
+        out.update({k: np.asarray(raw[k])[hkeep] for k in hist})
+    build_step = int(np.min(raw["build_step"])) if len(raw.get("build_step", ())) else 0
+    for key, val in raw.items():
+        if key in hist:
+            continue
+        val = np.asarray(val)
+        if val.ndim == 0 or len(val) != n:
+            out[key] = val
+            continue
+        parts = [val[keep]] + [_new_rows(key, ins, g, dt, val, build_step) for ins in insertions if len(ins)]
+        out[key] = np.concatenate(parts)
+    order = np.argsort(out["id"], kind="stable")
+    return {k: (v[order] if (not k.startswith("history_") and np.ndim(v) and len(v) == len(order)) else v)
+            for k, v in out.items()}
+
+
+class Flow:
+    """The inlets and outlets of one run, their states and the log of what entered and left."""
+
+    def __init__(self, scene, model, record: dict | None = None):
+        self.scene, self.model = scene, model
+        self.every = int(scene.options.flow_every)
+        self.densities = [m.density for m in scene.materials]
+        record = record or {}
+        self.states = [InletState.from_dict(s) for s in record["states"]] if "states" in record else \
+            [InletState() for _ in scene.inlets]
+        self.next_id = int(record.get("next_id", int(scene.particles.id.max(initial=-1)) + 1))
+        self.inserted = {k: np.asarray(v) for k, v in record.get("inserted", {}).items()} or \
+            dict(id=np.zeros(0, np.int64), step=np.zeros(0, np.int64), inlet=np.zeros(0, np.int32),
+                 mass=np.zeros(0))
+        self.removed = Removal(**record["removed"]) if "removed" in record else Removal.empty()
+
+    @property
+    def active(self) -> bool:
+        return bool(self.scene.inlets or self.scene.outlets)
+
+    def next_event(self, step: int) -> int:
+        return (step // self.every + 1) * self.every
+
+    def apply(self, backend, step: int):
+        """Remove and insert at `step`; returns the backend to go on with (reloaded if anything changed)."""
+        m, dom = self.model, self.scene.domain
+        t = step * m.dt
+        st = backend.state()
+        keep, gone = gather_removed(self.scene.outlets, step, st["position"], st["id"], st["mass"], st["velocity"],
+                                    dom) if self.scene.outlets else (np.ones(len(st["id"]), bool), Removal.empty())
+        pos, rad = st["position"][keep], st["radius"][keep]
+        insertions = []
+        for i, inlet in enumerate(self.scene.inlets):
+            ins = plan_insertion(inlet, self.states[i], step, m.dt, self.densities, pos, rad, self._clearance(t),
+                                 self.next_id, domain=dom)
+            self.states[i] = ins.state
+            if len(ins):
+                insertions.append(ins)
+                self.next_id += len(ins)
+                pos, rad = np.concatenate([pos, ins.position]), np.concatenate([rad, ins.radius])
+                self._log_insertion(i, ins, step)
+            if ins.shortfall:
+                print(f"pydem: step {step}: inlet {i} inserted {len(ins)} of {ins.wanted} (shortfall "
+                      f"{ins.shortfall}: the region is crowded)", flush=True)
+        if len(gone):
+            self.removed = concat_removals([self.removed, gone])
+            print(f"pydem: step {step}: {len(gone)} particles left through the outlets "
+                  f"({float(gone.mass.sum()):.4g} kg; {len(self.removed)} so far)", flush=True)
+        if not insertions and not len(gone):
+            return backend
+        raw = changed_raw(backend.raw_state(), gone.id, insertions, m.gravity, m.dt)
+        return backend.reloaded(raw)
+
+    def _clearance(self, t: float):
+        walls = self.model.walls
+        if not len(walls):
+            return None
+
+        def clear(centres, radii):
+            ok = np.ones(len(centres), bool)
+            for iw in range(len(walls)):
+                ok &= walls.overlap(iw, centres, radii, t) <= 0
+            return ok
+        return clear
+
+    def _log_insertion(self, i: int, ins: Insertion, step: int) -> None:
+        add = dict(id=ins.id, step=np.full(len(ins), step, np.int64), inlet=np.full(len(ins), i, np.int32),
+                   mass=ins.mass)
+        self.inserted = {k: np.concatenate([self.inserted[k], add[k]]) for k in self.inserted}
+
+    def record(self) -> dict:
+        """Plain data a checkpoint keeps (and a snapshot shows): states, id counter, the two logs."""
+        return dict(states=[s.to_dict() for s in self.states], next_id=self.next_id,
+                    inserted={k: v.copy() for k, v in self.inserted.items()},
+                    removed={k: np.array(v) for k, v in self.removed.to_dict().items()})
