@@ -7,7 +7,9 @@
 //   GRAVITY DAMPING CLAMP EXTRAP EXTRAP2 HAS_BETA ; layout: REAL_DOUBLE (state in double),
 //   CREAL_DOUBLE (contact math in double), ID64 (64-bit ids on the device).
 // Scene constants (required): NWALLS=W MATERIALS=M SLOTS (history slots) and the P_* numbers, NC*, HBITS,
-//   WALLS_INIT (per wall: point xyz, normal xyz, material; with walls only); the contact law's LAW_<NAME>,
+//   WALLS_INIT and WALL_MAT_INIT (each wall's geometry row, wall_geometry.cuh, and material; with walls
+//   only), the wall kinds WALL_HOLE_PLATE/SLOT_PLATE/CYLINDER/CONE and, where walls move, WALL_MOTION with
+//   WALL_NSEG, WALL_AXIS_INIT, WALL_SEGS_INIT, WALL_UNTIL_INIT (walls.cuh); the contact law's LAW_<NAME>,
 //   LAW_PARAMS and P_LAW_<name> (contact_laws.cuh).
 #pragma once
 
@@ -82,6 +84,16 @@
 #error "scene constant P_MAXOV is not defined"
 #elif NWALLS > 0 && !defined(WALLS_INIT)
 #error "scene constant WALLS_INIT is not defined"
+#elif NWALLS > 0 && !defined(WALL_MAT_INIT)
+#error "scene constant WALL_MAT_INIT is not defined"
+#elif defined(WALL_MOTION) && !defined(WALL_NSEG)
+#error "scene constant WALL_NSEG is not defined"
+#elif defined(WALL_MOTION) && !defined(WALL_AXIS_INIT)
+#error "scene constant WALL_AXIS_INIT is not defined"
+#elif defined(WALL_MOTION) && !defined(WALL_SEGS_INIT)
+#error "scene constant WALL_SEGS_INIT is not defined"
+#elif defined(WALL_MOTION) && !defined(WALL_UNTIL_INIT)
+#error "scene constant WALL_UNTIL_INIT is not defined"
 #endif
 
 #ifdef REAL_DOUBLE

@@ -9,6 +9,10 @@
 #if NWALLS > 0
 #include "wall_geometry.cuh"
 
+#if defined(WALL_HOLE_PLATE) || defined(WALL_SLOT_PLATE) || defined(WALL_CYLINDER) || defined(WALL_CONE)
+#define WALL_SHAPES        // a wall other than a plane: the general closest-point code
+#endif
+
 __constant__ double WALLS[NWALLS][WALL_ROW_WIDTH] = WALLS_INIT;
 __constant__ int WALL_MAT[NWALLS] = WALL_MAT_INIT;
 
@@ -48,14 +52,26 @@ __device__ __forceinline__ WallTouch wall_touch(int w, double px, double py, dou
 #else
     (void)t;
 #endif
+#ifdef WALL_SHAPES
     double nx, ny, nz, cx, cy, cz;
     const double dist = wall_closest(WALLS[w], px - ox, py - oy, pz - oz, &nx, &ny, &nz, &cx, &cy, &cz);
+    h.nx = -nx; h.ny = -ny; h.nz = -nz;
+    h.cx = cx + ox; h.cy = cy + oy; h.cz = cz + oz;
+#else
+    // planes only: straight from the table, as before the shapes (wall_contact reads the normal there)
+    const double dist = ((px - ox) - WALLS[w][1]) * WALLS[w][4] + ((py - oy) - WALLS[w][2]) * WALLS[w][5]
+                      + ((pz - oz) - WALLS[w][3]) * WALLS[w][6];
+    h.nx = h.ny = h.nz = 0.0;
+#ifdef WALL_MOTION
+    h.cx = px - dist * WALLS[w][4]; h.cy = py - dist * WALLS[w][5]; h.cz = pz - dist * WALLS[w][6];
+#else
+    h.cx = h.cy = h.cz = 0.0;
+#endif
+#endif
     h.overlap = r - dist;
 #ifdef WALL_MOTION
     if (!(t < WALL_UNTIL[w])) h.overlap = -1.0e300;       // taken away
 #endif
-    h.nx = -nx; h.ny = -ny; h.nz = -nz;
-    h.cx = cx + ox; h.cy = cy + oy; h.cz = cz + oz;
     return h;
 }
 
@@ -67,13 +83,18 @@ __device__ __forceinline__ double wall_overlap(int w, real px, real py, real pz,
 }
 
 // The contact of a particle (velocity vi, spin wi, radius r, mass m, material pmat) with wall w where
-// wall_touch gave h (h.overlap > 0) at time t.
-__device__ __forceinline__ Contact wall_contact(int w, const WallTouch& h, const creal* __restrict__ tab, int pmat,
+// wall_touch gave h (h.overlap > 0) at time t. (h by value: by reference, ptxas kept the frictional
+// step at 114 registers instead of 88 on sm_90.)
+__device__ __forceinline__ Contact wall_contact(int w, const WallTouch h, const creal* __restrict__ tab, int pmat,
                                                 c3 vi, c3 wi, real r, real m, double t)
 {
     Contact c;
     c.delta = (creal)h.overlap;
+#ifdef WALL_SHAPES
     c.nrm = mk3((creal)h.nx, (creal)h.ny, (creal)h.nz);
+#else
+    c.nrm = mk3((creal)-WALLS[w][4], (creal)-WALLS[w][5], (creal)-WALLS[w][6]);
+#endif
     c.L = law_for(tab, WALL_MAT[w], pmat);
 #ifdef WALL_MOTION
     {   // relative to the wall's surface at the contact point: translation + spin x (c - axis point)

@@ -39,6 +39,8 @@ def _flag_sets():
         from pydem.scene_file import load_scene_file
         m = Model.from_scene(load_scene_file(p)[0])
         sets[f"scene-{p.stem}"] = kl.defines(m, m.r_max, 1.0)
+    m = Model.from_scene(every_wall_scene())
+    sets["walls-every-kind-moving"] = kl.defines(m, m.r_max, 1.0)
     on = replace(base.features, friction=True, rotation=True, polydisperse=True, walls=6,
                  periodic=(True, True, True), gravity=True, damping=True, materials=3, clamp_normal=True,
                  extrapolate_velocity=False, extrapolate_linear=True)
@@ -57,6 +59,19 @@ def _flag_sets():
     return sets
 
 
+def every_wall_scene():
+    """One particle among every wall kind, each moving (the build with all the wall code)."""
+    from pydem import Domain, Material, Particles, Scene, Wall
+    from pydem.config import WallMotion
+    spin = (WallMotion(0.0, (0.0, 0.0, 0.0), 1.0), WallMotion(1.0, (0.0, 0.0, 0.01), 0.0))
+    walls = [Wall((0, 0, 0), (0, 0, 1), motion=spin), Wall((0, 0, 0.01), (0, 0, 1), hole_radius=0.002),
+             Wall((0, 0, 0.02), (0, 0, -1), slot=((1, 0, 0), 0.003, 0.001), until=0.5),
+             Wall((0, 0, 0), None, shape="cylinder", axis=(0, 0, 1), radius=0.02, motion=spin),
+             Wall((0, 0, 0), None, shape="cone", axis=(0, 0, 1), radii=(0.005, 0.015), z_range=(0.0, 0.01))]
+    return Scene(Particles(position=[[0.0, 0.012, 0.015]], radius=5e-4), materials=[Material(restitution=0.5, mu=0.3,
+                 kt=300.0)], walls=walls, domain=Domain((-0.03, -0.03, -0.001), (0.03, 0.03, 0.03)))
+
+
 def _dedupe(sets):
     """One compile per distinct switch set (constants do not change what must build)."""
     out, seen = {}, set()
@@ -71,7 +86,7 @@ def _dedupe(sets):
 FLAG_SETS = _dedupe(_flag_sets())
 # the quick suite's sets: the build of the default scene (`pydem run` with no scene), all features on,
 # all off (the full matrix builds every set in FLAG_SETS)
-QUICK_SETS = ("scene-settle", "all-on-float32", "all-off-float64")
+QUICK_SETS = ("scene-settle", "all-on-float32", "all-off-float64", "walls-every-kind-moving")
 
 
 def test_flag_sets_cover_the_shipped_scenes():
@@ -147,6 +162,14 @@ def test_a_scene_constant_the_loader_does_not_pass_stops_the_build(tmp_path):
     for f in constants:
         name = kl.split_define(f)[0]
         r = _preprocess([g for g in flags if g != f])
+        assert r.returncode != 0 and f"scene constant {name} is not defined" in r.stderr, (name, r.stderr[-500:])
+    from pydem.scene_file import load_builtin
+    moving = kl.defines(Model.from_scene(load_builtin("drum")[0]), 2e-3, 8e-5)      # a spinning cylinder
+    assert _preprocess(moving).returncode == 0
+    for f in [g for g in moving if g.startswith(("-DWALL_NSEG", "-DWALL_AXIS_INIT", "-DWALL_SEGS_INIT",
+                                                 "-DWALL_UNTIL_INIT"))]:
+        name = kl.split_define(f)[0]
+        r = _preprocess([g for g in moving if g != f])
         assert r.returncode != 0 and f"scene constant {name} is not defined" in r.stderr, (name, r.stderr[-500:])
     r = _preprocess([g for g in flags if g != "-DLAW_LINEAR"])
     assert r.returncode != 0 and "no contact law selected" in r.stderr

@@ -101,7 +101,7 @@ int main(int argc, char** argv)
         auto build = [&](int mode) {
             emu_launch(grid, 128, [&]() {
                 build_list(X[cur].data(), VH.data(), rad.data(), cells.data(), perm.data(), hcount.data(), hidx.data(),
-                           hxi.data(), need.data(), err.data(), n, mode);
+                           hxi.data(), need.data(), err.data(), n, mode, (long long)0);
             });
         };
         build(0);                    // count
