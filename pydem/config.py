@@ -46,9 +46,6 @@ class PairParams:
     mu: float | None = None
 
 
-WALL_SHAPES = ("plane", "cylinder", "cone")
-
-
 @dataclass(frozen=True)
 class WallMotion:
     """From time `start` on (until the next segment's start), the wall translates at `velocity` [m/s]

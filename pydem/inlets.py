@@ -17,7 +17,6 @@ from typing import Callable
 
 import numpy as np
 
-from .config import Domain
 from .errors import ConfigError
 from .neighbors import wrap_periodic
 
@@ -156,7 +155,7 @@ def region_bounds(inlet: Inlet) -> tuple[np.ndarray, np.ndarray]:
     return centre - half, centre + half
 
 
-def check_inlet(inlet: Inlet, domain: Domain, materials, index: int = 0) -> None:
+def check_inlet(inlet: Inlet, domain, materials, index: int = 0) -> None:
     """Raise ConfigError naming the first bad field (inlets[index].<key>)."""
     where = f"inlets[{index}]"
     if inlet.region not in REGIONS:
@@ -199,7 +198,7 @@ def _check_rate_and_size(where, inlet: Inlet) -> None:
         raise ConfigError(f"{where}.radius_range", rr, "needs lo < hi (one size: give radius)")
 
 
-def _check_region(where, inlet: Inlet, domain: Domain) -> None:
+def _check_region(where, inlet: Inlet, domain) -> None:
     """The region's keys, then the region inside the domain: with a radius margin on closed axes (an
     inserted particle must not poke out), its centres inside the box on periodic ones (overlaps across
     the boundary are checked through one image either way)."""
@@ -237,7 +236,7 @@ def _unit(v) -> np.ndarray:
 def plan_insertion(inlet: Inlet, state: InletState, step: int, dt: float, density_of_material,
                    existing_pos: np.ndarray, existing_rad: np.ndarray,
                    wall_clearance: Callable[[np.ndarray, np.ndarray], np.ndarray] | None,
-                   next_id: int, *, domain: Domain) -> Insertion:
+                   next_id: int, *, domain) -> Insertion:
     """The particles `inlet` adds at the start of step `step`, and its state after them.
 
     density_of_material: the density of the inlet's material, or the per-material densities (indexed
@@ -326,7 +325,7 @@ def _sphere_mass(density: float, radius: np.ndarray) -> np.ndarray:
     return density * (4.0 / 3.0) * math.pi * radius ** 3        # (physics.particle_masses' expression)
 
 
-def _length(domain: Domain) -> np.ndarray:
+def _length(domain) -> np.ndarray:
     return np.asarray(domain.hi, np.float64) - np.asarray(domain.lo, np.float64)
 
 
@@ -411,7 +410,7 @@ class _AcceptedGrid:
     """The candidates accepted so far (and their periodic images near the faces), bucketed in cells of
     2 r_max, so a candidate is checked against the few accepted ones next to it."""
 
-    def __init__(self, r_max: float, capacity: int, domain: Domain):
+    def __init__(self, r_max: float, capacity: int, domain):
         self.width, self.reach = 2.0 * r_max, 2.0 * r_max
         self.lo, self.length = np.asarray(domain.lo, np.float64), _length(domain)
         self.periodic = [ax for ax in range(3) if domain.periodic[ax]]

@@ -11,7 +11,6 @@ import itertools
 
 import numpy as np
 
-from .config import Domain
 from .errors import ConfigError
 from .inlets import check_region_keys, vector3
 from .neighbors import wrap_periodic
@@ -34,7 +33,7 @@ class Outlet:
     normal: tuple | None = None
 
 
-def check_outlet(outlet: Outlet, domain: Domain, index: int = 0) -> None:
+def check_outlet(outlet: Outlet, domain, index: int = 0) -> None:
     """Raise ConfigError naming the first bad field (outlets[index].<key>). An outlet that would remove
     every particle of the domain box is refused: it is a sign or bound typed wrong."""
     where = f"outlets[{index}]"
@@ -56,7 +55,7 @@ def check_outlet(outlet: Outlet, domain: Domain, index: int = 0) -> None:
                           f"{tuple(domain.lo)}..{tuple(domain.hi)}: it would remove every particle")
 
 
-def select(outlet: Outlet, x: np.ndarray, domain: Domain | None = None) -> np.ndarray:
+def select(outlet: Outlet, x: np.ndarray, domain=None) -> np.ndarray:
     """(N,) bool: True where the centre x (N, 3) is removed. With `domain`, centres are wrapped into
     the box on its periodic axes first (backends wrap only at their neighbour-list rebuilds)."""
     x = np.asarray(x, np.float64).reshape(-1, 3)
@@ -69,7 +68,7 @@ def select(outlet: Outlet, x: np.ndarray, domain: Domain | None = None) -> np.nd
     return (x - np.asarray(outlet.point, np.float64)) @ np.asarray(outlet.normal, np.float64) < 0
 
 
-def select_any(outlets, x: np.ndarray, domain: Domain | None = None) -> np.ndarray:
+def select_any(outlets, x: np.ndarray, domain=None) -> np.ndarray:
     """(N,) int32: the index of the first outlet that removes each centre, -1 where none does."""
     x = np.asarray(x, np.float64).reshape(-1, 3)
     which = np.full(len(x), -1, np.int32)
@@ -98,7 +97,7 @@ class Removal:
         return {"id": self.id, "step": self.step, "mass": self.mass, "velocity": self.velocity, "outlet": self.outlet}
 
 
-def gather_removed(outlets, step: int, x, ids, mass, velocity, domain: Domain | None = None):
+def gather_removed(outlets, step: int, x, ids, mass, velocity, domain=None):
     """(keep mask (N,), Removal of the others sorted by id). The rows come sorted whatever order the
     caller holds its particles in, so every backend logs the same removals."""
     which = select_any(outlets, x, domain)

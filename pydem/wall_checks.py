@@ -10,7 +10,9 @@ import math
 
 import numpy as np
 
-from .config import WALL_SHAPES, ConfigError, Scene
+from .errors import ConfigError
+
+WALL_SHAPES = ("plane", "cylinder", "cone")
 
 
 def _vec3(field: str, v, nonzero: bool = False) -> np.ndarray:
@@ -33,8 +35,8 @@ def _z_range(field: str, z) -> tuple:
     return float(z[0]), float(z[1])
 
 
-def check_walls(scene: Scene) -> None:
-    d, nmat = scene.domain, len(scene.materials)
+def check_walls(scene) -> None:
+    nmat = len(scene.materials)
     planes = []                               # (unit normal, offset) of the plain planes so far
     for i, w in enumerate(scene.walls):
         at = f"walls[{i}]"
@@ -53,7 +55,7 @@ def check_walls(scene: Scene) -> None:
         _check_motion(i, w)
 
 
-def _check_plane(scene: Scene, i: int, w, pt) -> np.ndarray:
+def _check_plane(scene, i: int, w, pt) -> np.ndarray:
     at = f"walls[{i}]"
     n = _vec3(f"{at}.normal", w.normal, nonzero=True)
     unit = n / np.linalg.norm(n)
@@ -104,7 +106,7 @@ def _check_duplicate(i: int, w, unit, pt, planes) -> None:
                               "double the contact stiffness")
 
 
-def _check_axisymmetric(scene: Scene, i: int, w) -> None:
+def _check_axisymmetric(scene, i: int, w) -> None:
     at = f"walls[{i}]"
     _vec3(f"{at}.axis", w.axis, nonzero=True)
     if w.hole_radius is not None or w.slot is not None:
@@ -151,7 +153,7 @@ def _check_motion(i: int, w) -> None:
         raise ConfigError(f"{at}.until", w.until, "must be a finite time > 0 (when the wall is taken away)")
 
 
-def check_wall_speeds(scene: Scene, skin: float) -> None:
+def check_wall_speeds(scene, skin: float) -> None:
     """A wall that moves more than half the skin in one step could pass particles the list does not
     hold (the same limit as a particle's path between neighbour checks)."""
     for i, w in enumerate(scene.walls):

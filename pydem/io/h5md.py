@@ -112,6 +112,12 @@ def value_dtype(precision: str):
     return np.float32 if precision == "float32" else np.float64
 
 
+# /observables/<name> of a snapshot with contacts: (name, unit, meaning)
+WALL_OBSERVABLES = (("wall_force", "N", "total force the particles exert on each wall (scene order)"),
+                    ("wall_torque", "N m", "torque the particles exert on each wall about its point at this "
+                                           "time (scene order)"))
+
+
 def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = None, compress: bool = True):
     """Fill an open HDF5 file with one snapshot (the layout in the module docstring)."""
     step, time = int(state["step"]), float(state["time"])
@@ -138,22 +144,15 @@ def write_h5md(f: h5py.File, state: dict, meta: dict, contacts: dict | None = No
             val = val.astype(fdt)
         _create(g, "value", val[None], compress)
         element_attrs(g, q)
-    if contacts is not None and "wall_force" in contacts and len(contacts["wall_force"]):
-        g = f.create_group("observables/wall_force")
-        g.create_dataset("step", data=np.array([step], np.int64))
-        g.create_dataset("time", data=np.array([time], np.float64))
-        g.create_dataset("value", data=np.asarray(contacts["wall_force"], np.float64)[None])
-        g["time"].attrs["unit"] = "s"
-        g["value"].attrs["unit"] = g.attrs["unit"] = "N"
-        g.attrs["meaning"] = "total force the particles exert on each wall (scene order)"
-    if contacts is not None and "wall_torque" in contacts and len(contacts["wall_torque"]):
-        g = f.create_group("observables/wall_torque")
-        g.create_dataset("step", data=np.array([step], np.int64))
-        g.create_dataset("time", data=np.array([time], np.float64))
-        g.create_dataset("value", data=np.asarray(contacts["wall_torque"], np.float64)[None])
-        g["time"].attrs["unit"] = "s"
-        g["value"].attrs["unit"] = g.attrs["unit"] = "N m"
-        g.attrs["meaning"] = "torque the particles exert on each wall about its point at this time (scene order)"
+    for name, unit, meaning in WALL_OBSERVABLES:
+        if contacts is not None and name in contacts and len(contacts[name]):
+            g = f.create_group(f"observables/{name}")
+            g.create_dataset("step", data=np.array([step], np.int64))
+            g.create_dataset("time", data=np.array([time], np.float64))
+            g.create_dataset("value", data=np.asarray(contacts[name], np.float64)[None])
+            g["time"].attrs["unit"] = "s"
+            g["value"].attrs["unit"] = g.attrs["unit"] = unit
+            g.attrs["meaning"] = meaning
     if contacts is not None and meta.get("write_contacts", True):
         c = f.create_group("contacts")
         c.attrs["step"], c.attrs["time"] = step, time
@@ -315,10 +314,9 @@ def read_h5md(f, path, contacts: bool = True) -> dict:
         b = box.attrs.get("boundary")
         out["periodic"] = tuple((x.decode() if isinstance(x, bytes) else x) == "periodic" for x in b) \
             if b is not None else (False,) * 3
-    if "observables/wall_force/value" in f:
-        out["wall_force"] = _read(f, path, "observables/wall_force/value")[-1]
-    if "observables/wall_torque/value" in f:
-        out["wall_torque"] = _read(f, path, "observables/wall_torque/value")[-1]
+    for name, _, _ in WALL_OBSERVABLES:
+        if f"observables/{name}/value" in f:
+            out[name] = _read(f, path, f"observables/{name}/value")[-1]
     if contacts and "contacts" in f:
         out["contacts"] = {k: _read(f, path, f"contacts/{k}") for k in CONTACT_FIELDS}
     flow = read_flow(f)
