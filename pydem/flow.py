@@ -88,6 +88,8 @@ class Flow:
         """Remove and insert at `step`; returns the backend to go on with (reloaded if anything changed)."""
         m, dom = self.model, self.scene.domain
         t = step * m.dt
+        if not self.scene.outlets and not any(i.start < t + m.dt and t < i.stop for i in self.scene.inlets):
+            return backend                     # (nothing can enter or leave: no read-back of the state)
         st = backend.state()
         keep, gone = gather_removed(self.scene.outlets, step, st["position"], st["id"], st["mass"], st["velocity"],
                                     dom) if self.scene.outlets else (np.ones(len(st["id"]), bool), Removal.empty())

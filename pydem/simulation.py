@@ -191,7 +191,7 @@ class Simulation(Driver):
 
     @property
     def n(self) -> int:
-        return len(self.scene.particles) if self.flow is None else len(self.backend.state()["id"])
+        return len(self.scene.particles) if self.flow is None else self.backend.particle_count()
 
     def _flow_event(self) -> None:
         if self.flow is not None and self.step % self.flow.every == 0:

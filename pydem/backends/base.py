@@ -61,6 +61,10 @@ class Backend(abc.ABC):
         """Wait until the device has finished the work queued (timings); nothing to wait for here."""
 
     # ---- read-back ------------------------------------------------------------------------------
+    def particle_count(self) -> int:
+        """How many particles the backend holds now (inlets and outlets change it)."""
+        return len(self.state()["id"])
+
     @abc.abstractmethod
     def state(self) -> dict:
         """Host arrays ordered by id (the module docstring's layout)."""

@@ -273,6 +273,9 @@ class CudaStateIO:
                     wall_overlap=wov[ow], wall_xi=wxi[ow])
 
     # ---- checkpoint / restore -------------------------------------------------------------------
+    def particle_count(self) -> int:
+        return self.n
+
     def raw_state(self) -> dict:
         ids, o = self._host_order()
         X, V, VH = self.X[self.cur].get(), self.V[self.cur].get(), self.VH.get()

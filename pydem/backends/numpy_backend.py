@@ -409,6 +409,9 @@ class NumpyBackend(NumpyContactPhases, Backend):
         self._check_inside(step, x, ids)
 
     # ---- reading the state back -----------------------------------------------------------------
+    def particle_count(self) -> int:
+        return len(self.id)
+
     def state(self) -> dict:
         """Host arrays ordered by id. Velocities are v(t - dt/2) + dt/2 a(t - dt), second order and, unlike
         the two-step extrapolation the forces may use, free of overshoot right after a contact ends."""
