@@ -46,13 +46,35 @@ __device__ __forceinline__ creal first_sample(const Law& L, creal delta, creal d
     return extra;
 }
 
+#if defined(CLAMP) && defined(DAMPING)
+// CLAMP: the sample max(fn, 0) plus the share of its step window that the kink of max(F, 0) leaves out
+// where F = k delta + gam ddot crosses zero (slope k ddot, ddot < 0) within half a step of the sample,
+// tau = fn / (k ddot) after the crossing: k |ddot| (dt/2 - |tau|)^2 / (2 dt) (pydem/contact_law.py
+// clamp_kink). Every sample but a contact's first takes it.
+__device__ __forceinline__ creal clamp_kink(const Law& L, creal fn, creal ddot)
+{
+    const bool neg = ddot < (creal)0;
+    const creal tau = fn / (L.k * (neg ? ddot : (creal)-1));
+    creal w = (creal)P_HALF - fabs(tau);
+    w = w > (creal)0 ? w : (creal)0;
+    const creal base = fn > (creal)0 ? fn : (creal)0;
+    return neg ? base + (creal)0.5 * L.k * fabs(ddot) * (w * w / (creal)P_DT) : base;
+}
+#endif
+
 // The deferred correction of a contact that ended within the last step (touching at the previous step,
 // delta_prev > 0 there, not now): s = delta_prev / (delta_prev - delta) in [0, 1],
 // gam ddot_c (s - 1/2) + k |ddot_c| dt (s - 1/2)^2 / 2, ddot_c = (delta - delta_prev) / dt
 // (pydem/contact_law.py ended_sample). A normal magnitude (force on i: normal_force), no tangential part.
+// CLAMP (with damping): the clamped force is zero where delta reaches zero, so no jump is left to weight;
+// only the kink's share of this sample's own window, F = k delta + gam ddot_c (ended_clamped).
 __device__ __forceinline__ creal ended_sample(const Law& L, creal delta, creal delta_prev, creal m_eff)
 {
     const creal chord = delta - delta_prev;
+#if defined(CLAMP) && defined(DAMPING)
+    const creal rate = chord * (creal)(1.0 / P_DT);
+    return clamp_kink(L, L.k * delta + damping_coefficient(L, m_eff) * rate, rate);
+#else
     creal s = delta_prev / -chord;
     s = s < (creal)0 ? (creal)0 : (s > (creal)1 ? (creal)1 : s);
     const creal h = s - (creal)0.5;
@@ -63,6 +85,7 @@ __device__ __forceinline__ creal ended_sample(const Law& L, creal delta, creal d
     (void)m_eff;
 #endif
     return fn;
+#endif
 }
 
 // The normal force on i from the magnitude; CLAMP keeps F_n >= 0 (no tensile dashpot tail).
@@ -122,6 +145,9 @@ __device__ __forceinline__ ContactForce contact_force(const Law& L, creal delta,
                                                      creal m_eff, creal r, c3& xi, bool first, creal delta_prev)
 {
     creal fn = normal_magnitude(L, delta, ddot, m_eff);
+#if defined(CLAMP) && defined(DAMPING)
+    if (!first) fn = clamp_kink(L, fn, ddot);          // (a first sample's F is > 0: the start's jump)
+#endif
     if (first) fn = fn + first_sample(L, delta, delta_prev, ddot, m_eff);
     ContactForce out;
     out.f = normal_force(nrm, fn);

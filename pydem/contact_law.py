@@ -89,6 +89,21 @@ def ended_sample(k, delta, delta_prev, gamma_eff=None, inv_dt=1.0):
     return fn
 
 
+def clamp_kink(k, fn, ddot, dt):
+    """Under clamp_normal: the sample max(fn, 0) of a contact plus the share of its step window that the
+    kink of max(F, 0) leaves out where F = k delta + gamma ddot crosses zero within half a step of the
+    sample. F falls through zero with the slope k ddot (ddot < 0; the dashpot's own change, gamma delta'',
+    is -gamma F / m_eff there, zero at the crossing), tau = fn / (k ddot) after the crossing:
+        max(fn, 0) + k |ddot| (dt/2 - |tau|)^2 / (2 dt)     where |tau| < dt/2
+    (the window's integral of max(F, 0) over dt; the same form as the spring's kink in `first_sample`).
+    Continuous in tau and zero at the band's edges, so a sample on either side of the crossing takes its
+    own window's share and nothing is counted twice; dt in the caller's precision."""
+    neg = ddot < 0
+    tau = fn / (k * np.where(neg, ddot, -1))
+    w = np.maximum(0.5 * dt - np.abs(tau), 0)
+    return np.maximum(fn, 0) + np.where(neg, (0.5 * k) * np.abs(ddot) * (w * w / dt), 0)
+
+
 def normal_force(nrm, fn, clamp: bool):
     """Force on i from the magnitude; clamp keeps F_n >= 0 (no tensile dashpot tail)."""
     return -nrm * (np.maximum(fn, 0) if clamp else fn)[:, None]
@@ -132,6 +147,11 @@ def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=N
     radius; None without rotation or friction), the updated xi (at the next half step))."""
     gam = law_damping(L.gamma, L.two_beta, m_eff, L.k) if features.damping else None
     fn = normal_magnitude(L.k, delta, gam, ddot)
+    real = np.asarray(delta).dtype.type
+    if features.clamp_normal and gam is not None:
+        # the clamp's kink, on every sample but a first one (whose F = gamma ddot + ... > 0 at the start)
+        kinked = clamp_kink(L.k, fn, ddot, real(dt))
+        fn = kinked if first is None else np.where(first, fn, kinked).astype(fn.dtype, copy=False)
     if first is not None and np.any(first):
         sel = lambda a: a if np.ndim(a) == 0 else np.asarray(a)[first]
         extra = first_sample(sel(L.k), delta[first], delta_prev[first], None if gam is None else sel(gam),
@@ -142,7 +162,6 @@ def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=N
     if not features.friction:
         return force, None, xi
     vt = tangential_velocity(vc, nrm)
-    real = np.asarray(delta).dtype.type
     midpoint = features.extrapolate_linear              # the half-step history (extrapolated2 only)
     xi = advance_history(xi, vt, nrm, real(dt), midpoint)
     if midpoint and first is not None and np.any(first):
@@ -156,11 +175,23 @@ def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=N
     return force + ft, (cross_rows(nrm, ft) if features.rotation else None), xi
 
 
+def ended_clamped(k, delta, delta_prev, gamma_eff, inv_dt, dt):
+    """The ended sample under clamp_normal: the clamped force is already zero where delta reaches zero
+    (F = gamma ddot < 0 there), so there is no jump to weight; what is left is the kink's share of this
+    sample's own window, where F = k delta + gamma ddot_c (the chord rate) crossed zero less than half a
+    step before it (`clamp_kink` of a sample that is out of contact, fn < 0)."""
+    rate = (delta - delta_prev) * inv_dt
+    return clamp_kink(k, k * delta + gamma_eff * rate, rate, dt)
+
+
 def ended_force(L, delta, delta_prev, nrm, m_eff, dt, features):
     """Force on i of the ended samples (rows: touching at the previous step, not now): `ended_sample`
-    along the current normal, clamped as any normal force; no tangential part."""
+    along the current normal (with the clamp and damping: `ended_clamped`); no tangential part."""
     gam = law_damping(L.gamma, L.two_beta, m_eff, L.k) if features.damping else None
-    inv_dt = np.asarray(delta).dtype.type(1.0 / dt)
+    real = np.asarray(delta).dtype.type
+    inv_dt = real(1.0 / dt)
+    if features.clamp_normal and gam is not None:
+        return normal_force(nrm, ended_clamped(L.k, delta, delta_prev, gam, inv_dt, real(dt)), True)
     return normal_force(nrm, ended_sample(L.k, delta, delta_prev, gam, inv_dt), features.clamp_normal)
 
 

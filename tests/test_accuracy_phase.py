@@ -2,10 +2,13 @@
 
 One scene holds many isolated collisions, each starting at its own phase of the step, so a single run
 scans hundreds of phases. Each is checked against the analytic linear spring-dashpot (unclamped):
-restitution e, contact time pi / omega_d and the largest overlap; and, for a sticking oblique impact on
-a wall, the reversal of the contact point's tangential velocity (k_t = 2/7 k makes the tangential
-oscillation of a solid sphere as fast as the normal one, so an ideal spring reverses it exactly).
+restitution e, contact time pi / omega_d and the largest overlap; the clamped law (F_n >= 0) against its
+own closed-form solution (the oscillator until F_n reaches zero, then free flight); and, for a sticking
+oblique impact on a wall, the reversal of the contact point's tangential velocity (k_t = 2/7 k makes the
+tangential oscillation of a solid sphere as fast as the normal one, so an ideal spring reverses it
+exactly).
 """
+import dataclasses
 import math
 import warnings
 
@@ -29,6 +32,32 @@ def analytic(e, m_eff, speed):
     wd = w0 * math.sqrt(1 - zeta ** 2)
     t_peak = math.atan2(math.sqrt(1 - zeta ** 2), zeta) / wd
     return math.pi / wd, speed / wd * math.exp(-zeta * w0 * t_peak) * math.sin(wd * t_peak)
+
+
+def clamped_analytic(e, m_eff, speed):
+    """(restitution, contact time) of the clamped law F_n = max(k delta + gamma delta', 0): the closed-form
+    oscillator delta = speed / omega_d exp(-zeta omega_0 t) sin(omega_d t) until F_n reaches zero (after
+    the peak; bisection), then free flight at delta'(t1) until delta = 0."""
+    zeta = -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
+    w0 = math.sqrt(K / m_eff)
+    wd, s = w0 * math.sqrt(1 - zeta ** 2), zeta * w0
+    gamma = 2 * zeta * math.sqrt(K * m_eff)
+
+    def delta(t):
+        return speed / wd * math.exp(-s * t) * math.sin(wd * t)
+
+    def rate(t):
+        return speed * math.exp(-s * t) * (math.cos(wd * t) - s / wd * math.sin(wd * t))
+    lo, hi = math.atan2(math.sqrt(1 - zeta ** 2), zeta) / wd, math.pi / wd     # the peak, delta = 0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if K * delta(mid) + gamma * rate(mid) > 0 else (lo, mid)
+    t1 = 0.5 * (lo + hi)
+    return -rate(t1) / speed, t1 + delta(t1) / -rate(t1)
+
+
+def clamped(scene):
+    return dataclasses.replace(scene, options=dataclasses.replace(scene.options, clamp_normal=True))
 
 
 def grid(n):
@@ -154,6 +183,42 @@ def test_restitution_second_order_when_tc_over_dt_is_not_whole(e):
     assert worst[0] <= 2e-3 and all(r >= 2.5 for r in ratios if worst[0] > 1e-6), (worst, ratios)
 
 
+# The clamped law's worst phase at t_c/50 (measured 2026-12-21, this file's scans; pairs and the wall agree to
+# 3 digits): restitution 1.80e-3, 1.08e-3, 3.55e-4, 1.57e-4, 6.31e-5, 1.52e-5, 2.02e-6 and contact time
+# 2.35e-3, 1.58e-3, 7.2e-4, 4.5e-4, 3.0e-4, 2.1e-4, 1.8e-4 for E_VALUES. The bounds hold these with a
+# margin of about 1.2: the goal of 0.1% is met from e = 0.3 up; below, a bias that is the same at every
+# phase (the smooth rebound's integration up to the kink, second order) is left (docs/accuracy.md).
+# Before (the unclamped law's ended correction, clamped): restitution 6.2% at e = 0.05, 0.038% at 0.99,
+# first order; without the kink's share (F_n = 0 at delta = 0 alone) 4.9e-4 at e = 0.9 and 0.99.
+CLAMPED_BOUNDS = {0.05: (2.2e-3, 2.8e-3), 0.1: (1.3e-3, 1.9e-3), 0.3: (4.5e-4, 9e-4), 0.5: (2e-4, 5.5e-4),
+                  0.7: (8e-5, 3.7e-4), 0.9: (2e-5, 2.6e-4), 0.99: (3e-6, 2.2e-4)}
+
+
+@pytest.mark.parametrize("pairs", [True, False], ids=["pair", "wall"])
+@pytest.mark.parametrize("e", E_VALUES)
+def test_clamped_worst_phase_at_tc_over_50(e, pairs):
+    """Clamped law (F_n >= 0): every start phase's restitution and contact time against the law's own
+    closed-form solution, at most the measured worst case (CLAMPED_BOUNDS)."""
+    scene = clamped(pair_scene(e, 50, phases()) if pairs else wall_scene(e, 50, phases()))
+    rest, tc, _, _ = collide(scene, pairs)
+    e0, tc0 = clamped_analytic(e, M / 2, 2 * V) if pairs else clamped_analytic(e, M, V)
+    worst, worst_tc = np.abs(rest / e0 - 1).max(), np.abs(tc / tc0 - 1).max()
+    bound, bound_tc = CLAMPED_BOUNDS[e]
+    assert worst <= bound and worst_tc <= bound_tc, (e, worst, worst_tc)
+
+
+@pytest.mark.parametrize("e", [0.05, 0.5, 0.99])
+def test_clamped_restitution_is_second_order(e):
+    """The clamped law's worst phase falls at least threefold each time dt halves (t_c/dt not whole):
+    measured 5.3, 4.8 at e = 0.05; 4.1, 4.1 at e = 0.5."""
+    worst = []
+    for div in (50.37, 100.37, 200.37):
+        rest, _, _, _ = collide(clamped(pair_scene(e, div, phases(100))), True)
+        worst.append(np.abs(rest / clamped_analytic(e, M / 2, 2 * V)[0] - 1).max())
+    ratios = [max(worst[i], 1e-8) / max(worst[i + 1], 1e-8) for i in range(2)]
+    assert all(r >= 3 for r in ratios if worst[0] > 1e-6), (worst, ratios)
+
+
 def tangential_reversal(div, count=100):
     """Sticking oblique impact on the wall (e = 1, no tangential damping): -v_c,out / v_c,in of the
     contact point (v_x - R w_y) for each start phase."""
@@ -181,3 +246,16 @@ def test_cuda_phase_scan(gpu):
     assert np.abs(rest / e - 1).max() <= 1e-3
     assert np.allclose(rest, rest_np, rtol=1e-9) and np.allclose(tc, tc_np, rtol=1e-9)
     assert np.allclose(peak, peak_np, rtol=1e-9)
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("e, pairs", [(0.3, True), (0.99, False)], ids=["pair-0.3", "wall-0.99"])
+def test_cuda_clamped_phase_scan(gpu, e, pairs):
+    """The kernels' clamped law (the kink's share; at e = 0.99 the kink falls within half a step of the
+    end, the ended sample's share) against the closed form and the NumPy reference, 100 phases."""
+    scene = clamped(pair_scene(e, 50, phases(100)) if pairs else wall_scene(e, 50, phases(100)))
+    rest, tc, _, _ = collide(scene, pairs, backend="cuda")
+    rest_np, tc_np, _, _ = collide(scene, pairs)
+    e0, _ = clamped_analytic(e, M / 2, 2 * V) if pairs else clamped_analytic(e, M, V)
+    assert np.abs(rest / e0 - 1).max() <= CLAMPED_BOUNDS[e][0]
+    assert np.allclose(rest, rest_np, rtol=1e-9) and np.allclose(tc, tc_np, rtol=1e-9)
