@@ -2,8 +2,10 @@
 import csv
 
 import numpy as np
+import pytest
 
 from pydem.bench.work_precision import run_work_precision
+from pydem.bench.work_precision_report import RESTITUTION_GOAL, work_precision_figure
 
 
 def test_work_precision_quick(tmp_path):
@@ -11,10 +13,18 @@ def test_work_precision_quick(tmp_path):
                               precisions=("float64",), verbose=False)
     assert (tmp_path / "work_precision.csv").exists() and (tmp_path / "work_precision.txt").exists()
     with open(tmp_path / "work_precision.csv") as fh:
-        assert len(list(csv.DictReader(fh))) == len(rows) == 2 * 2 * 2     # cases x estimates x dts
+        table = list(csv.DictReader(fh))
+    assert len(table) == len(rows) == 2 * 2 * 2     # cases x estimates x dts
     by = {(r["case"], r["velocity_estimate"], r["dt_div"]): r for r in rows}
-    # restitution of the unclamped law at t_c/50, mean |error| over start phases (issue 4 goal: 0.1%)
-    assert by[("wall", "extrapolated2", 50)]["err_restitution"] < 1e-3
+    wall = [r for r in rows if r["case"] == "wall"]
+    # the mean and the worst start phase of each metric, in the rows and the CSV; the headline is the worst
+    # phase's restitution, and the worst is never below the mean
+    for m in ("restitution", "contact_time", "max_overlap"):
+        assert all(r[f"err_{m}_worst"] >= r[f"err_{m}"] > 0 for r in wall)
+        assert all(row[f"err_{m}_worst"] != "" for row in table if row["case"] == "wall")
+    assert all(r["error"] == r["err_restitution_worst"] and r["phases"] == 100 for r in wall)
+    # restitution of the unclamped law at t_c/50 (the analytic e): the default meets 0.1% at every phase
+    assert by[("wall", "extrapolated2", 50)]["err_restitution_worst"] < RESTITUTION_GOAL
     assert 1e-3 < by[("wall", "extrapolated", 50)]["err_restitution"] < 2e-3
     # at least second order: t_c/10 -> t_c/50 shrinks the error by 25 or more (36 with the dashpot's
     # weight at contact start and end; 25 without it at these whole t_c/dt)
@@ -24,4 +34,12 @@ def test_work_precision_quick(tmp_path):
     assert by[("slide_roll", "extrapolated", 50)]["error"] < 1e-9
     assert all(np.isfinite(r["wall_time"]) and r["wall_time"] > 0 for r in rows)
     text = (tmp_path / "work_precision.txt").read_text()
-    assert "order of convergence" in text
+    assert "order of convergence" in text and "restitution: mean, worst" in text
+
+    # the plot: the collision panel marks the 0.1% goal (a horizontal line at 1e-3), the others do not
+    plt = pytest.importorskip("matplotlib.pyplot")
+    fig = work_precision_figure(rows, plt)
+    goal = [[ln for ln in ax.get_lines() if np.allclose(ln.get_ydata(), RESTITUTION_GOAL)] for ax in fig.axes]
+    titles = [ax.get_title() for ax in fig.axes]
+    plt.close(fig)
+    assert [bool(g) for g in goal] == [t.startswith("wall:") for t in titles], titles

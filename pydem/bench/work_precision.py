@@ -7,13 +7,13 @@ velocity estimate used by the damping and friction terms inside leapfrog, over r
 answers are known independently of the code:
 
   wall          particle-wall collision, e = 0.5 (unclamped law): restitution, contact time and maximum
-                overlap against the analytic linear spring-dashpot solution, averaged (mean absolute
-                error) over contact start phases spread evenly within one step (the initial gap varies by
-                fractions of v dt)
-  wall_clamped  the same with F_n >= 0: restitution against physics.clamped_restitution, contact time
-                (until the overlap closes) against the analytic solution with the free flight after F_n
-                reaches zero
-  binary        head-on collision of two spheres of unequal size (mass ratio 2.9), e = 0.5, same metrics
+                overlap against the analytic linear spring-dashpot solution, the mean and the worst
+                |error| over start phases spread evenly within one step (100 with --quick, else 500: one
+                scene holds them all, each collision's initial gap a different fraction of v dt); the
+                headline is the worst phase's restitution (the goal: 0.1% at t_c/50)
+  wall_clamped  the same with F_n >= 0: restitution and contact time (until the overlap closes) against
+                the closed-form oscillator until F_n reaches zero, then free flight
+  binary        head-on collisions of two spheres of unequal size (mass ratio 2.9), e = 0.5, same metrics
   bounce        a sphere dropped on a floor under gravity, e = 0.8: apex heights and rebound times of the
                 first bounces against the piecewise analytic trajectory (parabolas joined by damped
                 oscillations about the gravitational equilibrium overlap)
@@ -25,7 +25,9 @@ answers are known independently of the code:
                 float64 run at a quarter of the smallest step swept ("extrapolated2" estimate)
 
 Each row: case, backend, precision, velocity_estimate, dt_div (dt = t_c / dt_div), dt, wall_time (s,
-backend stepping only), error (the case's headline error, relative) and the per-metric errors. Writes
+backend stepping only; the collision cases: their scan scene's steps in one run), error (the case's
+headline error, relative) and the per-metric errors (err_<metric> the mean over start phases,
+err_<metric>_worst the worst phase, err_<metric>_signed |mean signed error|). Writes
 work_precision.csv, work_precision.txt (the printed table and the orders) and work_precision.png
 (error against wall time, log axes, one line per variant, one panel per case) under out_dir; prints
 the table and the measured order of convergence (least-squares slope of log error against log dt,
@@ -42,7 +44,7 @@ import numpy as np
 
 from ..config import Domain, Material, Options, Particles, Scene, Wall
 from ..errors import InstabilityError
-from ..physics import beta_from_restitution, clamped_restitution, contact_time, min_contact_time, contact_tables
+from ..physics import beta_from_restitution, contact_time, min_contact_time, contact_tables
 from ..simulation import Simulation
 from .work_precision_report import (convergence_orders, format_orders, format_table, plot_work_precision, row_line,
                                     write_csv)
@@ -137,14 +139,64 @@ def _peak(samples):
 
 
 # ---- collision cases -----------------------------------------------------------------------------------
-def _collision(kind, div, backend, precision, estimate, nphase):
-    """Mean absolute relative errors over start phases for a wall or binary collision; (errors, wall)."""
+SPACING = 6.0          # between the collisions of a scan, in radii: no two of them ever meet
+
+
+def _grid(n, pitch):
+    """Centres of n cells of a square grid of pitch `pitch`, about the origin (float32 positions stay as
+    close to it as the scan allows): (a, b, half the grid's side)."""
+    side = math.ceil(math.sqrt(n))
+    a, b = np.divmod(np.arange(n), side)
+    half = 0.5 * (side - 1) * pitch
+    return a * pitch - half, b * pitch - half, half + pitch
+
+
+def _collision_scene(kind, div, backend, precision, estimate, nphase, dt, v0):
+    """One scene holding nphase isolated collisions, collision p first touching at phase (p + 1/2)/nphase of
+    the step between steps 2 and 3: spheres falling at v0 onto the plane z = 0 (wall, wall_clamped), or
+    pairs of radii R and 0.7 R approaching head-on along x at relative speed v0, zero momentum (binary)."""
     clamp = kind == "wall_clamped"
-    e, v0 = 0.5, 1.0
-    mat = (Material(density=RHO, k=K, restitution=e),)
+    mat = (Material(density=RHO, k=K, restitution=0.5),)
+    gap = (2 + _phases(nphase)) * v0 * dt
+    a, b, half = _grid(nphase, SPACING * R)
+    opts = _opts(backend, precision, estimate, clamp)
     if kind == "binary":
         r1, r2 = R, 0.7 * R
-        m_eff = _mass(r1) * _mass(r2) / (_mass(r1) + _mass(r2))
+        v1, v2 = v0 * r2 ** 3 / (r1 ** 3 + r2 ** 3), -v0 * r1 ** 3 / (r1 ** 3 + r2 ** 3)
+        pos = np.zeros((2 * nphase, 3))
+        pos[0::2, 0], pos[1::2, 0] = -r1 - gap / 2, r2 + gap / 2
+        pos[:, 1], pos[:, 2] = np.repeat(a, 2), np.repeat(b, 2)
+        vel = np.zeros_like(pos)
+        vel[0::2, 0], vel[1::2, 0] = v1, v2
+        parts = Particles(position=pos, radius=np.tile([r1, r2], nphase), velocity=vel)
+        box = max(half, 0.01)
+        return Scene(parts, materials=mat, domain=Domain((-box, -box, -box), (box, box, box)), dt=dt, options=opts)
+    pos = np.column_stack([a, b, R + gap])
+    vel = np.tile([0.0, 0.0, -v0], (nphase, 1))
+    box = max(half, 0.01)
+    return Scene(Particles(position=pos, radius=R, velocity=vel), materials=mat, walls=(Wall((0, 0, 0), (0, 0, 1)),),
+                 domain=Domain((-box, -box, 0), (box, box, 0.01)), dt=dt, options=opts)
+
+
+def _overlaps(sim, kind):
+    """Overlap of each collision of a scan scene now (pairs (2p, 2p + 1), or sphere p on z = 0)."""
+    x = sim.state()["position"]
+    if kind == "binary":
+        return 1.7 * R - (x[1::2, 0] - x[0::2, 0])
+    return R - x[:, 2]
+
+
+def _collision(kind, div, backend, precision, estimate, nphase):
+    """Errors over nphase start phases (one scene, `_collision_scene`) of a wall or binary collision:
+    mean and worst |relative error| of restitution, contact time and largest overlap; (headline, errors,
+    wall time). The headline is the worst phase's restitution (the goal: 0.1% at t_c/50, every phase).
+    Restitution and contact time are read off the free flights before and after (exact lines of the
+    sampled overlaps), the largest overlap by a parabola through the three samples around the largest."""
+    clamp = kind == "wall_clamped"
+    e, v0 = 0.5, 1.0
+    if kind == "binary":
+        m1, m2 = _mass(R), _mass(0.7 * R)
+        m_eff = m1 * m2 / (m1 + m2)
     else:
         m_eff = _mass(R)
     gamma = 2 * beta_from_restitution(e) * math.sqrt(m_eff * K)
@@ -152,53 +204,44 @@ def _collision(kind, div, backend, precision, estimate, nphase):
     osc = Oscillator(K, gamma, m_eff, v0)
     t_end, rate_end, dmax, d_at_end = osc.end(clamp=clamp)
     if clamp:
-        e_ref = clamped_restitution(e)
+        e_ref = -rate_end / v0                          # the closed form's rebound where F_n reaches 0
         tc_ref = t_end + d_at_end / (-rate_end)          # the overlap closes in free flight after F_n = 0
     else:
         e_ref, tc_ref = e, tc
     dt = tc / div
-    errs, wall = [], 0.0
-    for ph in _phases(nphase):
-        gap = (2 + ph) * v0 * dt
-        if kind == "binary":
-            v1, v2 = v0 * r2 ** 3 / (r1 ** 3 + r2 ** 3), -v0 * r1 ** 3 / (r1 ** 3 + r2 ** 3)  # zero momentum
-            pos = [[-r1 - gap / 2, 0, 0], [r2 + gap / 2, 0, 0]]
-            parts = Particles(position=pos, radius=[r1, r2], velocity=[[v1, 0, 0], [v2, 0, 0]])
-            scene = Scene(parts, materials=mat, domain=Domain((-0.01, -0.01, -0.01), (0.01, 0.01, 0.01)),
-                          dt=dt, options=_opts(backend, precision, estimate, clamp))
-        else:
-            parts = Particles(position=[[0, 0, R + gap]], radius=R, velocity=[[0, 0, -v0]])
-            scene = Scene(parts, materials=mat, walls=(Wall((0, 0, 0), (0, 0, 1)),),
-                          domain=Domain((-0.01, -0.01, 0), (0.01, 0.01, 0.01)), dt=dt,
-                          options=_opts(backend, precision, estimate, clamp))
-        sim = Simulation(scene)
-        overlaps = []
-        nsteps = int(math.ceil((gap / v0 + 1.3 * tc_ref) / dt)) + 3
-        for _ in range(nsteps):
-            sim.run(steps=1)
-            c = sim.contacts()
-            ov = c["overlap"] if kind == "binary" else c["wall_overlap"]
-            overlaps.append(float(ov.max()) if len(ov) else 0.0)
-        wall += sim.wall_time
-        s = sim.state()
-        if kind == "binary":
-            dist = s["position"][1, 0] - s["position"][0, 0]
-            vrel = s["velocity"][1, 0] - s["velocity"][0, 0]
-            e_num = vrel / v0
-            t_out = sim.time - (dist - (r1 + r2)) / vrel
-        else:
-            vz, z = s["velocity"][0, 2], s["position"][0, 2]
-            e_num = vz / v0
-            t_out = sim.time - (z - R) / vz
-        t_in = gap / v0
-        errs.append((e_num / e_ref - 1, (t_out - t_in) / tc_ref - 1, _peak(overlaps) / dmax - 1))
-    errs = np.array(errs)
-    signed = np.abs(errs.mean(axis=0))
-    errs = np.abs(errs)
-    out = dict(err_restitution=errs[:, 0].mean(), err_restitution_max=errs[:, 0].max(),
-               err_contact_time=errs[:, 1].mean(), err_max_overlap=errs[:, 2].mean(),
-               err_max_overlap_signed=signed[2], err_contact_time_signed=signed[1])
-    return out["err_restitution"], out, wall
+    scene = _collision_scene(kind, div, backend, precision, estimate, nphase, dt, v0)
+    sim = Simulation(scene)
+    hist = [_overlaps(sim, kind)]
+    while True:
+        sim.run(steps=1)
+        hist.append(_overlaps(sim, kind))
+        h = np.array(hist)
+        if ((h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)).all():
+            break
+        if len(hist) > 20 * div + 100:
+            raise InstabilityError(sim.step, [0], f"{kind}: a collision did not end within 20 t_c")
+    h = np.array(hist, dtype=np.float64)
+    t = np.arange(len(h)) * dt
+    cols = np.arange(h.shape[1])
+    first = np.argmax(h > 0, axis=0)
+    last = len(h) - 1 - np.argmax((h > 0)[::-1], axis=0)
+    v_in = (h[first - 1, cols] - h[first - 2, cols]) / dt
+    t_start = t[first - 1] - h[first - 1, cols] / v_in
+    v_out = (h[last + 2, cols] - h[last + 1, cols]) / dt
+    t_stop = t[last + 1] - h[last + 1, cols] / v_out
+    k = np.argmax(h, axis=0)
+    y0, y1, y2 = h[k - 1, cols], h[k, cols], h[k + 1, cols]
+    peak = y1 + (y2 - y0) ** 2 / (8 * (2 * y1 - y0 - y2))
+    errs = np.column_stack([-v_out / v_in / e_ref - 1, (t_stop - t_start) / tc_ref - 1, peak / dmax - 1])
+    signed, worst, mean = np.abs(errs.mean(axis=0)), np.abs(errs).max(axis=0), np.abs(errs).mean(axis=0)
+    out = dict(err_restitution_worst=worst[0], err_restitution=mean[0],
+               err_contact_time_worst=worst[1], err_contact_time=mean[1],
+               err_max_overlap_worst=worst[2], err_max_overlap=mean[2],
+               err_contact_time_signed=signed[1], err_max_overlap_signed=signed[2], phases=nphase)
+    # the work: the same steps again in one call (the scan above steps one at a time to sample overlaps)
+    timed = Simulation(scene)
+    timed.run(steps=len(hist) - 1, chunk=len(hist))
+    return worst[0], out, timed.wall_time
 
 
 # ---- bouncing under gravity -----------------------------------------------------------------------------
@@ -387,12 +430,12 @@ def run_work_precision(out_dir, backends=("numpy",), quick=False, cases=None, di
     """Run the sweep, write CSV/text/PNG under out_dir, print the table and orders; return the rows."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    cases = tuple(cases or (("wall", "wall_clamped", "binary", "bounce", "slide_roll", "dense") if not quick
-                            else ("wall", "bounce", "slide_roll", "dense")))
+    cases = tuple(cases or CASES)
     divisions = tuple(divisions or ((10, 50) if quick else DIVISIONS))
     precisions = tuple(precisions or (("float64", "float32") if quick else PRECISIONS))
     estimates = tuple(estimates or (("extrapolated", "extrapolated2") if quick else ESTIMATES))
-    nphase = 4 if quick else 16
+    nphase = 100 if quick else 500           # start phases of a collision case (one scene)
+    nphase_bounce = 4 if quick else 16        # (a run each)
     dense_n = 3 if quick else 4
     horizons = (3.0, 8.0) if quick else (10.0, 40.0)     # in t_c: trajectory, KE decay
     dense_ref = _DenseRef(dense_n, max(divisions), horizons)
@@ -409,7 +452,7 @@ def run_work_precision(out_dir, backends=("numpy",), quick=False, cases=None, di
                                 if case in ("wall", "wall_clamped", "binary"):
                                     err, detail, wall = _collision(case, div, backend, precision, estimate, nphase)
                                 elif case == "bounce":
-                                    err, detail, wall = _bounce(div, backend, precision, estimate, nphase)
+                                    err, detail, wall = _bounce(div, backend, precision, estimate, nphase_bounce)
                                 elif case == "slide_roll":
                                     err, detail, wall = _slide_roll(div, backend, precision, estimate)
                                 elif case == "dense":

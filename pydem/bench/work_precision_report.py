@@ -7,15 +7,47 @@ import math
 import numpy as np
 
 
+# the collision cases' metrics, each as the mean and the worst |error| over the start phases
+PHASE_METRICS = (("restitution", "restitution"), ("contact_time", "contact time"), ("max_overlap", "max overlap"))
+HEADLINE = dict(wall="restitution, worst phase", wall_clamped="restitution, worst phase",
+                binary="restitution, worst phase", bounce="apex height, mean", slide_roll="slip time / final v",
+                dense="RMS position / r")
+
+
+GOAL_CASES = ("wall", "wall_clamped", "binary")      # their panels mark the restitution goal
+RESTITUTION_GOAL = 1e-3                              # at t_c/50, at every start phase (docs/accuracy.md)
+
+
+def _phase_row(r) -> bool:
+    return "err_restitution_worst" in r
+
+
+def _cell(r, key):
+    v = r.get(key)
+    return f"{v:9.2e}" if isinstance(v, (float, np.floating)) and np.isfinite(v) else " " * 9
+
+
 def row_line(r):
+    """One row of the table: the collision cases give mean and worst phase of each metric in columns;
+    the others their own errors as details."""
+    head = (f"{r['case']:12s} {r['backend']:5s} {r['precision']:7s} {r['velocity_estimate']:13s} "
+            f"tc/{r['dt_div']:<4d} {r['wall_time']:8.3f}s {r['error']:10.3e}")
+    if _phase_row(r):
+        cols = "  ".join(f"{_cell(r, 'err_' + m)} {_cell(r, 'err_' + m + '_worst')}" for m, _ in PHASE_METRICS)
+        return f"{head}  {cols}  ({r.get('phases', '?')} phases) {r['note'][:60]}".rstrip()
     extra = " ".join(f"{k[4:]}={v:.2e}" for k, v in r.items() if k.startswith("err_"))
-    return (f"{r['case']:12s} {r['backend']:5s} {r['precision']:7s} {r['velocity_estimate']:13s} "
-            f"tc/{r['dt_div']:<4d} wall={r['wall_time']:8.3f}s error={r['error']:.3e}  {extra} {r['note'][:60]}")
+    return f"{head}  {extra} {r['note'][:60]}".rstrip()
 
 
 def format_table(rows) -> str:
-    return "\n".join(["case         backend precision estimate      dt       wall time  error (headline)  details"]
-                     + [row_line(r) for r in rows])
+    """The sweep's table: the headline error (HEADLINE: the collision cases' is the worst start phase's
+    restitution) and, for the collision cases, mean and worst |relative error| over the start phases."""
+    top = (f"{'case':12s} {'backend':5s} {'prec.':7s} {'estimate':13s} {'dt':7s} {'wall time':>9s} "
+           f"{'headline':>10s}  " + "  ".join(f"{label + ': mean, worst':>19s}" for _, label in PHASE_METRICS))
+    notes = ["headline error: " + "; ".join(f"{c} = {h}" for c, h in HEADLINE.items()),
+             "mean and worst: |relative error| over the start phases (collision cases; one scene holds them all, "
+             "its stepping is the wall time)"]
+    return "\n".join(notes + [top] + [row_line(r) for r in rows])
 
 
 def convergence_orders(rows) -> list[dict]:
@@ -24,7 +56,7 @@ def convergence_orders(rows) -> list[dict]:
     keys = sorted({(r["case"], r["backend"], r["precision"], r["velocity_estimate"]) for r in rows})
     for key in keys:
         sel = [r for r in rows if (r["case"], r["backend"], r["precision"], r["velocity_estimate"]) == key]
-        metrics = sorted({k for r in sel for k in r if k.startswith("err_") and not k.endswith("_max")})
+        metrics = sorted({k for r in sel for k in r if k.startswith("err_")})
         for metric in ["error"] + metrics:
             pts = [(1.0 / r["dt_div"], r[metric]) for r in sel if metric in r and np.isfinite(r[metric])
                    and r[metric] > (1e-11 if key[2] == "float64" else 1e-5)]
@@ -57,6 +89,8 @@ def write_csv(rows, path):
 
 
 def plot_work_precision(rows, path):
+    """Error against wall time (log axes), one panel per case, one line per variant; the collision cases'
+    panels mark restitution's 0.1% goal. Writes the PNG; None where matplotlib is missing."""
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -64,6 +98,14 @@ def plot_work_precision(rows, path):
     except ImportError:
         print("work-precision: matplotlib is not installed; no plot written (pip install matplotlib)")
         return None
+    fig = work_precision_figure(rows, plt)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def work_precision_figure(rows, plt):
+    """The plot's figure (pyplot `plt`), not saved."""
     cases = list(dict.fromkeys(r["case"] for r in rows))
     ncol = min(3, len(cases))
     nrow = math.ceil(len(cases) / ncol)
@@ -81,10 +123,12 @@ def plot_work_precision(rows, path):
             t, e, _ = zip(*pts)
             ax.loglog(t, e, linestyle=styles.get(variant[1], "-"), marker=marks.get(variant[2], "x"),
                       label=" ".join(variant), ms=4)
-        if case in ("wall", "binary"):
-            ax.axhline(1e-3, color="grey", lw=0.8, ls="--")      # restitution's bound at t_c/50, every phase
-            ax.text(ax.get_xlim()[0], 1.1e-3, " 0.1%", color="grey", fontsize=7, va="bottom")
-        ax.set_title(case)
+        if case in GOAL_CASES:
+            # restitution's goal at t_c/50 (the headline of these cases is its worst start phase)
+            ax.axhline(RESTITUTION_GOAL, color="grey", lw=0.8, ls="--")
+            ax.text(ax.get_xlim()[0], 1.1 * RESTITUTION_GOAL, " 0.1% (restitution goal, every phase)", color="grey",
+                    fontsize=7, va="bottom")
+        ax.set_title(f"{case}: {HEADLINE.get(case, 'error')}", fontsize=9)
         ax.set_xlabel("wall time [s]")
         ax.set_ylabel("error (relative)")
         ax.grid(True, which="both", alpha=0.3)
@@ -93,6 +137,4 @@ def plot_work_precision(rows, path):
         ax.axis("off")
     fig.suptitle("pydem work-precision: error against run time (points: dt = t_c/10 .. t_c/400)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
