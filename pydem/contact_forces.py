@@ -8,9 +8,16 @@ pydem.io writes the arrays these functions return (a snapshot's /contacts); it c
 
 They are evaluated at the snapshot's step exactly as the backend's next force evaluation does
 (docs/physics.md): contacts are the touching pairs at the current positions, v(t) is the same
-velocity estimate the backend uses, and xi is the stored history projected onto the current tangent
-plane plus v_t dt, then limited by Coulomb. So the reported xi is the one that goes with the reported
-tangential force (the backend's stored history is one increment behind; checkpoints keep that one).
+velocity estimate the backend uses, the normal force is the law's sample with its phase corrections
+(`contact_law.normal_sample`: a contact's first sample, touching now and not at the previous positions
+x - v_half dt, takes its share of the step window; under the clamp, the kink's share), and xi is the
+stored history projected onto the current tangent plane and advanced to t (`contact_law.history_at`),
+then limited by Coulomb. So the reported xi is the one that goes with the reported tangential force
+(the backend's stored history is half a step or a step behind; checkpoints keep that one). Not
+reported: the deferred correction of a contact that ended within the last step (it is no longer
+touching, so it has no row; the backend adds it to the particle's force as an impulse). Without
+raw_state() (the "extrapolated" estimate's callers may omit it) there is no v_half, and the normal
+forces are plain samples.
 The arithmetic is float64 on the host whatever the run's precision, so it works for any backend that
 exports state()/contacts(); the per-particle sums agree with the NumPy backend's own force sums to
 rounding (tests/test_io.py checks it).
@@ -20,6 +27,8 @@ from j; `branch` is x_j - x_i (periodic image included). For walls, forces are o
 `wall_force[w]` is the total force the particles exert on wall w (minus the sum).
 """
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -44,11 +53,17 @@ def needs_raw_state(features) -> bool:
     return bool(features.extrapolate_linear or not features.extrapolate_velocity)
 
 
+def _takes_raw(model) -> bool:
+    """Whether contact_data reads raw_state(): for v(t), or for v_half (the phase corrections' previous
+    positions, where the law has them)."""
+    return needs_raw_state(model.features) or model.law.ended_force is not None
+
+
 def contact_data(sim, state: dict | None = None, pairs: bool = True) -> dict:
     """Contacts and wall forces of the driver `sim` at its current step (its state(), contacts() and,
     where needs_raw_state, raw_state()); `state`: its state() already taken."""
     st = state if state is not None else sim.state()
-    raw = sim.raw_state() if needs_raw_state(sim.model.features) else None
+    raw = sim.raw_state() if _takes_raw(sim.model) else None
     return contact_forces(sim.model, st, sim.contacts(), raw, pairs)
 
 
@@ -56,25 +71,43 @@ def deferred_contact_data(sim, state: dict) -> Deferred:
     """contact_data of `sim` as a Deferred: what it reads of the backend is copied to the host now
     (`state`: its state() taken now), the forces are worked out when it is called."""
     model, contacts = sim.model, sim.contacts()
-    raw = {k: np.array(v) for k, v in sim.raw_state().items()} if needs_raw_state(model.features) else None
+    raw = {k: np.array(v) for k, v in sim.raw_state().items()} if _takes_raw(model) else None
     return Deferred(lambda: contact_forces(model, state, contacts, raw))
 
 
 def _forces_velocities(model, st: dict, raw: dict | None):
-    """(v(t), w(t)) the forces use: state()'s velocities, or the backend's estimate from `raw`."""
+    """(v(t), w(t), v_half) the forces use: state()'s velocities, or the backend's estimate from `raw`;
+    v_half (t - dt/2, id order) from `raw`, None without it."""
     f = model.features
     v, w = st["velocity"], st["angular_velocity"]
     if raw is None:
-        return v, w
+        return v, w, None
     o = np.argsort(raw["id"])
 
     def column(key):
         return np.asarray(raw[key], np.float64)[o] if key in raw else None
-    v = law.velocity_estimate(f, column("v_half"), column("a_prev"), column("a_prev2"), model.dt, 0.5 * model.dt)
+    v_half = column("v_half")
+    if not needs_raw_state(f):
+        return v, w, v_half
+    v = law.velocity_estimate(f, v_half, column("a_prev"), column("a_prev2"), model.dt, 0.5 * model.dt)
     if "w_half" in raw:
         w = law.velocity_estimate(f, column("w_half"), column("alpha_prev"), column("alpha_prev2"), model.dt,
                                   0.5 * model.dt)
-    return v, w
+    return v, w, v_half
+
+
+def _params(t, a, b):
+    """The law's parameters (LINEAR's names) of contacts between materials (or wall material) a and b."""
+    return SimpleNamespace(k=t.k[a, b], gamma=t.gamma[a, b], two_beta=2.0 * t.beta[a, b], kt=t.kt[a, b],
+                           gamma_t=t.gamma_t[a, b], mu=t.mu[a, b])
+
+
+def _first(model, delta, delta_prev):
+    """(delta_prev, first) for normal_sample: first samples are those that did not touch at the previous
+    positions (delta_prev <= 0); (None, None) without v_half or where the law has no phase corrections."""
+    if delta_prev is None or model.law.ended_force is None:
+        return None, None
+    return delta_prev, delta_prev <= 0
 
 
 def contact_forces(model, state: dict, contacts: dict, raw: dict | None = None, pairs: bool = True) -> dict:
@@ -83,14 +116,15 @@ def contact_forces(model, state: dict, contacts: dict, raw: dict | None = None, 
     `raw`; with pairs=False only the wall contacts and wall forces (no neighbour search)."""
     if needs_raw_state(model.features) and raw is None:
         raise ValueError("this scene's forces use the backend's velocity estimate: pass its raw_state()")
-    v, w = _forces_velocities(model, state, raw)
-    out = _pair_forces(model, state, contacts, v, w, pairs)
-    out.update(_wall_forces(model, state, contacts, v, w))
+    v, w, v_half = _forces_velocities(model, state, raw)
+    out = _pair_forces(model, state, contacts, v, w, v_half, pairs)
+    out.update(_wall_forces(model, state, contacts, v, w, v_half))
     return out
 
 
-def _pair_forces(model, st: dict, hist: dict, v, w, pairs: bool) -> dict:
-    """The pair contacts of contact_forces (v, w: the velocities the forces use)."""
+def _pair_forces(model, st: dict, hist: dict, v, w, v_half, pairs: bool) -> dict:
+    """The pair contacts of contact_forces (v, w: the velocities the forces use; v_half: None or
+    v(t - dt/2), for the overlaps at the previous positions)."""
     f, t = model.features, model.tables
     ids = st["id"]
     x = st["position"].astype(np.float64).copy()
@@ -118,15 +152,17 @@ def _pair_forces(model, st: dict, hist: dict, v, w, pairs: bool) -> dict:
     o = np.lexsort((ids[j], ids[i]))
     i, j, d, dist = i[o], j[o], d[o], dist[o]
     nrm = d / dist[:, None]
-    delta = r[i] + r[j] - dist
+    rsum = r[i] + r[j]
+    delta = rsum - dist
     dv = v[i] - v[j]
     mi, mj = mat[i], mat[j]
-    k, gamma, beta = t.k[mi, mj], t.gamma[mi, mj], t.beta[mi, mj]
-    if f.damping:
-        gam = law.damping_coefficient(gamma, beta, m[i] * m[j] / (m[i] + m[j]), k)
-        fn = law.normal_magnitude(k, delta, gam, law.dot_rows(dv, nrm), dt)
-    else:
-        fn = law.normal_magnitude(k, delta)
+    L = _params(t, mi, mj)
+    prev = None
+    if v_half is not None:                 # the branch vector at the previous positions x - v_half dt
+        dp = d - dt * (v_half[j] - v_half[i])
+        prev = rsum - np.sqrt(law.dot_rows(dp, dp))
+    delta_prev, first = _first(model, delta, prev)
+    fn = law.normal_sample(L, delta, law.dot_rows(dv, nrm), m[i] * m[j] / (m[i] + m[j]), dt, f, delta_prev, first)
     fnorm = law.normal_force(nrm, fn, f.clamp_normal)
     ft = np.zeros_like(fnorm)
     xi = np.zeros_like(fnorm)
@@ -136,14 +172,15 @@ def _pair_forces(model, st: dict, hist: dict, v, w, pairs: bool) -> dict:
         base = int(ids.max()) + 1          # pair key id_i * base + id_j (ids < 3e9 fit in int64)
         hk = np.asarray(hist["i"], np.int64) * base + np.asarray(hist["j"], np.int64)
         xi0 = _match(ids[i] * base + ids[j], hk, np.asarray(hist["xi"], np.float64), 3)
-        xi = law.advance_history(xi0, vt, nrm, dt, f.extrapolate_linear)
-        ft, xi = law.coulomb(xi, vt, t.kt[mi, mj], t.gamma_t[mi, mj], t.mu[mi, mj], fn)
+        xi = law.history_at(xi0, vt, nrm, dt, f, delta, delta_prev, first)
+        ft, xi = law.coulomb(xi, vt, L.kt, L.gamma_t, L.mu, fn)
 
     return dict(i=ids[i], j=ids[j], overlap=delta, normal_force=fnorm, tangential_force=ft, xi=xi, branch=d)
 
 
-def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
-    """The wall contacts and wall forces of contact_forces (v, w: the velocities the forces use)."""
+def _wall_forces(model, st: dict, hist: dict, v, w, v_half) -> dict:
+    """The wall contacts and wall forces of contact_forces (v, w: the velocities the forces use; v_half:
+    None or v(t - dt/2))."""
     f, t = model.features, model.tables
     ids = st["id"]
     r, m, mat = st["radius"], st["mass"], st["material"].astype(np.int64)
@@ -161,11 +198,12 @@ def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
         nrm_c = np.broadcast_to(-nw_, (len(c), 3))
         vi = v[c]
         wm, pm = int(model.walls_material[iw]), mat[c]
-        k, gamma, beta = t.k[wm, pm], t.gamma[wm, pm], t.beta[wm, pm]
-        if f.damping:                                   # m_eff = m_i at a wall
-            fnw = law.normal_magnitude(k, dl[c], law.damping_coefficient(gamma, beta, m[c], k), vi @ -nw_, dt)
-        else:
-            fnw = law.normal_magnitude(k, dl[c])
+        L = _params(t, wm, pm)
+        prev = None
+        if v_half is not None:                          # the overlap at the previous position
+            prev = r[c] - (st["position"][c] - dt * v_half[c] - model.walls_point[iw]) @ nw_
+        delta_prev, first = _first(model, dl[c], prev)
+        fnw = law.normal_sample(L, dl[c], vi @ -nw_, m[c], dt, f, delta_prev, first)   # m_eff = m_i at a wall
         fnv = law.normal_force(nrm_c, fnw, f.clamp_normal)
         ftv = np.zeros_like(fnv)
         xiv = np.zeros_like(fnv)
@@ -175,8 +213,8 @@ def _wall_forces(model, st: dict, hist: dict, v, w) -> dict:
             sel = np.asarray(hist["wall"]) == iw
             xi0 = _match(ids[c], np.asarray(hist["wall_particle"], np.int64)[sel],
                          np.asarray(hist["wall_xi"], np.float64)[sel], 3)
-            xiv = law.advance_history(xi0, vt, nrm_c, dt, f.extrapolate_linear)
-            ftv, xiv = law.coulomb(xiv, vt, t.kt[wm, pm], t.gamma_t[wm, pm], t.mu[wm, pm], fnw)
+            xiv = law.history_at(xi0, vt, nrm_c, dt, f, dl[c], delta_prev, first)
+            ftv, xiv = law.coulomb(xiv, vt, L.kt, L.gamma_t, L.mu, fnw)
         wall_force[iw] = -(fnv + ftv).sum(axis=0)
         wp.append(ids[c]); ww.append(np.full(len(c), iw, np.int64)); wov.append(dl[c])
         wfn.append(fnv); wft.append(ftv); wxi.append(xiv)

@@ -136,15 +136,12 @@ def coulomb(xi, vt, kt, gamma_t, mu, fn):
     return ft, xi
 
 
-def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=None, first=None):
-    """The law's force on i from touching contacts (rows), as kernels/law_linear.cuh contact_force.
-
-    L: the parameters (LINEAR.record of scalars or per-contact arrays); delta > 0 the overlaps; nrm the
-    unit normals from i towards the partner; ddot = (v_i - v_j).nrm (read with damping); vc the relative
-    velocities of the contact points and xi the histories at the half step (read with friction); m_eff
-    the effective masses; dt the step; first (optional mask) the contacts' first samples, delta_prev their
-    overlaps at the previous step (`first_sample`). Returns (force on i, n x F_t (i's torque per unit of its
-    radius; None without rotation or friction), the updated xi (at the next half step))."""
+def normal_sample(L, delta, ddot, m_eff, dt, features, delta_prev=None, first=None):
+    """F_n of touching contacts (rows; the magnitude, before the clamp: force on i is -N times it): the
+    plain sample k delta + gamma ddot, a first sample's share (`first_sample`; first: the mask of first
+    samples, delta_prev their overlaps at the previous step) and, under the clamp with damping, the
+    kink's share on every other sample (`clamp_kink`). Shared by `contact_force` and the snapshot's
+    contact forces (pydem.contact_forces)."""
     gam = law_damping(L.gamma, L.two_beta, m_eff, L.k) if features.damping else None
     fn = normal_magnitude(L.k, delta, gam, ddot)
     real = np.asarray(delta).dtype.type
@@ -158,19 +155,40 @@ def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=N
                              None if gam is None else ddot[first])
         fn = fn.copy()
         fn[first] += extra
-    force = normal_force(nrm, fn, features.clamp_normal)
-    if not features.friction:
-        return force, None, xi
-    vt = tangential_velocity(vc, nrm)
+    return fn
+
+
+def history_at(xi, vt, nrm, dt, features, delta=None, delta_prev=None, first=None):
+    """The history at t the tangential force reads (`advance_history`; under extrapolated2 a first
+    sample's is v_t u dt: the spring has stretched since the start, u dt ago, from zero)."""
+    real = np.asarray(xi if delta is None else delta).dtype.type
     midpoint = features.extrapolate_linear              # the half-step history (extrapolated2 only)
     xi = advance_history(xi, vt, nrm, real(dt), midpoint)
     if midpoint and first is not None and np.any(first):
-        # a first sample: the spring has stretched since the start, u dt ago (its history is zero)
         u = delta[first] / (delta[first] - delta_prev[first])
         xi = xi.copy()
         xi[first] = vt[first] * (u * real(dt))[:, None]
+    return xi
+
+
+def contact_force(L, delta, nrm, ddot, vc, m_eff, xi, dt, features, delta_prev=None, first=None):
+    """The law's force on i from touching contacts (rows), as kernels/law_linear.cuh contact_force.
+
+    L: the parameters (LINEAR.record of scalars or per-contact arrays); delta > 0 the overlaps; nrm the
+    unit normals from i towards the partner; ddot = (v_i - v_j).nrm (read with damping); vc the relative
+    velocities of the contact points and xi the histories at the half step (read with friction); m_eff
+    the effective masses; dt the step; first (optional mask) the contacts' first samples, delta_prev their
+    overlaps at the previous step (`first_sample`). Returns (force on i, n x F_t (i's torque per unit of its
+    radius; None without rotation or friction), the updated xi (at the next half step))."""
+    fn = normal_sample(L, delta, ddot, m_eff, dt, features, delta_prev, first)
+    force = normal_force(nrm, fn, features.clamp_normal)
+    if not features.friction:
+        return force, None, xi
+    real = np.asarray(delta).dtype.type
+    vt = tangential_velocity(vc, nrm)
+    xi = history_at(xi, vt, nrm, dt, features, delta, delta_prev, first)
     ft, xi = coulomb(xi, vt, L.kt, L.gamma_t, L.mu, fn)
-    if midpoint:
+    if features.extrapolate_linear:                     # stored at the next half step
         xi = (xi + vt * real(0.5 * dt)).astype(xi.dtype, copy=False)
     return force + ft, (cross_rows(nrm, ft) if features.rotation else None), xi
 

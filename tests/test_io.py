@@ -1,5 +1,6 @@
 """Snapshots: H5MD layout, XDMF, contact data, atomic writes under SIGKILL, per-rank parts joined by a
 virtual dataset, background-writer errors, and clear errors for corrupt, truncated and foreign files."""
+import copy
 import io
 import os
 from pathlib import Path
@@ -67,14 +68,10 @@ def test_roundtrip_id_order(snap_file, sim):
     assert snap["scene"]["n_particles"] == sim.n
 
 
-def test_contact_forces_sum_to_backend_forces():
-    s = Simulation(agitated_box())
-    s.run(steps=60)
-    while s.backend._needs_rebuild():
-        s.run(steps=1)
-    c = contact_data(s)
-    st = s.state()
-    n = s.n
+def _row_sums(sim, c):
+    """Force and torque on each particle (state order) summed from the contact rows `c`."""
+    st = sim.state()
+    n = sim.n
     pos = {int(i): k for k, i in enumerate(st["id"])}
     F = np.zeros((n, 3))
     T = np.zeros((n, 3))
@@ -89,15 +86,58 @@ def test_contact_forces_sum_to_backend_forces():
     for p, fn, ft, w in zip(c["wall_particle"], c["wall_normal_force"], c["wall_tangential_force"], c["wall"]):
         ip = pos[int(p)]
         F[ip] += fn + ft
-        T[ip] += r[ip] * np.cross(-s.model.walls_normal[w], ft)
-    be = s.backend
-    Fb, Tb = be._forces(*be.velocity_estimate(), commit=False)
+        T[ip] += r[ip] * np.cross(-sim.model.walls_normal[w], ft)
+    return F, T
+
+
+def _backend_next_forces(sim):
+    """The NumPy backend's next force evaluation (on a copy: it commits the touch state), less the ended
+    contacts' deferred corrections (no contact row reports them); state order."""
+    be = copy.deepcopy(sim.backend)
+    Fb, Tb = be._forces(*be.velocity_estimate(), commit=True)
+    if be.f_ended is not None:
+        Fb = Fb - be.f_ended
     o = np.argsort(be.id)
+    return Fb[o], (Tb[o] if Tb is not None else np.zeros_like(Fb))
+
+
+def test_contact_forces_sum_to_backend_forces():
+    s = Simulation(agitated_box())
+    s.run(steps=60)
+    while s.backend._needs_rebuild():
+        s.run(steps=1)
+    c = contact_data(s)
+    F, T = _row_sums(s, c)
+    Fb, Tb = _backend_next_forces(s)
     scale = np.abs(Fb).max()
-    assert len(c["i"]) > 2 * n and np.any(np.linalg.norm(c["tangential_force"], axis=1) > 0)
-    np.testing.assert_allclose(F, Fb[o], rtol=0, atol=1e-10 * scale)
-    np.testing.assert_allclose(T, Tb[o], rtol=0, atol=1e-10 * np.abs(Tb).max())
+    assert len(c["i"]) > 2 * s.n and np.any(np.linalg.norm(c["tangential_force"], axis=1) > 0)
+    np.testing.assert_allclose(F, Fb, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(T, Tb, rtol=0, atol=1e-10 * np.abs(Tb).max())
     assert np.allclose(c["wall_force"].sum(0), -(F.sum(0) - 0), atol=1e-9 * scale)
+
+
+@pytest.mark.parametrize("clamp", [False, True], ids=["unclamped", "clamped"])
+@pytest.mark.parametrize("kind", ["pair", "wall-friction"])
+def test_contact_forces_take_the_phase_corrections(kind, clamp):
+    """At every step of 40 collisions (each starting at its own phase of the step), the snapshot's contact
+    forces are the backend's: first samples take their share of the step window (and, with friction,
+    their stretched history), the clamped law its kink's share. (They were plain samples: a first sample
+    then differs by gamma ddot (u - 1/2) + k (delta - delta_prev) (u - 1/2)^2 / 2.)"""
+    from dataclasses import replace
+    from test_accuracy_phase import pair_scene, phases, wall_scene
+    scene = pair_scene(0.5, 50, phases(40)) if kind == "pair" else wall_scene(0.5, 50, phases(40), 0.1, 0.5)
+    s = Simulation(replace(scene, options=replace(scene.options, clamp_normal=clamp)))
+    firsts = 0
+    for _ in range(60):
+        c = contact_data(s)
+        F, T = _row_sums(s, c)
+        Fb, Tb = _backend_next_forces(s)
+        scale = max(np.abs(Fb).max(), 1e-30)
+        np.testing.assert_allclose(F, Fb, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(T, Tb, rtol=0, atol=1e-12 * max(np.abs(Tb).max(), 1e-30))
+        firsts += int(s.step == 2) * (len(c["i"]) + len(c["wall_particle"]))
+        s.run(steps=1)
+    assert firsts == 40                       # every collision's first sample was compared
 
 
 def test_run_folder_and_xdmf(tmp_path):
