@@ -25,9 +25,9 @@ answers are known independently of the code:
                 float64 run at a quarter of the smallest step swept ("extrapolated2" estimate)
 
 Each row: case, backend, precision, velocity_estimate, dt_div (dt = t_c / dt_div), dt, wall_time (s,
-backend stepping only; the collision cases: their scan scene's steps in one run), error (the case's
-headline error, relative) and the per-metric errors (err_<metric> the mean over start phases,
-err_<metric>_worst the worst phase, err_<metric>_signed |mean signed error|). Writes
+backend stepping only; the collision cases: their scan scene's steps in one run, best of three), error
+(the case's headline error, relative) and the per-metric errors (err_<metric> the mean over start
+phases, err_<metric>_worst the worst phase, err_<metric>_signed |mean signed error|). Writes
 work_precision.csv, work_precision.txt (the printed table and the orders) and work_precision.png
 (error against wall time, log axes, one line per variant, one panel per case) under out_dir; prints
 the table and the measured order of convergence (least-squares slope of log error against log dt,
@@ -238,10 +238,14 @@ def _collision(kind, div, backend, precision, estimate, nphase):
                err_contact_time_worst=worst[1], err_contact_time=mean[1],
                err_max_overlap_worst=worst[2], err_max_overlap=mean[2],
                err_contact_time_signed=signed[1], err_max_overlap_signed=signed[2], phases=nphase)
-    # the work: the same steps again in one call (the scan above steps one at a time to sample overlaps)
-    timed = Simulation(scene)
-    timed.run(steps=len(hist) - 1, chunk=len(hist))
-    return worst[0], out, timed.wall_time
+    # the work: the same steps again in one call (the scan above steps one at a time to sample overlaps),
+    # the best of three (a scan takes milliseconds to a few tenths of a second)
+    walls = []
+    for _ in range(3):
+        timed = Simulation(scene)
+        timed.run(steps=len(hist) - 1, chunk=len(hist))
+        walls.append(timed.wall_time)
+    return worst[0], out, min(walls)
 
 
 # ---- bouncing under gravity -----------------------------------------------------------------------------

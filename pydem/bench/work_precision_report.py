@@ -115,12 +115,12 @@ def work_precision_figure(rows, plt):
     for ax, case in zip(axes.flat, cases):
         sel = [r for r in rows if r["case"] == case]
         for variant in dict.fromkeys((r["backend"], r["precision"], r["velocity_estimate"]) for r in sel):
-            pts = sorted((r["wall_time"], r["error"], r["dt_div"]) for r in sel
+            pts = sorted((r["dt_div"], r["wall_time"], r["error"]) for r in sel        # joined in dt order
                          if (r["backend"], r["precision"], r["velocity_estimate"]) == variant
                          and np.isfinite(r["error"]) and r["error"] > 0)
             if not pts:
                 continue
-            t, e, _ = zip(*pts)
+            _, t, e = zip(*pts)
             ax.loglog(t, e, linestyle=styles.get(variant[1], "-"), marker=marks.get(variant[2], "x"),
                       label=" ".join(variant), ms=4)
         if case in GOAL_CASES:
