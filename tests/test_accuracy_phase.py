@@ -142,11 +142,20 @@ def phases(count=PHASES):
 E_VALUES = [0.05, 0.1, 0.3, 0.5, 0.7, 0.9, 0.99]
 
 
-# Known shortfall at the strongest damping (measured 2026-12-20): the deferred end correction reaches the
-# velocity a step after the last in-contact position, which shifts the outgoing flight line: contact time
-# 0.222% at e = 0.05 (0.161% at e = 0.1), and the worst phase falls 2.8x then 2.45x as dt halves from
-# t_c/50.37 (3.4x from t_c/200.37). Strict: these fail the day the law meets them.
-STRONG_DAMPING = pytest.mark.xfail(strict=True, reason="e = 0.05: contact time 0.222% > 0.2%; order ratio 2.45 < 2.5")
+# Known shortfall at the strongest damping (measured 2026-12-20; docs/accuracy.md, e = 0.05):
+# - contact time 0.222% (0.161% at e = 0.1): a first sample whose contact began more than half a step before
+#   it (u > 1/2) carries the share of the previous step's window, up to gamma ddot dt / 2 (6% of the approach
+#   speed at e = 0.05), which reaches the position a step late; the contact's phase shifts by up to 0.06 dt.
+#   Moving the position too (x += dt^2 F_late / m, the sample's own part at the velocity that share gives)
+#   brings it to 0.094% in the 1D model (pydem/bench/probes/phase_1d.py --kick first), but that is the
+#   integrator's business (numpy_backend advance, kernels/step.cu and integrate.cuh), not the law's.
+# - order: from t_c/100.37 on, the worst phase is within 20% of every other phase: it is the leapfrog's own
+#   modal damping error under extrapolated2 (phase_1d.py --modal: -2.18e-4, -7.86e-5, -2.26e-5 at t_c/100.37,
+#   200.37, 400.37), which changes sign near t_c/49 and peaks near t_c/70, so the ratios are 2.79, 2.45, then
+#   3.36, 3.70 (to 4).
+# Strict: these fail the day the scheme meets them.
+STRONG_DAMPING = pytest.mark.xfail(strict=True, reason="e = 0.05: contact time 0.222% > 0.2% (the first sample's "
+                                   "late share); order ratio 2.45 < 2.5 (the integrator's modal bias)")
 
 
 @pytest.mark.parametrize("pairs", [True, False], ids=["pair", "wall"])
@@ -183,7 +192,7 @@ def test_restitution_second_order_when_tc_over_dt_is_not_whole(e):
     assert worst[0] <= 2e-3 and all(r >= 2.5 for r in ratios if worst[0] > 1e-6), (worst, ratios)
 
 
-# The clamped law's worst phase at t_c/50 (measured 2026-12-21, this file's scans; pairs and the wall agree to
+# The clamped law's worst phase at t_c/50 (measured 2026-12-20, this file's scans; pairs and the wall agree to
 # 3 digits): restitution 1.80e-3, 1.08e-3, 3.55e-4, 1.57e-4, 6.31e-5, 1.52e-5, 2.02e-6 and contact time
 # 2.35e-3, 1.58e-3, 7.2e-4, 4.5e-4, 3.0e-4, 2.1e-4, 1.8e-4 for E_VALUES. The bounds hold these with a
 # margin of about 1.2: the goal of 0.1% is met from e = 0.3 up; below, a bias that is the same at every

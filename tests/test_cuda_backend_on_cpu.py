@@ -71,6 +71,13 @@ def test_cuda_subdomains_on_two_stand_in_gpus(build_cache):
 
 
 @pytest.mark.full
+def test_gpu_phase_scans_pass_on_the_cpu(build_cache):
+    """The kernels' contact phase corrections against the NumPy reference and the analytic law: the
+    pair scan, and the clamped law's pair and wall scans (tests/test_accuracy_phase.py, ~30 s here)."""
+    assert _gpu_tests(build_cache, "tests/test_accuracy_phase.py", "-k", "cuda") == 3
+
+
+@pytest.mark.full
 def test_gpu_stability_tests_pass_on_the_cpu(build_cache):
     # without the 1e5-step gas (3 minutes here; its 20,000-step version runs)
     assert _gpu_tests(build_cache, "tests/test_stability.py", "-k", "cuda and not 1e5") >= 13
