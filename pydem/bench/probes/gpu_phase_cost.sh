@@ -4,6 +4,9 @@
 # plain copy of the tree before the phase corrections) and MID (after them, before the wall shapes),
 # carried in ignored folders, alternated so drift shows; then the GPU tests in time-boxed groups
 # (parity, the phase scan, the walls, the rest); then DEM-Engine if its bundle (.peer) is there.
+# Make them first:  mkdir .old && git archive 42d107c | tar -x -C .old   (before the corrections)
+#                   mkdir .mid && git archive 7dfb557 | tar -x -C .mid   (before the wall shapes)
+# and carry .old, .mid (and .peer) with the call:
 #   bash pydem/bench/probes/gpu_phase_cost.sh RESULTS_DIR [OLD_TREE] [MID_TREE]
 set -uo pipefail
 RES=$(realpath -m "${1:?results folder}"); OLD=$(realpath -m "${2:-.old}"); MID=$(realpath -m "${3:-.mid}"); WORK=$(mktemp -d)
