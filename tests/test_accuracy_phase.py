@@ -102,18 +102,20 @@ def overlaps(sim, pairs):
     return R - x[:, 2]
 
 
-def collide(scene, pairs, backend="numpy"):
+def collide(scene, pairs, backend="numpy", overlap=None):
     """Run every collision to its end. Returns (restitution, contact time, largest overlap, final state):
     the contact time is read off the free flights before and after (exact lines), the largest overlap
-    by a parabola through the three samples around the largest."""
+    by a parabola through the three samples around the largest. overlap(sim): each collision's overlap
+    now (default `overlaps`)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulation(scene, backend=backend)
     dt = sim.dt
-    hist = [overlaps(sim, pairs)]
+    overlap = overlap or (lambda s: overlaps(s, pairs))
+    hist = [overlap(sim)]
     while True:
         sim.run(steps=1)
-        hist.append(overlaps(sim, pairs))
+        hist.append(overlap(sim))
         h = np.array(hist)
         ended = (h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)
         if ended.all():

@@ -7,27 +7,18 @@ impacts at different places on the surface, each starting at its own phase of th
 is asserted (the law's goal at t_c/50: 0.1% restitution, 0.2% contact time and overlap).
 """
 import math
-import warnings
 
 import numpy as np
 import pytest
 
 from gpu_util import gpu  # noqa: F401  (fixture)
-from pydem import Domain, Material, Options, Particles, Scene, Simulation, Wall
+from pydem import Domain, Material, Options, Particles, Scene, Wall
 from pydem.physics import beta_from_restitution, contact_time
+from test_accuracy_phase import analytic, collide as phase_scan_collide
 
 R, K, RHO, V, E = 5e-4, 1000.0, 2500.0, 1.0, 0.5
 M = RHO * 4.0 / 3.0 * math.pi * R ** 3
 COUNT = 40
-
-
-def analytic(e):
-    """(contact time, largest overlap) of the unclamped linear law, m_eff = m, approach speed V."""
-    zeta = -math.log(e) / math.sqrt(math.pi ** 2 + math.log(e) ** 2)
-    w0 = math.sqrt(K / M)
-    wd = w0 * math.sqrt(1 - zeta ** 2)
-    t_peak = math.atan2(math.sqrt(1 - zeta ** 2), zeta) / wd
-    return math.pi / wd, V / wd * math.exp(-zeta * w0 * t_peak) * math.sin(wd * t_peak)
 
 
 def _ring(n_angles, levels, spacing):
@@ -103,43 +94,18 @@ def impact_scene(shape, div=50):
 
 
 def collide(scene, backend="numpy"):
-    """(restitution, contact time, largest overlap) of each impact, read as tests/test_accuracy_phase.py
-    reads them: free-flight lines before and after, a parabola through the peak's samples."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sim = Simulation(scene, backend=backend)
-    walls, dt = sim.model.walls, sim.dt
-
-    def overlap():
+    """(restitution, contact time, largest overlap) of each impact, read as the phase scans read them."""
+    def wall_overlap(sim):
         st = sim.state()
-        return walls.overlap(0, st["position"], st["radius"], st["time"])
-    hist = [overlap()]
-    while True:
-        sim.run(steps=1)
-        hist.append(overlap())
-        h = np.array(hist)
-        if ((h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)).all():
-            break
-        assert len(hist) < 5000
-    h = np.array(hist)
-    t = np.arange(len(h)) * dt
-    cols = np.arange(h.shape[1])
-    first = np.argmax(h > 0, axis=0)
-    last = len(h) - 1 - np.argmax((h > 0)[::-1], axis=0)
-    v_in = (h[first - 1, cols] - h[first - 2, cols]) / dt
-    v_out = (h[last + 2, cols] - h[last + 1, cols]) / dt
-    t_start = t[first - 1] - h[first - 1, cols] / v_in
-    t_end = t[last + 1] - h[last + 1, cols] / v_out
-    k = np.argmax(h, axis=0)
-    y0, y1, y2 = h[k - 1, cols], h[k, cols], h[k + 1, cols]
-    return -v_out / v_in, t_end - t_start, y1 + (y2 - y0) ** 2 / (8 * (2 * y1 - y0 - y2))
+        return sim.model.walls.overlap(0, st["position"], st["radius"], st["time"])
+    return phase_scan_collide(scene, False, backend, wall_overlap)[:3]
 
 
 SHAPES = ["cylinder_inside", "cylinder_outside", "can_cap", "cylinder_rim", "cone", "hole_rim", "slot_edge"]
 
 
 def _check(rest, tc, peak):
-    tc0, peak0 = analytic(E)
+    tc0, peak0 = analytic(E, M, V)
     assert np.abs(rest / E - 1).max() <= 1e-3, np.abs(rest / E - 1).max()
     assert np.abs(tc / tc0 - 1).max() <= 2e-3, np.abs(tc / tc0 - 1).max()
     assert np.abs(peak / peak0 - 1).max() <= 2e-3, np.abs(peak / peak0 - 1).max()
