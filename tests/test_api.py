@@ -66,11 +66,12 @@ def test_dt_cannot_be_derived_without_contacts():
 
 
 def test_builtin_scenes_load_and_step():
-    for name in ("settle", "collision", "bounce"):
+    for name in ("settle", "collision", "bounce", "silo", "hopper", "drum", "pour"):
         scene, spec = load_builtin(name)
         sim = Simulation(scene)
-        sim.run(steps=20)
-        assert np.all(np.isfinite(sim.state()["position"]))
+        sim.run(steps=120)                  # (past two inlet / outlet events)
+        assert np.all(np.isfinite(sim.state()["position"])), name
+        assert name != "pour" or sim.n > 0
 
 
 def test_leaving_the_domain_stops_with_ids():
