@@ -5,7 +5,9 @@ At every step that is a multiple of run.flow_every, the driver removes the parti
 in an outlet, then lets each inlet in turn add what it is behind its rate (each sees the particles the
 inlets before it added). The backend is then reloaded with its rows changed (raw_state with rows
 dropped and appended), so the rest of a step never sees a particle count change. Every insertion and
-removal is logged (a line on stdout and the run's log arrays, which snapshots and checkpoints carry);
+removal is logged (the run's log arrays, which snapshots and checkpoints carry, and lines on stdout:
+an inlet's shortfall and what left, each at most every REPORT_EVERY events; the snapshots keep each
+inlet's last shortfall);
 the events fall on fixed steps and each inlet's draws depend only on its seed and the step, so a
 restart from a checkpoint continues bit for bit.
 """
@@ -16,6 +18,7 @@ import numpy as np
 from .inlets import InletState, Insertion, plan_insertion
 from .outlets import Removal, concat_removals, gather_removed
 
+REPORT_EVERY = 20          # events between the removal lines on stdout (the log keeps every removal)
 # per-particle raw_state keys of a new particle: what each is at its first step (v: velocity, g: gravity)
 _ZERO3 = ("w_half", "alpha_prev", "alpha_prev2", "cuda_w_est")
 
@@ -76,6 +79,8 @@ class Flow:
             dict(id=np.zeros(0, np.int64), step=np.zeros(0, np.int64), inlet=np.zeros(0, np.int32),
                  mass=np.zeros(0))
         self.removed = Removal(**record["removed"]) if "removed" in record else Removal.empty()
+        self._unreported, self._next_report = 0, 0
+        self._next_shortfall = [0] * len(scene.inlets)
 
     @property
     def active(self) -> bool:
@@ -104,13 +109,17 @@ class Flow:
                 self.next_id += len(ins)
                 pos, rad = np.concatenate([pos, ins.position]), np.concatenate([rad, ins.radius])
                 self._log_insertion(i, ins, step)
-            if ins.shortfall:
+            if ins.shortfall and step >= self._next_shortfall[i]:     # (throttled as the removal lines)
                 print(f"pydem: step {step}: inlet {i} inserted {len(ins)} of {ins.wanted} (shortfall "
                       f"{ins.shortfall}: the region is crowded)", flush=True)
+                self._next_shortfall[i] = step + REPORT_EVERY * self.every
         if len(gone):
             self.removed = concat_removals([self.removed, gone])
-            print(f"pydem: step {step}: {len(gone)} particles left through the outlets "
-                  f"({float(gone.mass.sum()):.4g} kg; {len(self.removed)} so far)", flush=True)
+            self._unreported += len(gone)
+            if self._unreported and step >= self._next_report:      # a line at most every REPORT_EVERY events
+                print(f"pydem: step {step}: {self._unreported} particles left through the outlets since the "
+                      f"last line ({len(self.removed)}, {float(self.removed.mass.sum()):.4g} kg so far)", flush=True)
+                self._unreported, self._next_report = 0, step + REPORT_EVERY * self.every
         if not insertions and not len(gone):
             return backend
         raw = changed_raw(backend.raw_state(), gone.id, insertions, m.gravity, m.dt)
