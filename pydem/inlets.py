@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from .errors import ConfigError
+from .field_checks import number, vector3
 from .neighbors import wrap_periodic
 
 REGIONS = ("box", "disc")
@@ -102,14 +103,6 @@ class Insertion:
 
 # ---- validation ------------------------------------------------------------------------------------
 
-def _number(name, value, positive=True, allow_inf=False):
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, (bool, np.bool_))
-    ok = ok and (math.isfinite(value) or (allow_inf and value == math.inf))
-    if not ok or (positive and value <= 0):
-        raise ConfigError(name, value, "must be a finite number" + (" > 0" if positive else ""))
-    return float(value)
-
-
 def check_region_keys(where: str, entry, region_keys: dict) -> None:
     """Every key of entry.region given and no key of another region (region_keys: region -> keys)."""
     reads = ", ".join(region_keys[entry.region])
@@ -120,18 +113,6 @@ def check_region_keys(where: str, entry, region_keys: dict) -> None:
                 rule = (f"region '{entry.region}' needs {reads}" if not given
                         else f"is not used by region '{entry.region}' (it reads {reads})")
                 raise ConfigError(f"{where}.{key}", getattr(entry, key), rule)
-
-
-def vector3(name, value, nonzero=False) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        arr = np.zeros(0)
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ConfigError(name, value, "must be three finite numbers")
-    if nonzero and not np.any(arr != 0):
-        raise ConfigError(name, value, "must be a non-zero 3-vector")
-    return arr
 
 
 def _int_at_least(name, value, least):
@@ -171,10 +152,10 @@ def check_inlet(inlet: Inlet, domain, materials, index: int = 0) -> None:
     _int_at_least(f"{where}.attempts", inlet.attempts, 1)
     if inlet.max_per_step is not None:
         _int_at_least(f"{where}.max_per_step", inlet.max_per_step, 1)
-    start = _number(f"{where}.start", inlet.start, positive=False)
+    start = number(f"{where}.start", inlet.start, positive=False)
     if start < 0:
         raise ConfigError(f"{where}.start", inlet.start, "must be >= 0 s")
-    if not (_number(f"{where}.stop", inlet.stop, positive=False, allow_inf=True) > start):
+    if not (number(f"{where}.stop", inlet.stop, positive=False, allow_inf=True) > start):
         raise ConfigError(f"{where}.stop", inlet.stop, f"must exceed start = {inlet.start} s (inf: never stops)")
     _check_region(where, inlet, domain)
 
@@ -184,16 +165,16 @@ def _check_rate_and_size(where, inlet: Inlet) -> None:
         raise ConfigError(f"{where}.particles_per_s", inlet.particles_per_s,
                           "give exactly one of particles_per_s or kg_per_s")
     rate_key = "particles_per_s" if inlet.particles_per_s is not None else "kg_per_s"
-    _number(f"{where}.{rate_key}", getattr(inlet, rate_key))
+    number(f"{where}.{rate_key}", getattr(inlet, rate_key))
     if (inlet.radius is None) == (inlet.radius_range is None):
         raise ConfigError(f"{where}.radius", inlet.radius, "give exactly one of radius or radius_range [lo, hi]")
     if inlet.radius is not None:
-        _number(f"{where}.radius", inlet.radius)
+        number(f"{where}.radius", inlet.radius)
         return
     rr = inlet.radius_range
     if not (isinstance(rr, (tuple, list)) and len(rr) == 2):
         raise ConfigError(f"{where}.radius_range", rr, "must be two numbers [lo, hi] [m]")
-    lo, hi = _number(f"{where}.radius_range", rr[0]), _number(f"{where}.radius_range", rr[1])
+    lo, hi = number(f"{where}.radius_range", rr[0]), number(f"{where}.radius_range", rr[1])
     if not lo < hi:
         raise ConfigError(f"{where}.radius_range", rr, "needs lo < hi (one size: give radius)")
 
@@ -209,7 +190,7 @@ def _check_region(where, inlet: Inlet, domain) -> None:
     else:
         vector3(f"{where}.centre", inlet.centre)
         vector3(f"{where}.normal", inlet.normal, nonzero=True)
-        _number(f"{where}.disc_radius", inlet.disc_radius)
+        number(f"{where}.disc_radius", inlet.disc_radius)
     lo, hi = region_bounds(inlet)
     margin = radius_bounds(inlet)[1]
     dlo, dhi = np.asarray(domain.lo, np.float64), np.asarray(domain.hi, np.float64)

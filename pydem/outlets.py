@@ -12,7 +12,8 @@ import itertools
 import numpy as np
 
 from .errors import ConfigError
-from .inlets import check_region_keys, vector3
+from .field_checks import vector3
+from .inlets import check_region_keys
 from .neighbors import wrap_periodic
 
 REGIONS = ("box", "half_space")

@@ -11,21 +11,9 @@ import math
 import numpy as np
 
 from .errors import ConfigError
+from .field_checks import number, vector3
 
 WALL_SHAPES = ("plane", "cylinder", "cone")
-
-
-def _vec3(field: str, v, nonzero: bool = False) -> np.ndarray:
-    a = np.asarray(v, float) if v is not None else np.zeros(0)
-    if a.shape != (3,) or not np.all(np.isfinite(a)) or (nonzero and np.linalg.norm(a) == 0):
-        raise ConfigError(field, v, "must be a " + ("non-zero " if nonzero else "finite ") + "3-vector")
-    return a
-
-
-def _positive(field: str, v) -> float:
-    if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v > 0):
-        raise ConfigError(field, v, "must be a finite number > 0")
-    return float(v)
 
 
 def _z_range(field: str, z) -> tuple:
@@ -42,7 +30,7 @@ def check_walls(scene) -> None:
         at = f"walls[{i}]"
         if w.shape not in WALL_SHAPES:
             raise ConfigError(f"{at}.shape", w.shape, f"must be one of {WALL_SHAPES}")
-        pt = _vec3(f"{at}.point", w.point)
+        pt = vector3(f"{at}.point", w.point)
         if not (isinstance(w.material, (int, np.integer)) and 0 <= w.material < nmat):
             raise ConfigError(f"{at}.material", w.material, f"must be a material index in [0, {nmat})")
         if w.shape == "plane":
@@ -57,7 +45,7 @@ def check_walls(scene) -> None:
 
 def _check_plane(scene, i: int, w, pt) -> np.ndarray:
     at = f"walls[{i}]"
-    n = _vec3(f"{at}.normal", w.normal, nonzero=True)
+    n = vector3(f"{at}.normal", w.normal, nonzero=True)
     unit = n / np.linalg.norm(n)
     for key in ("axis", "radius", "radii", "z_range"):
         if getattr(w, key) is not None:
@@ -71,7 +59,7 @@ def _check_plane(scene, i: int, w, pt) -> np.ndarray:
         raise ConfigError(f"{at}.slot", w.slot, "a plate has one orifice: give hole_radius or slot, not both")
     rim = None
     if w.hole_radius is not None:
-        r = _positive(f"{at}.hole_radius", w.hole_radius)
+        r = number(f"{at}.hole_radius", w.hole_radius)
         u = np.cross(unit, [1.0, 0, 0] if abs(unit[0]) < 0.9 else [0, 1.0, 0])
         u /= np.linalg.norm(u)
         v = np.cross(unit, u)
@@ -81,13 +69,13 @@ def _check_plane(scene, i: int, w, pt) -> np.ndarray:
     if w.slot is not None:
         if len(w.slot) != 3:
             raise ConfigError(f"{at}.slot", w.slot, "must be (direction, half_length, half_width)")
-        u = _vec3(f"{at}.slot.direction", w.slot[0], nonzero=True)
+        u = vector3(f"{at}.slot.direction", w.slot[0], nonzero=True)
         u = u - (u @ unit) * unit
         if np.linalg.norm(u) < 1e-9 * np.linalg.norm(w.slot[0]):
             raise ConfigError(f"{at}.slot.direction", w.slot[0], "must not be along the plate's normal")
         u /= np.linalg.norm(u)
         v = np.cross(unit, u)
-        a, b = _positive(f"{at}.slot.half_length", w.slot[1]), _positive(f"{at}.slot.half_width", w.slot[2])
+        a, b = number(f"{at}.slot.half_length", w.slot[1]), number(f"{at}.slot.half_width", w.slot[2])
         rim = np.array([pt + sa * a * u + sb * b * v for sa in (-1, 1) for sb in (-1, 1)])
         field, value = f"{at}.slot", w.slot
     if rim is not None:
@@ -108,12 +96,12 @@ def _check_duplicate(i: int, w, unit, pt, planes) -> None:
 
 def _check_axisymmetric(scene, i: int, w) -> None:
     at = f"walls[{i}]"
-    _vec3(f"{at}.axis", w.axis, nonzero=True)
+    vector3(f"{at}.axis", w.axis, nonzero=True)
     if w.hole_radius is not None or w.slot is not None:
         raise ConfigError(f"{at}.hole_radius" if w.hole_radius is not None else f"{at}.slot",
                           w.hole_radius if w.hole_radius is not None else w.slot, "an orifice is a plane's key")
     if w.shape == "cylinder":
-        _positive(f"{at}.radius", w.radius)
+        number(f"{at}.radius", w.radius)
         if w.radii is not None:
             raise ConfigError(f"{at}.radii", w.radii, "is a cone key; a cylinder has one radius")
         if w.z_range is not None:
@@ -142,7 +130,7 @@ def _check_motion(i: int, w) -> None:
         if not (isinstance(s, (int, float)) and math.isfinite(s) and s >= 0 and s > prev):
             raise ConfigError(f"{at}.motion[{k}].start", s, "must be a finite time >= 0, later than the segment before")
         prev = s
-        _vec3(f"{at}.motion[{k}].velocity", seg.velocity)
+        vector3(f"{at}.motion[{k}].velocity", seg.velocity)
         om = seg.angular_velocity
         if not (isinstance(om, (int, float)) and math.isfinite(om)):
             raise ConfigError(f"{at}.motion[{k}].angular_velocity", om, "must be a finite number [rad/s]")
