@@ -17,6 +17,7 @@ import pytest
 
 from gpu_util import gpu  # noqa: F401  (fixture)
 from pydem import Domain, Material, Options, Particles, Scene, Simulation, Wall
+from pydem.bench.collision_scan import overlap_history, read_collisions
 from pydem.physics import beta_from_restitution, contact_time
 
 R, K, RHO, V = 5e-4, 1000.0, 2500.0, 1.0
@@ -110,31 +111,8 @@ def collide(scene, pairs, backend="numpy", overlap=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sim = Simulation(scene, backend=backend)
-    dt = sim.dt
-    overlap = overlap or (lambda s: overlaps(s, pairs))
-    hist = [overlap(sim)]
-    while True:
-        sim.run(steps=1)
-        hist.append(overlap(sim))
-        h = np.array(hist)
-        ended = (h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)
-        if ended.all():
-            break
-        assert len(hist) < 100000
-    h = np.array(hist)
-    t = np.arange(len(h)) * dt
-    n = h.shape[1]
-    first = np.argmax(h > 0, axis=0)                           # first sample in contact
-    last = len(h) - 1 - np.argmax((h > 0)[::-1], axis=0)       # last sample in contact
-    cols = np.arange(n)
-    v_in = (h[first - 1, cols] - h[first - 2, cols]) / dt       # free flight: exact lines
-    t_start = t[first - 1] - h[first - 1, cols] / v_in
-    v_out = (h[last + 2, cols] - h[last + 1, cols]) / dt
-    t_end = t[last + 1] - h[last + 1, cols] / v_out
-    k = np.argmax(h, axis=0)
-    y0, y1, y2 = h[k - 1, cols], h[k, cols], h[k + 1, cols]
-    peak = y1 + (y2 - y0) ** 2 / (8 * (2 * y1 - y0 - y2))
-    return -v_out / v_in, t_end - t_start, peak, sim.state()
+    h = overlap_history(sim, overlap or (lambda s: overlaps(s, pairs)), 100000)
+    return (*read_collisions(h, sim.dt), sim.state())
 
 
 def phases(count=PHASES):

@@ -44,6 +44,7 @@ import numpy as np
 
 from ..config import Domain, Material, Options, Particles, Scene, Wall
 from ..errors import InstabilityError
+from .collision_scan import overlap_history, read_collisions
 from ..physics import beta_from_restitution, contact_time, min_contact_time, contact_tables
 from ..simulation import Simulation
 from .work_precision_report import (convergence_orders, format_orders, format_table, plot_work_precision, row_line,
@@ -211,28 +212,9 @@ def _collision(kind, div, backend, precision, estimate, nphase):
     dt = tc / div
     scene = _collision_scene(kind, div, backend, precision, estimate, nphase, dt, v0)
     sim = Simulation(scene)
-    hist = [_overlaps(sim, kind)]
-    while True:
-        sim.run(steps=1)
-        hist.append(_overlaps(sim, kind))
-        h = np.array(hist)
-        if ((h > 0).any(axis=0) & (h[-3:] < 0).all(axis=0)).all():
-            break
-        if len(hist) > 20 * div + 100:
-            raise InstabilityError(sim.step, [0], f"{kind}: a collision did not end within 20 t_c")
-    h = np.array(hist, dtype=np.float64)
-    t = np.arange(len(h)) * dt
-    cols = np.arange(h.shape[1])
-    first = np.argmax(h > 0, axis=0)
-    last = len(h) - 1 - np.argmax((h > 0)[::-1], axis=0)
-    v_in = (h[first - 1, cols] - h[first - 2, cols]) / dt
-    t_start = t[first - 1] - h[first - 1, cols] / v_in
-    v_out = (h[last + 2, cols] - h[last + 1, cols]) / dt
-    t_stop = t[last + 1] - h[last + 1, cols] / v_out
-    k = np.argmax(h, axis=0)
-    y0, y1, y2 = h[k - 1, cols], h[k, cols], h[k + 1, cols]
-    peak = y1 + (y2 - y0) ** 2 / (8 * (2 * y1 - y0 - y2))
-    errs = np.column_stack([-v_out / v_in / e_ref - 1, (t_stop - t_start) / tc_ref - 1, peak / dmax - 1])
+    h = overlap_history(sim, lambda s: _overlaps(s, kind), 20 * div + 100)
+    restitution, contact, peak = read_collisions(h, dt)
+    errs = np.column_stack([restitution / e_ref - 1, contact / tc_ref - 1, peak / dmax - 1])
     signed, worst, mean = np.abs(errs.mean(axis=0)), np.abs(errs).max(axis=0), np.abs(errs).mean(axis=0)
     out = dict(err_restitution_worst=worst[0], err_restitution=mean[0],
                err_contact_time_worst=worst[1], err_contact_time=mean[1],
@@ -243,7 +225,7 @@ def _collision(kind, div, backend, precision, estimate, nphase):
     walls = []
     for _ in range(3):
         timed = Simulation(scene)
-        timed.run(steps=len(hist) - 1, chunk=len(hist))
+        timed.run(steps=len(h) - 1, chunk=len(h))
         walls.append(timed.wall_time)
     return worst[0], out, min(walls)
 
