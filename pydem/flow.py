@@ -19,22 +19,28 @@ from .inlets import InletState, Insertion, plan_insertion
 from .outlets import Removal, concat_removals, gather_removed
 
 REPORT_EVERY = 20          # events between the removal lines on stdout (the log keeps every removal)
-# per-particle raw_state keys of a new particle: what each is at its first step (v: velocity, g: gravity)
+# raw_state keys a new particle starts at zero in (spins and their accelerations)
 _ZERO3 = ("w_half", "alpha_prev", "alpha_prev2", "cuda_w_est")
 
 
-def _new_rows(key: str, ins: Insertion, g: np.ndarray, dt: float, like: np.ndarray, build_step: int):
+def _new_rows(ins: Insertion, g: np.ndarray, dt: float, build_step: int) -> dict:
+    """The raw_state rows of the particles `ins` adds, by key (what each is at its first step)."""
     k = len(ins)
+    zero3 = np.zeros((k, 3))
     rows = {"id": ins.id, "x": ins.position, "x_ref": ins.position, "radius": ins.radius, "mass": ins.mass,
             "material": ins.material, "cuda_v_est": ins.velocity,
             # leapfrog holds v(t - dt/2); a free particle's a is g, so v_est(t) = v0 for every estimate
             "v_half": ins.velocity - 0.5 * dt * g, "a_prev": np.tile(g, (k, 1)), "a_prev2": np.tile(g, (k, 1)),
             "build_step": np.full(k, build_step, np.int64)}
-    if key in _ZERO3:
-        return np.zeros((k, 3), like.dtype)
-    if key not in rows:
+    rows.update({key: zero3 for key in _ZERO3})
+    return rows
+
+
+def _rows_for(key: str, new: dict, like: np.ndarray) -> np.ndarray:
+    if key not in new:
         raise RuntimeError(f"an inserted particle has no value for the backend's raw array {key!r}")
-    return np.asarray(rows[key]).astype(like.dtype, copy=False).reshape((k,) + like.shape[1:])
+    k = len(new["id"])
+    return np.asarray(new[key]).astype(like.dtype, copy=False).reshape((k,) + like.shape[1:])
 
 
 def changed_raw(raw: dict, removed_ids: np.ndarray, insertions, g, dt: float) -> dict:
@@ -50,6 +56,7 @@ def changed_raw(raw: dict, removed_ids: np.ndarray, insertions, g, dt: float) ->
         hkeep = ~np.isin(hid, removed_ids) & ~np.isin(hpart, removed_ids)
         out.update({k: np.asarray(raw[k])[hkeep] for k in hist})
     build_step = int(np.min(raw["build_step"])) if len(raw.get("build_step", ())) else 0
+    added = [_new_rows(ins, g, dt, build_step) for ins in insertions if len(ins)]
     for key, val in raw.items():
         if key in hist:
             continue
@@ -57,7 +64,7 @@ def changed_raw(raw: dict, removed_ids: np.ndarray, insertions, g, dt: float) ->
         if val.ndim == 0 or len(val) != n:
             out[key] = val
             continue
-        parts = [val[keep]] + [_new_rows(key, ins, g, dt, val, build_step) for ins in insertions if len(ins)]
+        parts = [val[keep]] + [_rows_for(key, new, val) for new in added]
         out[key] = np.concatenate(parts)
     order = np.argsort(out["id"], kind="stable")
     return {k: (v[order] if (not k.startswith("history_") and np.ndim(v) and len(v) == len(order)) else v)

@@ -82,12 +82,16 @@ class WallSet:
         return self.translating or bool(np.any(self.seg_spin != 0)) or bool(np.any(np.isfinite(self.until)))
 
     # ---- motion ---------------------------------------------------------------------------------
+    def _durations(self, t0: float, t1: float) -> np.ndarray:
+        """(W, K) how long each motion segment is in effect between t0 and t1."""
+        nxt = np.concatenate([self.seg_start[:, 1:], np.full((len(self), 1), np.inf)], axis=1)
+        dur = np.clip(np.minimum(nxt, t1) - np.maximum(self.seg_start, t0), 0.0, None)
+        dur[~np.isfinite(self.seg_start)] = 0.0
+        return dur
+
     def offset(self, t: float) -> np.ndarray:
         """(W, 3) displacement of each wall from its place at t = 0."""
-        nxt = np.concatenate([self.seg_start[:, 1:], np.full((len(self), 1), np.inf)], axis=1)
-        dur = np.clip(np.minimum(t, nxt) - self.seg_start, 0.0, None)
-        dur[~np.isfinite(self.seg_start)] = 0.0
-        return np.einsum("wk,wkc->wc", dur, self.seg_velocity)
+        return np.einsum("wk,wkc->wc", self._durations(-np.inf, t), self.seg_velocity)
 
     def _segment(self, t: float) -> np.ndarray:
         """(W,) index of the segment in effect at t (-1: none yet)."""
@@ -108,10 +112,7 @@ class WallSet:
         """The longest path any wall's geometry travels between t0 and t1 (bounds how far it moved)."""
         if not self.translating:
             return 0.0
-        nxt = np.concatenate([self.seg_start[:, 1:], np.full((len(self), 1), np.inf)], axis=1)
-        lo, hi = np.maximum(self.seg_start, t0), np.minimum(nxt, t1)
-        dur = np.clip(hi - lo, 0.0, None)
-        dur[~np.isfinite(self.seg_start)] = 0.0
+        dur = self._durations(t0, t1)
         return float(np.max(np.einsum("wk,wk->w", dur, np.linalg.norm(self.seg_velocity, axis=2))))
 
     # ---- contact --------------------------------------------------------------------------------
