@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .array_module import array_module
 from .hilbert import bits_for, hilbert_keys
 
 _OFFSETS = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)], dtype=np.int64)
@@ -42,17 +43,22 @@ class CellGrid:
         return cls(lo, length, ncell, length / ncell, per, bits_for(int(ncell.max())))
 
     def cell_coords(self, x: np.ndarray) -> np.ndarray:
-        c = np.floor((x - self.lo) / self.width).astype(np.int64)
-        return np.clip(c, 0, self.ncell - 1)
+        """Cells of positions x (NumPy, or CuPy on the GPU)."""
+        xp = array_module(x)
+        c = xp.floor((x - xp.asarray(self.lo)) / xp.asarray(self.width)).astype(np.int64)
+        return xp.clip(c, 0, xp.asarray(self.ncell - 1))
 
     def keys(self, c: np.ndarray) -> np.ndarray:
         return hilbert_keys(c[:, 0], c[:, 1], c[:, 2], self.bits)
 
 
 def wrap_periodic(x: np.ndarray, lo, length, periodic) -> None:
-    """Wrap positions into [lo, lo + length) on periodic axes, in place."""
+    """Wrap positions into [lo, lo + length) on periodic axes, in place (in double, whatever x holds;
+    NumPy or CuPy)."""
+    xp = array_module(x)
     for ax in np.flatnonzero(periodic):
-        x[:, ax] = lo[ax] + np.mod(x[:, ax] - lo[ax], length[ax])
+        lo_a, length_a = float(lo[ax]), float(length[ax])
+        x[:, ax] = lo_a + xp.mod(x[:, ax].astype(np.float64) - lo_a, length_a)
 
 
 def min_image(d: np.ndarray, length, periodic) -> np.ndarray:

@@ -46,6 +46,16 @@ _current = [0]
 # over it until it is freed (its last view gone), so `total_bytes` is the high-water mark of a pool that
 # reuses every freed byte (CuPy's keeps freed blocks and splits them; it rounds to 512 B, this does not).
 _live = [0, 0]                  # bytes held now, the most held since free_all_blocks
+# Bytes that crossed between host and device: .get()/asnumpy out, and host arrays handed to asarray or to
+# a CuPy function in (a test of what stays on the device reads and resets them)
+transfers = {"to_host": 0, "to_device": 0}
+
+
+def _host_bytes(a) -> int:
+    """Bytes of `a` when it is a host array (a list of them: their sum), else 0."""
+    if isinstance(a, (list, tuple)):
+        return sum(_host_bytes(b) for b in a)
+    return a.nbytes if isinstance(a, np.ndarray) and not isinstance(a, ndarray) else 0
 _counted: dict = {}
 
 
@@ -102,6 +112,7 @@ def _dev(a) -> ndarray:
 def asarray(a, dtype=None, order=None):
     if isinstance(a, ndarray) and (dtype is None or np.dtype(dtype) == a.dtype):
         return a                                   # already on the device: no copy (as CuPy)
+    transfers["to_device"] += _host_bytes(a)
     return np.array(np.asarray(a), dtype=dtype, copy=True, order=order or "C").view(ndarray)
 
 
@@ -132,7 +143,7 @@ def arange(*args, **kw):
     return _dev(np.arange(*args, **kw))
 
 
-def argsort(a, axis=-1):
+def argsort(a, axis=-1, kind=None):
     scratch = empty(np.shape(a), np.asarray(a).dtype), empty(np.shape(a), np.int64)    # (keys and order, twice)
     out = _dev(np.argsort(np.asarray(a), axis=axis, kind="stable"))
     del scratch
@@ -142,16 +153,22 @@ def argsort(a, axis=-1):
 def _wrapped(fn):
     """A NumPy function whose array results are device arrays (CuPy's function of the same name)."""
     def call(*args, **kw):
+        transfers["to_device"] += _host_bytes(list(args))
         out = fn(*[np.asarray(a).view(np.ndarray) if isinstance(a, np.ndarray) else a for a in args], **kw)
+        if isinstance(out, tuple):               # (unique's index, nonzero's axes: device arrays too)
+            return tuple(_dev(o) if isinstance(o, np.ndarray) else o for o in out)
         return _dev(out) if isinstance(out, np.ndarray) else out
     call.__name__ = fn.__name__
     return call
 
 
-_NUMPY_ALIKES = ("flatnonzero", "isin", "where", "concatenate", "full", "ones", "ascontiguousarray", "cumsum")
+_NUMPY_ALIKES = ("flatnonzero", "isin", "where", "concatenate", "full", "ones", "ascontiguousarray", "cumsum",
+                 "array", "stack", "sort", "unique", "lexsort", "searchsorted", "bincount", "nonzero", "mod", "floor",
+                 "clip", "all")
 
 
 def asnumpy(a, stream=None, order="C", out=None, blocking=True):
+    transfers["to_host"] += np.asarray(a).nbytes
     host = np.array(np.asarray(a).view(np.ndarray), copy=True, order=order)
     if out is not None:
         out[...] = host

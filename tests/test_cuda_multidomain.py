@@ -292,6 +292,60 @@ def test_ghost_refresh_moves_device_rows(gpu):
     assert checked > 0
 
 
+def test_subdomains_read_the_gpu_where_one_gpu_does(gpu, monkeypatch):
+    """The decomposed GPU run reads each GPU's path maximum and error record every few steps, by the
+    one-GPU rule (pydem.skin_check, on the maximum over the ranks), not every step: on a gas (125
+    particles at 0.1 m/s, 600 steps, 8 rebuilds; 135 reads on one GPU) one subdomain reads its GPU as
+    often as the one-GPU run reads its own and ends bit for bit equal to it, and two subdomains read and
+    rebuild on the same steps. (It read every step before: 600 reads a GPU.)"""
+    from pydem.backends.cuda_backend import CudaBackend
+    reads = {}
+    path_max = CudaBackend._path_max
+
+    def counted(self):
+        reads[id(self)] = reads.get(id(self), 0) + 1
+        return path_max(self)
+    monkeypatch.setattr(CudaBackend, "_path_max", counted)
+    scene = gas_scene(n=(5, 5, 5), speed=0.1)
+    one = Simulation(scene, backend="cuda")
+    one.run(600)
+    (one_reads,) = reads.values()
+    assert one.backend.n_rebuilds > 4 and one_reads < 600 / 3, (one.backend.n_rebuilds, one_reads)
+    for n in (1, 2):
+        reads.clear()
+        md = MultiDomainSimulation(scene, n, backend="cuda")
+        md.run(600)
+        assert sorted(reads.values()) == [one_reads] * n
+        assert md.n_redistributions == one.backend.n_rebuilds
+        if n == 1:
+            same_bits(one, md)
+
+
+@pytest.mark.parametrize("friction", [True, False])
+def test_a_redistribution_keeps_the_rows_on_the_gpu(gpu, friction):
+    """A redistribution of CUDA subdomains in one process (packs, cells, owners, migration, halo, the rows
+    and the contact history rebuilt) copies no particle rows between host and device: what crosses is
+    the loads, rank numbers and small constant tables, under 1 KB a subdomain whatever N. Counted by the
+    CPU stand-in's transfer counters (tests/fake_cupy.py); with the packs staged through the host, 1.06 MB
+    went to the host at N = 1,728 (frictional), growing with N."""
+    fake = sys.modules.get("fake_cupy")
+    if fake is None or gpu is not sys.modules.get("cupy") or not hasattr(fake, "transfers"):
+        pytest.skip("counts the CPU stand-in's host-device transfers")
+    moved = {}
+    for n in (8, 12):
+        md = MultiDomainSimulation(dense_frictional(n=n, friction=friction), 3, partitioner="hilbert",
+                                   backend="cuda", rebalance_threshold=1e9)
+        md.run(30)
+        md.redistribute()                              # (the owner tables go to the device once a table)
+        fake.transfers.update(to_host=0, to_device=0)
+        md.redistribute()
+        moved[md.n] = dict(fake.transfers)
+        md.run(20)                                     # (steps on from the rows rebuilt on the device)
+    small, large = moved.values()
+    assert small == large, moved                       # independent of N
+    assert large["to_host"] + large["to_device"] < 1024 * 3, moved
+
+
 # a rank's program: `main` of the given module, with the CPU stand-in installed first when the tests
 # run through it (as conftest.py does in this process)
 _CHILD = """import importlib, os, sys
@@ -303,13 +357,13 @@ sys.exit(importlib.import_module(sys.argv[1]).main(sys.argv[2:]))
 """ % str(ROOT)
 
 
-def _ranks(n, module, args, cwd):
+def _ranks(n, module, args, cwd, **env_more):
     pytest.importorskip("mpi4py")
     exe = shutil.which("mpiexec") or shutil.which("mpirun")
     if exe is None:
         pytest.skip("mpiexec not found")
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+               OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1", **env_more)
     cmd = ([exe, "-n", str(n)] if n > 1 else []) + [sys.executable, "-c", _CHILD, module, *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, cwd=cwd)
 
@@ -325,6 +379,26 @@ def test_mpi_ranks_sharing_one_gpu(gpu):
     assert res.returncode == 0 and rep["ok"], rep
     assert rep["backend"] == "cuda" and rep["contacts_equal"] and rep["rel_position_error"] <= 1e-9
     assert sum(rep["owned"]) == 125 and min(rep["ghosts"]) > 0
+
+
+@pytest.mark.mpi
+def test_mpi_device_buffers_give_the_staged_bits(gpu):
+    """Where MPI takes device buffers, CUDA ranks hand mpi4py their device packs (a host header, then one
+    payload of aligned parts) at migrations, halos and refreshes, and reach the bits the packs staged
+    through host memory reach. Forced with PYDEM_MPI_CUDA_AWARE=1 (the CPU stand-in's device arrays are
+    host memory any MPI reads; on a GPU this needs a CUDA-aware library); 3 ranks, 150 steps."""
+    reps = {}
+    for aware in ("0", "1"):
+        res = _ranks(3, "pydem.bench.mpi_check", ["--steps", "150", "--backend", "cuda"], ROOT,
+                     PYDEM_MPI_CUDA_AWARE=aware)
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        assert lines, f"no report (rc {res.returncode}):\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+        reps[aware] = json.loads(lines[-1])
+        assert res.returncode == 0 and reps[aware]["ok"], reps[aware]
+    assert reps["0"]["buffers"].startswith("packs staged through host memory"), reps["0"]["buffers"]
+    assert reps["1"]["buffers"].startswith("device buffers to MPI"), reps["1"]["buffers"]
+    assert reps["1"]["state_digest"] == reps["0"]["state_digest"]
+    assert reps["1"]["migrated"] > 0 and reps["1"]["redistributions"] > 1
 
 
 @pytest.mark.mpi

@@ -21,9 +21,11 @@ the exact-continuation layout checkpoints store (pydem/io/checkpoint.py).
 from __future__ import annotations
 
 import abc
+import contextlib
 
 import numpy as np
 
+from ..array_module import array_module, stable_argsort
 from ..deferred import Deferred
 
 
@@ -152,6 +154,15 @@ class SubdomainBackend(Backend):
         """Every row held, in row order, as a restart on the same ranks loads it ({}: none kept)."""
         return {}
 
+    # ---- where the rows live ------------------------------------------------------------------------
+    def on_device(self):
+        """A context in which this subdomain's arrays are made (a GPU subdomain: its GPU)."""
+        return contextlib.nullcontext()
+
+    def adopt(self, pack: dict) -> dict:
+        """A pack from another subdomain, moved to where this one's rows live (here: as it is)."""
+        return pack
+
     # ---- rows -----------------------------------------------------------------------------------
     def owned_ids(self) -> np.ndarray:
         return self.id[self.owned]
@@ -160,14 +171,23 @@ class SubdomainBackend(Backend):
         """Rows of the given ids (all must be held)."""
         return rows_of(self.id, ids)
 
+    # the skin test: the driver reads max_displacement2() every step (exact, and cheap where the rows are
+    # on the host), or, where this is True, path_length() every few steps, as one GPU does
+    path_read_every_few_steps = False
+
     @abc.abstractmethod
     def max_displacement2(self) -> float:
         """(A bound on) the largest squared displacement of an owned particle since the last build."""
 
+    def path_length(self) -> float:
+        """The largest path length since the last build (path_read_every_few_steps backends)."""
+        raise NotImplementedError
+
     # ---- migration ------------------------------------------------------------------------------
     @abc.abstractmethod
     def owned_pack(self) -> dict:
-        """Every per-particle array of the owned rows (host arrays), plus their history as rows_*."""
+        """Every per-particle array of the owned rows, plus their history as rows_* (host arrays; a GPU
+        subdomain whose packs may stay on the device: its device arrays)."""
 
     @abc.abstractmethod
     def load_local(self, owned: dict, ghosts: dict | None, rows: dict, x_ref_field: str | None = None) -> None:
@@ -195,9 +215,10 @@ class SubdomainBackend(Backend):
 
 
 def rows_of(row_ids, ids) -> np.ndarray:
-    """Local rows of the given ids (all must be present) in a backend whose rows hold `row_ids`."""
-    o = np.argsort(row_ids, kind="stable")
-    return o[np.searchsorted(row_ids[o], ids)]
+    """Local rows of the given ids (all must be present) in a backend whose rows hold `row_ids` (NumPy,
+    or CuPy for both)."""
+    o = stable_argsort(row_ids)
+    return o[array_module(row_ids).searchsorted(row_ids[o], ids)]
 
 
 def owned_raw(raw: dict, own) -> dict:

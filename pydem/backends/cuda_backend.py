@@ -34,9 +34,11 @@ import os
 
 import numpy as np
 
+from ..array_module import array_module, stable_argsort
 from ..errors import CapacityError, InstabilityError
 from ..model import Model
 from ..neighbors import CellGrid
+from ..skin_check import next_check
 from . import kernel_loader as kl
 from .base import Backend
 from .cuda_codes import (BLOCK, ERR_FLAG_BITS, ERR_FLAG_MASK, ERR_LEFT_X, ERR_LEFT_Y, ERR_LEFT_Z, ERR_NONFINITE,
@@ -54,17 +56,18 @@ __all__ = ["BLOCK", "CudaBackend", "contact_table", "fixed_capacity", "history_c
 
 
 def state_buffers(pos, vel, w, rdt) -> dict:
-    """Host copies of the step kernels' state buffers at the start (layout in kernels/step.cu): X (N, 4)
-    = position and v.x, V (N, 2) = v.y, v.z, VH (N, 4) = v_half (v at the start) and path 0, and with
-    spins W (N, 4) = omega and 0, which also starts WH."""
+    """The step kernels' state buffers at the start (layout in kernels/step.cu), in the library of `pos`:
+    X (N, 4) = position and v.x, V (N, 2) = v.y, v.z, VH (N, 4) = v_half (v at the start) and path 0,
+    and with spins W (N, 4) = omega and 0, which also starts WH."""
+    xp = array_module(pos)
     n = len(pos)
-    x = np.empty((n, 4), rdt)
+    x = xp.empty((n, 4), rdt)
     x[:, :3], x[:, 3] = pos, vel[:, 0]
-    vh = np.zeros((n, 4), rdt)
+    vh = xp.zeros((n, 4), rdt)
     vh[:, :3] = vel
-    out = dict(X=x, V=np.ascontiguousarray(vel[:, 1:], dtype=rdt), VH=vh)
+    out = dict(X=x, V=xp.array(vel[:, 1:], dtype=rdt, order="C"), VH=vh)   # (a fresh, aligned buffer)
     if w is not None:
-        w4 = np.zeros((n, 4), rdt)
+        w4 = xp.zeros((n, 4), rdt)
         w4[:, :3] = w
         out["W"] = w4
     return out
@@ -125,19 +128,20 @@ class CudaBackend(CudaRowChanges, CudaResort, CudaStateIO, Backend):
         prec = model.precision
         self.rdt = np.float32 if prec == "float32" else np.float64
         self.cdt = np.float32 if prec in ("float32", "mixed") else np.float64
-        order = np.argsort(np.asarray(arrays["id"]), kind="stable")
+        xp = array_module(arrays["id"])           # (a GPU subdomain's redistribution: device arrays)
+        order = stable_argsort(xp.asarray(arrays["id"]))
 
-        def host(key, dtype):
-            return np.ascontiguousarray(np.asarray(arrays[key])[order], dtype=dtype)
-        ids = host("id", np.int64)
+        def column(key, dtype):
+            return xp.ascontiguousarray(xp.asarray(arrays[key])[order], dtype=dtype)
+        ids = column("id", np.int64)
         n = self.n = len(ids)
         if n >= 2 ** 31 - 1:
             raise CapacityError(f"N = {n}: at most 2^31 - 2 particles per GPU")
-        pos, vel = host("position", self.rdt), host("velocity", self.rdt)
-        rad, mass = host("radius", self.rdt), host("mass", self.rdt)
-        if n and not f.polydisperse and (np.any(rad != rad[0]) or np.any(mass != mass[0])):
+        pos, vel = column("position", self.rdt), column("velocity", self.rdt)
+        rad, mass = column("radius", self.rdt), column("mass", self.rdt)
+        if n and not f.polydisperse and (bool((rad != rad[0]).any()) or bool((mass != mass[0]).any())):
             raise ValueError("a monodisperse build needs one radius and one mass")
-        self.id64 = bool(n and (ids.min() < -(2 ** 31) + 64 or ids.max() >= 2 ** 31 - 1))
+        self.id64 = bool(n and (int(ids.min()) < -(2 ** 31) + 64 or int(ids.max()) >= 2 ** 31 - 1))
         self.idt = np.int64 if self.id64 else np.int32
         self.fixed_slots = fixed_capacity(slots)
         self.slots = self.fixed_slots or history_capacity(rad, f.walls)
@@ -152,7 +156,7 @@ class CudaBackend(CudaRowChanges, CudaResort, CudaStateIO, Backend):
         self._compile()
         self._check_memory()
         try:
-            self._allocate(pos, vel, host("angular_velocity", self.rdt), rad, mass, host("material", np.int32), ids)
+            self._allocate(pos, vel, column("angular_velocity", self.rdt), rad, mass, column("material", np.int32), ids)
         except cp.cuda.memory.OutOfMemoryError as e:
             raise CapacityError(self._oom_message()) from e
         self.n_rebuilds = 0
@@ -247,7 +251,7 @@ class CudaBackend(CudaRowChanges, CudaResort, CudaStateIO, Backend):
         self.cur = 0
         if f.rotation:
             self.W = [cp.asarray(h["W"]), cp.empty((n, 4), rdt)]
-            self.WH = cp.asarray(h["W"])
+            self.WH = cp.array(h["W"])             # (its own copy: h may already be on the device)
         else:
             self.W, self.WH = [None, None], None
         del h
@@ -260,7 +264,6 @@ class CudaBackend(CudaRowChanges, CudaResort, CudaStateIO, Backend):
         tab = contact_table(self.model, f.materials, self.cdt)
         self.tab = None if tab is None else cp.asarray(tab)
         self.ids = cp.asarray(ids.astype(self.idt))
-        self.host_ids = ids
         self.dense_ids = _dense(ids)
         self._copies_in_flight = []               # (event, staging arrays) of snapshots being copied out
         self.hcount = cp.zeros(n, np.uint8)
@@ -326,36 +329,19 @@ class CudaBackend(CudaRowChanges, CudaResort, CudaStateIO, Backend):
 
     def advance(self, nsteps: int, step0: int):
         self._release_finished_copies()
-        half_skin = 0.4 * self.model.skin      # re-sort trigger; the list holds up to skin/2 (ERR_STALE)
         moving = self.model.features.moving_walls
         s = 0
         interval = 1
+        dt = self.model.dt
         while s < nsteps:
             p = self._path_max()
-            # re-sort at 0.4 skin, or sooner when the next check could already find the path past the list's
-            # limit (skin/2): fast particles move a good part of the skin in one step
-            step_rate = (p - self._path_prev) / self._since_check if self._since_check else 0.0
-            # a moving wall: its travel from the list build to the end of the next interval (exact in t)
-            wall = self.model.walls.travel(self.build_step * self.model.dt,
-                                           (step0 + s + max(interval, 1)) * self.model.dt) if moving else 0.0
-            if p > half_skin or wall > half_skin or \
-                    p + 2.0 * max(step_rate, 0.0) * max(interval, 1) > 0.5 * self.model.skin:
+            # a moving wall: its travel from the list build to k steps on (exact in t)
+            wall = (lambda k: self.model.walls.travel(self.build_step * dt, (step0 + s + k) * dt)) if moving else None
+            rebuild, interval = next_check(p, self._path_prev, self._since_check, interval, self.model.skin, wall)
+            if rebuild:
                 # (_path_max raised what was recorded: its row indices are in the order before this re-sort)
                 self._resort()
-                p = 0.0
-                interval = 1
             else:
-                k = self._since_check
-                rate = (p - self._path_prev) / k if k else 0.0
-                # the path may speed up (collisions, gravity): a 4x margin on its recent rate, and never
-                # more than 16 steps unchecked (8 when nothing moved, which says little about the next steps)
-                if k and rate > 0:
-                    interval = int(max(1, min(16, (half_skin - p) / (4.0 * rate))))
-                elif k:
-                    interval = 8
-                while moving and interval > 1 and self.model.walls.travel(
-                        self.build_step * self.model.dt, (step0 + s + interval) * self.model.dt) > half_skin:
-                    interval //= 2                 # a wall near the list's reach: check sooner
                 self._path_prev, self._since_check = p, 0
             todo = min(interval, nsteps - s)
             for q in range(todo):

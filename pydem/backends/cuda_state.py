@@ -5,16 +5,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..array_module import array_module, stable_argsort
 from ..deferred import Deferred
 from ..errors import CapacityError
 from .cuda_codes import MODE_CONTACTS, SLOT_MASK, SLOT_TOUCH, is_wall_code, wall_code, wall_of_code
 
 
-def _dense(ids: np.ndarray) -> bool:
-    """Ids 0 .. N-1 in some order: the id order is then a scatter (no sort, no host sync)."""
-    ids = np.asarray(ids)
-    return bool(ids.size == 0 or (ids.min() == 0 and ids.max() == ids.size - 1
-                                  and np.bincount(ids.astype(np.int64), minlength=ids.size).max() == 1))
+def _dense(ids) -> bool:
+    """Ids 0 .. N-1 in some order: the id order is then a scatter (no sort, no host sync). NumPy or CuPy."""
+    xp = array_module(ids)
+    ids = xp.asarray(ids)
+    return bool(ids.size == 0 or (int(ids.min()) == 0 and int(ids.max()) == ids.size - 1
+                                  and int(xp.bincount(ids.astype(np.int64), minlength=ids.size).max()) == 1))
 
 
 class CudaStateIO:
@@ -183,22 +185,27 @@ class CudaStateIO:
         flag = {"r": "-DP_R=", "m": "-DP_M="}[what]
         return float(next(f for f in self.flags if f.startswith(flag))[len(flag):])
 
-    def _rows(self):
-        """(id, partner, xi) of every live contact, each particle's own copy."""
-        ids = self.ids.get().astype(np.int64)
+    def _rows(self, on_device: bool = False):
+        """(id, partner, xi) of every live contact, each particle's own copy (device arrays `on_device`:
+        friction only, whose history lives in the list)."""
+        xp = self.cp if on_device else np
+        here = (lambda a: a) if on_device else (lambda a: a.get())
+        ids = here(self.ids).astype(np.int64)
         S = self.slots
         if not self._stepped or self.n == 0:
-            return ids, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+            return ids, xp.zeros(0, np.int64), xp.zeros(0, np.int64), xp.zeros((0, 3))
         if self.f.friction:
-            cnt = self.hcount.get().astype(np.int64)
-            ent = self.hidx.get()
-            live = (np.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(SLOT_TOUCH)) != 0)
-            s_idx, p_idx = np.nonzero(live)
+            cnt = here(self.hcount).astype(np.int64)
+            ent = here(self.hidx)
+            live = (xp.arange(S)[:, None] < cnt[None, :]) & ((ent & np.uint32(SLOT_TOUCH)) != 0)
+            s_idx, p_idx = xp.nonzero(live)
             code = (ent[s_idx, p_idx] & np.uint32(SLOT_MASK)).astype(np.int64)
             wall = is_wall_code(code)
-            rpart = np.where(wall, -1 - wall_of_code(code), ids[np.where(wall, 0, code)])
-            rxi = self.hxi.get()[:, s_idx, p_idx].T.astype(np.float64)   # (xi, then the rolling torque)
+            rpart = xp.where(wall, -1 - wall_of_code(code), ids[xp.where(wall, 0, code)])
+            rxi = here(self.hxi)[:, s_idx, p_idx].T.astype(np.float64)   # (xi, then the rolling torque)
             return ids, ids[p_idx], rpart, rxi
+        if on_device:
+            raise ValueError("a frictionless build keeps no contact history on the device")
         L = S + self.f.walls
         xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
         rid, rpart = [], []
@@ -241,9 +248,10 @@ class CudaStateIO:
             yield first, lcount[:k].get().astype(np.int64), lpart.ravel()[:L * k].reshape(L, k).get().astype(np.int64)
         del lpart, lcount
 
-    def history_rows(self) -> dict:
-        _, rid, rpart, rxi = self._rows()
-        o = np.lexsort((rpart, rid))
+    def history_rows(self, on_device: bool = False) -> dict:
+        _, rid, rpart, rxi = self._rows(on_device)
+        xp = array_module(rid)
+        o = xp.lexsort(xp.stack([rpart, rid])) if len(rid) else xp.zeros(0, np.int64)
         out = dict(id=rid[o], partner=rpart[o], xi=rxi[o, :3])
         if self.hist_width > 3:
             out["roll"] = _roll_of(rxi)[o]
@@ -374,8 +382,9 @@ class CudaStateIO:
         if self._load_device_rows(raw):
             return
         cp = self.cp
-        o = np.argsort(np.asarray(raw["id"]), kind="stable")
-        ids = np.asarray(raw["id"], np.int64)[o]
+        xp = array_module(raw["id"])              # (a GPU subdomain's redistribution: device arrays)
+        o = stable_argsort(xp.asarray(raw["id"]))
+        ids = xp.asarray(raw["id"]).astype(np.int64)[o]
         if len(ids) != self.n:
             raise ValueError("raw state has a different particle count")
         h = self._buffers_of_raw(raw, o)
@@ -392,65 +401,71 @@ class CudaStateIO:
                 setattr(self, k, cp.asarray(h[k]))
         self.ids = cp.asarray(ids.astype(self.idt))
         self.dense_ids = _dense(ids)
-        hid, hpart = np.asarray(raw.get("history_id", [])), np.asarray(raw.get("history_partner", []))
-        hxi = np.asarray(raw.get("history_xi", np.zeros((0, 3))))
+        none = xp.zeros(0, np.int64)
+        hid, hpart = xp.asarray(raw.get("history_id", none)), xp.asarray(raw.get("history_partner", none))
+        hxi = xp.asarray(raw.get("history_xi", xp.zeros((0, 3))))
         self._stepped = "cur" if len(hid) > 0 else False
         if self.f.friction:
             if self.hist_width > 3:              # the rolling torque rides in the slots after xi
-                roll = np.asarray(raw.get("history_roll", np.zeros((len(hid), 3))))
-                hxi = np.concatenate([hxi.reshape(len(hid), 3), roll.reshape(len(hid), 3)], axis=1)
+                roll = xp.asarray(raw.get("history_roll", xp.zeros((len(hid), 3))))
+                hxi = xp.concatenate([hxi.reshape(len(hid), 3), roll.reshape(len(hid), 3)], axis=1)
             self._load_history(ids, hid, hpart, hxi)
         self.err.fill(0)
         self._resort()
 
     def _buffers_of_raw(self, raw: dict, o) -> dict:
-        """The device buffers' host images (X, V, VH, AP, W, WH, ALP, rad, mass, mat; those this build
-        has) of the raw rows `o`, from raw_state() of this backend or of NumPy (through v_est)."""
+        """The device buffers' images (X, V, VH, AP, W, WH, ALP, rad, mass, mat; those this build has) of
+        the raw rows `o`, from raw_state() of this backend or of NumPy (through v_est); in the library of
+        the raw arrays (a redistribution's stay on the GPU)."""
         rdt = self.rdt
+        xp = array_module(raw["x"])                # (NumPy, or a redistribution's device arrays)
         n = len(o)
         dt, half = rdt(self.model.dt), rdt(0.5 * self.model.dt)
         lin = self.f.extrapolate_linear
 
         def estimate(vkey, akey):
             """v_est of the next step from the reference's arrays (older checkpoints: a_prev2 = a_prev)."""
-            v = np.asarray(raw[vkey], rdt)[o]
-            a1 = np.asarray(raw[akey], rdt)[o]
+            v = xp.asarray(raw[vkey], rdt)[o]
+            a1 = xp.asarray(raw[akey], rdt)[o]
             if lin:
-                a2 = np.asarray(raw.get(akey + "2", raw[akey]), rdt)[o]
+                a2 = xp.asarray(raw.get(akey + "2", raw[akey]), rdt)[o]
                 return v + dt * a1 - half * a2
             return v + half * a1 if self.f.extrapolate_velocity else v
-        vh = np.asarray(raw["v_half"], rdt)[o]
-        ve = np.asarray(raw["cuda_v_est"], rdt)[o] if "cuda_v_est" in raw else estimate("v_half", "a_prev")
+        vh = xp.asarray(raw["v_half"], rdt)[o]
+        ve = xp.asarray(raw["cuda_v_est"], rdt)[o] if "cuda_v_est" in raw else estimate("v_half", "a_prev")
         h = {}
+        # (fresh buffers, never views: a view of one row may start mid-row, and the kernels' vector loads
+        # need their buffers aligned; ascontiguousarray keeps such a view as it is)
         if lin:
-            h["AP"] = np.ascontiguousarray(np.asarray(raw["a_prev"], rdt)[o].T)
-        x = np.empty((n, 4), rdt)
-        x[:, :3] = np.asarray(raw["x"], rdt)[o]
+            h["AP"] = xp.array(xp.asarray(raw["a_prev"], rdt)[o].T, order="C")
+        x = xp.empty((n, 4), rdt)
+        x[:, :3] = xp.asarray(raw["x"], rdt)[o]
         x[:, 3] = ve[:, 0]
-        h["X"], h["V"] = x, np.ascontiguousarray(ve[:, 1:])
-        v4 = np.zeros((n, 4), rdt)
+        h["X"], h["V"] = x, xp.array(ve[:, 1:], order="C")
+        v4 = xp.zeros((n, 4), rdt)
         v4[:, :3] = vh
         h["VH"] = v4
         if self.f.rotation:
-            wh = np.asarray(raw["w_half"], rdt)[o]
-            we = np.asarray(raw["cuda_w_est"], rdt)[o] if "cuda_w_est" in raw else estimate("w_half", "alpha_prev")
+            wh = xp.asarray(raw["w_half"], rdt)[o]
+            we = xp.asarray(raw["cuda_w_est"], rdt)[o] if "cuda_w_est" in raw else estimate("w_half", "alpha_prev")
             if lin:
-                h["ALP"] = np.ascontiguousarray(np.asarray(raw["alpha_prev"], rdt)[o].T)
-            h["W"], h["WH"] = np.zeros((n, 4), rdt), np.zeros((n, 4), rdt)
+                h["ALP"] = xp.array(xp.asarray(raw["alpha_prev"], rdt)[o].T, order="C")
+            h["W"], h["WH"] = xp.zeros((n, 4), rdt), xp.zeros((n, 4), rdt)
             h["W"][:, :3], h["WH"][:, :3] = we, wh
         if self.f.polydisperse:
-            h["rad"] = np.asarray(raw["radius"], rdt)[o]
-            h["mass"] = np.asarray(raw["mass"], rdt)[o]
+            h["rad"] = xp.asarray(raw["radius"], rdt)[o]
+            h["mass"] = xp.asarray(raw["mass"], rdt)[o]
         if self.mat is not None:
-            h["mat"] = np.asarray(raw["material"], np.int32)[o]
+            h["mat"] = xp.asarray(raw["material"], np.int32)[o]
         return h
 
     def _load_history(self, ids, hid, hpart, hxi):
         """History rows (id, partner, xi) as list entries (touching) of the rows in id order `ids`; the
         re-sort's build then carries them."""
         cp = self.cp
-        idx = np.searchsorted(ids, hid)
-        counts = np.bincount(idx, minlength=self.n) if len(idx) else np.zeros(self.n, np.int64)
+        xp = array_module(ids, hid)
+        idx = xp.searchsorted(ids, hid)
+        counts = xp.bincount(idx, minlength=self.n) if len(idx) else xp.zeros(self.n, np.int64)
         need = int(counts.max()) if len(idx) else 0
         if need > self.slots:
             if self.fixed_slots:
@@ -459,15 +474,15 @@ class CudaStateIO:
         elif self.hidx is None:
             self._resize(max(1, self.slots))
         S = self.slots
-        ent = np.zeros((S, self.n), np.uint32)
-        xi = np.zeros((self.hist_width, S, self.n), self.cdt)
+        ent = xp.zeros((S, self.n), np.uint32)
+        xi = xp.zeros((self.hist_width, S, self.n), self.cdt)
         # a particle's rows fill its slots 0, 1, ... in the order given (vectorised: a restart of 1e8
         # particles has ~1e9 rows)
-        by_row = np.argsort(idx, kind="stable")
+        by_row = stable_argsort(idx)
         row = idx[by_row]
-        slot = np.arange(len(row)) - np.searchsorted(row, row, side="left")
+        slot = xp.arange(len(row)) - xp.searchsorted(row, row, side="left")
         partner = hpart.astype(np.int64)[by_row]
-        code = np.where(partner < 0, wall_code(-1 - partner), np.searchsorted(ids, partner))
+        code = xp.where(partner < 0, wall_code(-1 - partner), xp.searchsorted(ids, partner))
         ent[slot, row] = code.astype(np.uint32) | np.uint32(SLOT_TOUCH)
         xi[:, slot, row] = hxi[by_row].T
         self.hcount = cp.asarray(counts.astype(np.uint8))
@@ -477,4 +492,4 @@ class CudaStateIO:
 
 def _roll_of(rows) -> np.ndarray:
     """The rolling spring torques of (k, HIST_W) slot histories (xi in columns 0..2); zeros without them."""
-    return rows[:, 3:6] if rows.shape[1] > 3 else np.zeros((len(rows), 3))
+    return rows[:, 3:6] if rows.shape[1] > 3 else array_module(rows).zeros((len(rows), 3))

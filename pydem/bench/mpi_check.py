@@ -14,6 +14,7 @@ each rank's rows before the first redistribution.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 
@@ -95,8 +96,10 @@ def main(argv=None):
         all(np.array_equal(c[k], ct[k]) for k in c)
     ok = same and err < 1e-9 and np.array_equal(a["id"], st["id"]) and (xi_err is not None and xi_err < xi_tol) \
         and extra.get("scene_identical", True)
+    digest = hashlib.sha256(b"".join(np.ascontiguousarray(st[k]).tobytes()
+                                     for k in ("id", "position", "velocity", "angular_velocity"))).hexdigest()
     print(json.dumps(dict(ranks=comm.Get_size(), steps=args.steps, backend=args.backend, rel_position_error=err, contacts_equal=same,
-                          bit_identical=bool(identical),
+                          bit_identical=bool(identical), state_digest=digest, buffers=md.transport.describe_buffers(),
                           n_contacts=int(len(c["i"])), xi_error=xi_err, ok=bool(ok), **stats, **extra)))
     sys.stdout.flush()
     return 0 if ok else 1

@@ -11,14 +11,18 @@ owners' rows before the next step. What differs from the single-GPU backend:
 
 - The list is rebuilt only when the driver redistributes (`load_local`), never on the backend's own
   path test, because a rebuild changes which rows are ghosts.
-- The driver's skin test reads `max_displacement2()`: here the kernel's path length (a bound on the
-  displacement), scaled so the driver's skin/2 threshold fires where CudaBackend re-sorts (0.4 skin,
-  or sooner when the last step's growth says the next one could pass skin/2).
+- The driver's skin test reads `path_length()`, the kernel's path length (a bound on the displacement),
+  every few steps by the one-GPU rule (pydem.skin_check), maximum over the ranks: between reads the
+  GPUs are not waited for, and one subdomain rebuilds where the one-GPU run re-sorts.
 - Errors the kernels record for ghost rows are dropped (the ghost's owner checks its own particle).
 - A ghost refresh moves the kernel's own rows that partners read (X, V, W, and VH for the path): on the
   GPUs under LocalTransport (a device-to-device copy, peer-to-peer between GPUs of one process), through
-  host memory under MPI (`host_packs`). Migration packs go through host memory (NumPy), as the
-  driver's redistribution works on them there; redistributions are rare (the skin test).
+  host memory under MPI (`host_packs`).
+- A redistribution stays on the GPUs as well: the owned pack is gathered on the device, the driver's
+  cells, owners, migration and halo lists are computed there (it works in the packs' library), arrivals
+  from another GPU are copied across (`adopt`) and the rows are rebuilt from device arrays
+  (`load_local`). Only counts, the per-block load histogram and rank numbers reach the host; under MPI
+  without device buffers (`host_packs`) the packs are copied out and in.
 
 Rows are in the backend's Hilbert order, which changes only at `load_local`, so the driver's halo
 indices (`local_index`) stay valid between redistributions.
@@ -30,7 +34,8 @@ import socket
 
 import numpy as np
 
-from ..backends.base import SubdomainBackend, owned_contacts, owned_only
+from ..array_module import array_module, pack_to_host
+from ..backends.base import SubdomainBackend, owned_contacts, owned_only, rows_of
 from ..backends.cuda_backend import CudaBackend
 from ..deferred import Deferred
 from .gpu_choice import choose_gpu
@@ -55,7 +60,8 @@ def device_for(rank: int, transport) -> int:
     on_node = transport.node_rank(rank)                       # (a collective under MPI: every rank calls it)
     several_processes = transport.size > len(transport.ranks)
     device, why = choose_gpu(os.environ if several_processes else {}, count, on_node)
-    print(f"pydem: rank {rank} on {socket.gethostname()}: GPU {device} of {count} ({why})", flush=True)
+    print(f"pydem: rank {rank} on {socket.gethostname()}: GPU {device} of {count} ({why}); "
+          f"{transport.describe_buffers()}", flush=True)
     return device
 
 
@@ -78,8 +84,9 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
         # device packs may go to another GPU, whose copy is not ordered after this GPU's gathers
         self._peers_read_packs = not self.host_packs and cp.cuda.runtime.getDeviceCount() > 1
         self._owned_ids = None                    # None: every row is owned (before the first halo)
+        self._owned_dev = None                    # the owned rows (a device bool mask); None: all of them
+        self._host_rows = None                    # (ids, owned) on the host, read once a row order
         self._first_rm = None if first_rm is None else (float(first_rm[0]), float(first_rm[1]))
-        self._path_seen = 0.0
         self.flag_sets = set()                    # every kernel flag set built (each is a compile on a GPU)
         with cp.cuda.Device(self.device_id):
             super().__init__(model, arrays, sort=sort)
@@ -88,7 +95,7 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
     def create(cls, model, arrays: dict, rank: int, transport) -> "CudaSubdomainBackend":
         return cls(model, arrays, **_placement(rank, transport))
 
-    def _on_device(self):
+    def on_device(self):
         return self.cp.cuda.Device(self.device_id)
 
     # ---- hooks into CudaBackend ----------------------------------------------------------------
@@ -107,15 +114,41 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
 
     def _resort(self):
         super()._resort()
-        self.id = self.ids.get().astype(np.int64)          # row order is fixed until the next load_local
-        self.owned = np.ones(self.n, bool) if self._owned_ids is None else np.isin(self.id, self._owned_ids)
-        self._energy_skip = None if self.owned.all() else self.cp.asarray((~self.owned).astype(np.uint8))
-        self._path_seen = 0.0
-        if self.hcount is not None and not self.owned.all():
+        self._mark_owned()
+        if self.hcount is not None and self._owned_dev is not None:
             # ghost rows keep no list: their forces would be discarded (a ghost's rows come from its
             # owner before every step), so their slots would only cost the gathers and contact math of
             # ghost-ghost and ghost-owned pairs. An owned row's list, ghost partners included, is whole.
-            self.hcount[self.cp.asarray(np.flatnonzero(~self.owned))] = 0
+            self.hcount[~self._owned_dev] = 0
+
+    def _mark_owned(self):
+        """The owned-row mask on the device for the rows as they are now (kinetic energy leaves the
+        ghosts out); the host's copies of ids and mask are read again when next asked."""
+        cp = self.cp
+        self._host_rows = None
+        own = None if self._owned_ids is None else cp.isin(self.ids, cp.asarray(self._owned_ids))
+        if own is not None and bool(own.all()):
+            own = None
+        self._owned_dev = own
+        self._energy_skip = None if own is None else (~own).astype(np.uint8)
+
+    def _host_view(self):
+        if self._host_rows is None:
+            with self.on_device():
+                ids = self.ids.get().astype(np.int64)
+                own = np.ones(len(ids), bool) if self._owned_dev is None else self._owned_dev.get()
+            self._host_rows = (ids, own)
+        return self._host_rows
+
+    @property
+    def id(self) -> np.ndarray:
+        """The ids of the rows in row order (host; fixed until the next load_local)."""
+        return self._host_view()[0]
+
+    @property
+    def owned(self) -> np.ndarray:
+        """Which rows are owned (host)."""
+        return self._host_view()[1]
 
     def _raise_errors(self, e=None):
         """CudaBackend's error report, without the records of ghost rows."""
@@ -138,13 +171,13 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
 
     # ---- stepping (the driver decides when to rebuild) ----------------------------------------------
     def prime(self):
-        with self._on_device():
+        with self.on_device():
             super().prime()
 
     def advance(self, nsteps: int, step0: int):
         """Launch the steps and return: the error flags are read at the next skin test or check_errors,
         so that the GPUs of one process step at the same time (the driver loops over its subdomains)."""
-        with self._on_device():
+        with self.on_device():
             self._release_finished_copies()
             for q in range(nsteps):
                 self.step = step0 + q
@@ -154,22 +187,23 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
             self._stepped = "prev"
 
     def check_errors(self):
-        with self._on_device():
+        with self.on_device():
             self._raise_errors()
 
     def synchronize(self):
-        with self._on_device():
+        with self.on_device():
             super().synchronize()
 
+    path_read_every_few_steps = True      # (the driver follows skin_check.next_check, as one GPU does)
+
+    def path_length(self) -> float:
+        """The kernel's largest path length since the last build (a bound on the displacement); the
+        errors the kernels recorded by now are raised first (one device read for both)."""
+        with self.on_device():
+            return self._path_max()
+
     def max_displacement2(self) -> float:
-        """A bound on the squared displacement since the last build, as the driver's test reads it:
-        (skin/2)^2 is passed when the path passes 0.4 skin, or when the path plus twice the last step's
-        growth passes skin/2 (CudaBackend's re-sort rule at a check every step). The last step's errors
-        are raised first (one device read for both). Call once a step: it keeps the path it saw."""
-        with self._on_device():
-            p = self._path_max()
-        grow, self._path_seen = max(p - self._path_seen, 0.0), p
-        return max(p / 0.8, p + 2.0 * grow) ** 2
+        return self.path_length() ** 2
 
     # ---- ghost refresh ---------------------------------------------------------------------------------
     def _refresh_buffers(self) -> dict:
@@ -182,7 +216,7 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
     def dynamic_rows(self, idx) -> dict:
         """The kernel's rows at local rows `idx` (device arrays; NumPy with host_packs)."""
         cp = self.cp
-        with self._on_device():
+        with self.on_device():
             i = cp.asarray(idx)
             out = {name: a[i] for name, a in self._refresh_buffers().items()}
             if self.host_packs:
@@ -204,7 +238,7 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
 
     def set_dynamic_rows(self, idx, pack: dict):
         cp = self.cp
-        with self._on_device():
+        with self.on_device():
             i = cp.asarray(idx)
             for name, a in self._refresh_buffers().items():
                 if name in pack:
@@ -214,28 +248,61 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
     @property
     def x_ref(self) -> np.ndarray:
         """Positions of the rows now (the list was built at the last load_local; raw_state's x_ref)."""
-        with self._on_device():
+        with self.on_device():
             return self.X[self.cur][:, :3].get().astype(np.float64)
 
     def owned_pack(self) -> dict:
-        """Every row of the owned particles (host arrays), plus their contact history rows."""
-        with self._on_device():
-            o = np.flatnonzero(self.owned)
-            X, V, VH = self.X[self.cur].get()[o], self.V[self.cur].get()[o], self.VH.get()[o]
-            pack = dict(id=self.id[o].copy(), x=np.ascontiguousarray(X[:, :3]),
-                        v_est=np.stack([X[:, 3], V[:, 0], V[:, 1]], 1), v_half=VH)
+        """Every row of the owned particles plus their contact history rows, gathered on this GPU (device
+        arrays; copied to the host where packs go through host memory). A frictionless build carries no
+        rows: its list is rebuilt whole."""
+        cp = self.cp
+        with self.on_device():
+            o = cp.arange(self.n) if self._owned_dev is None else cp.flatnonzero(self._owned_dev)
+            X, V = self.X[self.cur][o], self.V[self.cur][o]
+            pack = dict(id=self.ids[o].astype(np.int64), x=cp.ascontiguousarray(X[:, :3]),
+                        v_est=cp.stack([X[:, 3], V[:, 0], V[:, 1]], 1), v_half=self.VH[o])
             if self.AP is not None:
-                pack["a_prev"] = np.ascontiguousarray(self.AP.get().T[o])
+                pack["a_prev"] = cp.ascontiguousarray(self.AP[:, o].T)
             if self.f.rotation:
-                pack["w_est"], pack["w_half"] = self.W[self.cur].get()[o], self.WH.get()[o]
+                pack["w_est"], pack["w_half"] = self.W[self.cur][o], self.WH[o]
                 if self.ALP is not None:
-                    pack["alpha_prev"] = np.ascontiguousarray(self.ALP.get().T[o])
+                    pack["alpha_prev"] = cp.ascontiguousarray(self.ALP[:, o].T)
             if self.f.polydisperse:
-                pack["radius"], pack["mass"] = self.rad.get()[o], self.mass.get()[o]
+                pack["radius"], pack["mass"] = self.rad[o], self.mass[o]
             if self.mat is not None:
-                pack["material"] = self.mat.get()[o]
-            pack.update({f"rows_{k}": v for k, v in self.owned_history_rows().items()})
+                pack["material"] = self.mat[o]
+            pack.update({f"rows_{k}": v for k, v in self._owned_rows_here().items()})
+            return pack_to_host(pack) if self.host_packs else pack
+
+    def _owned_rows_here(self) -> dict:
+        """history_rows() of the owned particles, on the device."""
+        cp = self.cp
+        if not self.f.friction:
+            rows = dict(id=cp.zeros(0, np.int64), partner=cp.zeros(0, np.int64), xi=cp.zeros((0, 3)))
+            if self.hist_width > 3:
+                rows["roll"] = cp.zeros((0, 3))
+            return rows
+        rows = self.history_rows(on_device=True)
+        if self._owned_dev is None:
+            return rows
+        keep = cp.isin(rows["id"], cp.asarray(self._owned_ids))
+        return {k: v[keep] for k, v in rows.items()}
+
+    def adopt(self, pack: dict) -> dict:
+        """A pack from another subdomain on this GPU (copied across from another GPU); a host pack (MPI
+        staging, a restart's) stays on the host."""
+        if self.host_packs or array_module(*pack.values()) is np:
             return pack
+        with self.on_device():
+            return {k: self._here(v) for k, v in pack.items()}
+
+    def local_index(self, ids):
+        """Rows of the given ids (all must be held): on the GPU for device ids (the halo pattern the
+        refreshes index with stays there)."""
+        if array_module(ids) is np:
+            return rows_of(self.id, ids)
+        with self.on_device():
+            return rows_of(self.ids.astype(np.int64), ids)
 
     @staticmethod
     def arrival_columns(rows: dict, template: dict) -> dict:
@@ -247,15 +314,16 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
         their positions. (`x_ref_field` is the NumPy subdomain's: there the list of a restart is built
         where the checkpointed run built it; here, as on one GPU, a restart rebuilds at its positions.)"""
         parts = [owned] if ghosts is None else [owned, ghosts]
-        pk = {k: np.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
+        xp = array_module(owned["id"])             # (device packs: the rows are rebuilt on the GPU)
+        pk = {k: xp.concatenate([p[k] for p in parts]) for k in owned if not k.startswith("rows_")}
         n = len(pk["id"])
 
         def column(key, constant):
             """The packs' `key` rows, or `constant` for every row where a build keeps none (monodisperse)."""
-            return pk[key] if key in pk else np.full(n, constant)
+            return pk[key] if key in pk else xp.full(n, constant)
         radius, mass = column("radius", self._r0), column("mass", self._m0)
         material = column("material", 0).astype(np.int32)
-        wh = pk["w_half"][:, :3] if "w_half" in pk else np.zeros((n, 3))
+        wh = pk["w_half"][:, :3] if "w_half" in pk else xp.zeros((n, 3))
         arrays = dict(id=pk["id"], position=pk["x"], velocity=pk["v_half"][:, :3], angular_velocity=wh,
                       radius=radius, mass=mass, material=material)
         raw = dict(id=pk["id"], x=pk["x"], v_half=pk["v_half"][:, :3], cuda_v_est=pk["v_est"], radius=radius,
@@ -266,10 +334,10 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
         if "w_half" in pk:
             raw.update(w_half=wh, cuda_w_est=pk["w_est"][:, :3])
         held = pk["id"]
-        keep = np.isin(rows["id"], held) & ((rows["partner"] < 0) | np.isin(rows["partner"], held))
-        raw.update({f"history_{k}": np.asarray(v)[keep] for k, v in rows.items()})
-        self._owned_ids = np.sort(owned["id"])
-        step = self.step
+        keep = xp.isin(rows["id"], held) & ((rows["partner"] < 0) | xp.isin(rows["partner"], held))
+        raw.update({f"history_{k}": xp.asarray(v)[keep] for k, v in rows.items()})
+        self._owned_ids = xp.sort(owned["id"])
+        step, stepped = self.step, self._stepped
         if not self.fixed_slots and self.n:      # (an empty subdomain's capacity says nothing of its rows)
             self.slots_floor = self.slots
         # snapshot copies still reading staging arrays: let them finish before those go back to the pool
@@ -280,8 +348,19 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
         self._release_buffers()                    # (so the memory check sees them free)
         with self.cp.cuda.Device(self.device_id):     # new row count: the backend's buffers anew
             CudaBackend.__init__(self, self.model, arrays, features=self.f, slots=self.fixed_slots, sort=False)
+            self._drop_loaded_rows()                # (so the packs and one set of rows are all the GPU holds)
             self.load_raw_state(raw)                # (sorts and builds the list once)
         self.step = step
+        if not self.f.friction:                     # (no rows carried: contacts listed where the rows are now)
+            self._stepped = "cur" if stepped else False
+
+    def _drop_loaded_rows(self):
+        """Let go of the rows load_raw_state makes anew (the spare halves of the ping-pong pairs stay)."""
+        for pair in (self.X, self.V, self.W):
+            pair[0] = None
+        self.VH = self.WH = self.AP = self.ALP = None
+        if self.f.polydisperse:
+            self.rad = self.mass = None
 
     def _release_buffers(self):
         for name in ("X", "V", "W"):
@@ -296,10 +375,11 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
         skin test last saw, the list capacity it keeps and the polydisperse build's P_R / P_M. A restart on
         the same ranks loads it as it is (`from_image`) and steps on bit for bit; raw_state() alone would
         re-sort and rebuild the list at the restart, which changes the order of the force sums."""
-        with self._on_device():
+        with self.on_device():
             img = {k[len("cuda_rows_"):]: v for k, v in self.device_rows().items()}
         img["owned_ids"] = np.asarray(self.owned_ids(), np.int64)
-        img["subdomain_check"] = np.array([self._path_seen, float(self.slots_floor), *self._first_rm])
+        # (the first entry once held a path the skin test kept; the driver keeps that now)
+        img["subdomain_check"] = np.array([0.0, float(self.slots_floor), *self._first_rm])
         return img
 
     @classmethod
@@ -320,48 +400,46 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
                         mass=col("mass", model.mass0), material=col("mat", 0).astype(np.int32))
         check = np.asarray(img["subdomain_check"], np.float64)
         b = cls(model, rows, **_placement(rank, transport), sort=False, first_rm=(check[2], check[3]))
-        with b._on_device():
+        with b.on_device():
             rows = {f"cuda_rows_{k}": v for k, v in img.items()       # (the halo pattern is the driver's)
                     if k not in ("owned_ids", "subdomain_check") and not k.startswith(("send_", "recv_"))}
             if not b._load_device_rows({"id": held, **rows}):
                 return None
-            b.id = b.ids.get().astype(np.int64)
-        b.slots_floor = int(check[1])            # (after the load: _compile would build for the floor)
-        b._owned_ids = np.sort(np.asarray(img["owned_ids"], np.int64))
-        b.owned = np.isin(b.id, b._owned_ids)
-        b._path_seen = float(check[0])
+            b.slots_floor = int(check[1])            # (after the load: _compile would build for the floor)
+            b._owned_ids = np.sort(np.asarray(img["owned_ids"], np.int64))
+            b._mark_owned()
         return b
 
     # ---- what the driver gathers ---------------------------------------------------------------------
     def state(self) -> dict:
-        with self._on_device():
+        with self.on_device():
             return owned_only(self._all_rows_state(), self.owned_ids())
 
     def state_deferred(self):
         """CudaBackend's deferred snapshot of the rows, finished to the rows owned now (a redistribution
         before the writer gets to it changes the rows, not the copies)."""
-        with self._on_device():
+        with self.on_device():
             finish = super().state_deferred()
         own = self.owned_ids().copy()
         return Deferred(lambda: owned_only(finish(), own), finish.wait)
 
     def kinetic_energy(self) -> tuple[float, float]:
-        with self._on_device():              # (on its own GPU: the kernel and the rows are there)
+        with self.on_device():              # (on its own GPU: the kernel and the rows are there)
             return super().kinetic_energy()
 
-    def history_rows(self) -> dict:
-        with self._on_device():
-            return super().history_rows()
+    def history_rows(self, on_device: bool = False) -> dict:
+        with self.on_device():
+            return super().history_rows(on_device)
 
     def raw_state(self) -> dict:
-        with self._on_device():
+        with self.on_device():
             return super().raw_state()
 
     def load_raw_state(self, raw: dict):
-        with self._on_device():
+        with self.on_device():
             super().load_raw_state(raw)
 
     def contacts(self) -> dict:
         """Contacts held by this rank: pairs whose smaller id is owned here, walls of owned particles."""
-        with self._on_device():
+        with self.on_device():
             return owned_contacts(super().contacts(), self.owned_ids())

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..array_module import array_module, pack_to_host, to_host
 from ..backends.base import SubdomainBackend, arrays_of_raw
 from ..deferred import Deferred
 from ..errors import ConfigError, InstabilityError
@@ -39,6 +40,7 @@ from ..io.raw import IMAGE_PREFIX, join_raw, ranks_that_wrote
 from ..model import Model, initial_arrays
 from ..neighbors import CellGrid, wrap_periodic
 from ..simulation import Driver
+from ..skin_check import next_check
 from .halo import ROW_FIELDS, arrival_pack, concat, halo_targets, migration_targets, mirrored_rows, take
 from .partition import imbalance, make_partitioner
 from .transport import LocalTransport
@@ -117,6 +119,7 @@ class MultiDomainSimulation(Driver):
         self.n_rebalances = 0
         self.n_migrated = 0
         self.step = 0
+        self.skin_check = np.array([0.0, 0.0, 0.0])    # (path at the last read, steps since, build step)
         self.wall_time = 0.0
         self.backend_name = backend
 
@@ -168,7 +171,7 @@ class MultiDomainSimulation(Driver):
         rows: after the first redistribution every pair has one side owned and the other owned or a
         ghost at some rank, so over all ranks this is the one-process rule over every pair."""
         from ..neighbors import max_initial_overlap
-        parts = [own] if ghosts is None else [own, ghosts]
+        parts = [pack_to_host(own)] if ghosts is None else [pack_to_host(own), pack_to_host(ghosts)]
         x = np.concatenate([np.asarray(p["x"], np.float64) for p in parts])
         # (a NumPy pack's radius is "r", a CUDA one's "radius", and a monodisperse CUDA pack has none: r_max)
         r = np.concatenate([np.asarray(p["r"] if "r" in p else p["radius"] if "radius" in p
@@ -220,7 +223,8 @@ class MultiDomainSimulation(Driver):
         """What a restart needs of the decomposition (the same on every rank)."""
         return dict(decomposition_owner=self.partitioner.owner.copy(),
                     decomposition_imbalance=np.array([self.achieved_imbalance]),
-                    decomposition_domains=np.array([self.n_domains]))
+                    decomposition_domains=np.array([self.n_domains]),
+                    decomposition_skin_check=self.skin_check.copy())
 
     def device_rows(self) -> dict:
         """Every rank's backend image as it is (device_image: a CUDA subdomain's GPU rows) and its halo
@@ -243,7 +247,8 @@ class MultiDomainSimulation(Driver):
                 peers = sorted(idx)
                 img[f"{name}_ranks"] = np.array(peers, np.int64)
                 img[f"{name}_counts"] = np.array([len(idx[q]) for q in peers], np.int64)
-                img[f"{name}_rows"] = np.concatenate([np.asarray(idx[q], np.int64) for q in peers] + [np.zeros(0, np.int64)])
+                img[f"{name}_rows"] = np.concatenate([to_host(idx[q]).astype(np.int64) for q in peers] +
+                                                     [np.zeros(0, np.int64)])
             out.update({f"{IMAGE_PREFIX}{d.rank:05d}_{k}": v for k, v in img.items()})
         return out
 
@@ -289,6 +294,8 @@ class MultiDomainSimulation(Driver):
             self.achieved_imbalance = float(np.asarray(raw["decomposition_imbalance"]).ravel()[0])
             if self._restore_images(arrays, raw):
                 self.restored = "GPU rows as they were"
+                if "decomposition_skin_check" in raw:         # (where the skin test left off)
+                    self.skin_check = np.asarray(raw["decomposition_skin_check"], np.float64).copy()
                 if self.check_ownership:
                     self.verify_ownership()
                 return
@@ -333,8 +340,8 @@ class MultiDomainSimulation(Driver):
     # ---- stages ------------------------------------------------------------------------------------
     def _cells(self, x):
         """Cells of positions x, wrapped on periodic axes first (a copy: a GPU checkpoint's x_ref is the
-        positions of its last step, which may sit just past a periodic face)."""
-        x = np.array(x, np.float64)
+        positions of its last step, which may sit just past a periodic face); on the GPU for CuPy x."""
+        x = array_module(x).array(x, dtype=np.float64)
         wrap_periodic(x, self.model.lo, self.length, self.model.periodic)
         return self.grid.cell_coords(x)
 
@@ -351,94 +358,134 @@ class MultiDomainSimulation(Driver):
         arrivals = raw_state rows of particles inserted now (the same on every rank): each rank adds those
         in its cells, before the load rule and the migration. check_overlaps: the scene's initial overlap
         rule over owned and ghost rows (a scene made in shares), ConfigError on every rank."""
-        T, part, m = self.transport, self.partitioner, self.model
+        T, part = self.transport, self.partitioner
         arrival_owner = None if arrivals is None else part.assign(self._cells(arrivals["x"]))
         packs, cells = [], []
-        for d in self.doms:
-            pack = d.backend.owned_pack()
-            if gone is not None:
-                pack = take(pack, ~np.isin(pack["id"], gone))
-                if "rows_partner" in pack:
-                    keep = ~np.isin(pack["rows_partner"], gone)
-                    pack.update({k: v[keep] for k, v in pack.items() if k.startswith("rows_")})
-            if restore is not None:
-                pack["x_ref"] = d.backend.x_ref[d.backend.owned].copy()
-                pack.update({f"rows_{f}": v for f, v in restore[d.rank].items()})
-            else:
-                wrap_periodic(pack["x"], m.lo, self.length, m.periodic)
-                for ax in np.flatnonzero(~m.periodic):
-                    bad = (pack["x"][:, ax] < m.lo[ax]) | (pack["x"][:, ax] > m.hi[ax])
-                    if bad.any():
-                        raise InstabilityError(self.step, pack["id"][bad], f"left the domain on axis {'xyz'[ax]}")
-            if arrivals is not None:
-                mine = arrival_owner == d.rank
-                if mine.any():
-                    cols = self.backend_class.arrival_columns({k: v[mine] for k, v in arrivals.items()}, pack)
-                    pack = concat([pack, arrival_pack(pack, cols)])
-            packs.append(pack)
-            cells.append(self._cells(pack["x" if restore is None else "x_ref"]))
-        # load rule, decided identically on every rank from reduced numbers
-        loads = T.allreduce([np.bincount(part.assign(c), minlength=self.n_domains).astype(np.float64)
-                             for c in cells], "sum")
-        self.last_loads = loads
-        # (a grid that cannot do better than the threshold is not re-cut until the load has moved)
-        if restore is None and part.needs_rebalance(loads, max(self.rebalance_threshold, 1.05 * self.achieved_imbalance)):
-            counts = T.allreduce([part.block_counts(c).astype(np.float64) for c in cells], "sum")
-            part.rebalance(counts)
-            self.n_rebalances += 1
-            self.achieved_imbalance = imbalance(part.loads(counts))
-            self.log.append(("rebalance", self.step, imbalance(loads), self.achieved_imbalance))
-        # migration: owned particles whose cell belongs to another rank now, with their history rows
-        sends = []
-        for k, d in enumerate(self.doms):
-            owner = part.assign(cells[k])
-            tg = migration_targets(owner, d.rank)
-            sends.append({q: take(packs[k], idx) for q, idx in tg.items()})
-            packs[k] = take(packs[k], owner == d.rank)
-        recvs = T.exchange(sends)
-        moved = 0
-        for k in range(len(self.doms)):
-            got = [recvs[k][s] for s in sorted(recvs[k])]
-            moved += sum(len(g["id"]) for g in got)
-            packs[k] = concat([packs[k]] + got)
-            cells[k] = self._cells(packs[k]["x" if restore is None else "x_ref"])
-        sends = recvs = got = None             # (the migrants' copies: host memory is the first start's limit)
-        self.n_migrated += int(T.allreduce([np.array([float(moved)])], "sum")[0])
-        # halo: particles in cells next to another rank's cells go to that rank as ghosts
-        cell_owner = part.cell_owner()
-        worst = []
-        sends, send_ids = [], []
-        for k, d in enumerate(self.doms):
-            tg = halo_targets(cells[k], cell_owner, m.periodic, d.rank)
-            sends.append({q: take(packs[k], idx, rows=False) for q, idx in tg.items()})
-            send_ids.append({q: packs[k]["id"][idx] for q, idx in tg.items()})
-            cells[k] = None
-        recvs = T.exchange(sends)
-        sends = None
-        for k, d in enumerate(self.doms):
-            srcs = sorted(recvs[k])
-            ghosts = concat([recvs[k][s] for s in srcs]) if srcs else None
-            recv_ids = {s: recvs[k][s]["id"] for s in srcs}
-            recvs[k] = None
-            own = {kk: v for kk, v in packs[k].items() if not kk.startswith("rows_")}
-            rows = mirrored_rows({f: packs[k][f"rows_{f}"] for f in ROW_FIELDS if f"rows_{f}" in packs[k]}, own["id"])
-            packs[k] = None
-            b = d.backend
-            if check_overlaps and not hasattr(b, "max_pair_overlap"):
-                worst.append(self._worst_overlap(own, ghosts))
-            b.load_local(own, ghosts, rows, x_ref_field=None if restore is None else "x_ref")
-            own = ghosts = None
-            d.send_idx = {q: b.local_index(ids) for q, ids in send_ids[k].items()}
-            d.recv_idx = {s: b.local_index(ids) for s, ids in recv_ids.items()}
-            if check_overlaps and hasattr(b, "max_pair_overlap"):   # (from the list just built: no second grid)
-                worst.append(b.max_pair_overlap())
+        for d in self.doms:               # (each subdomain's arrays are made on its own GPU)
+            with d.backend.on_device():
+                packs.append(self._owned_now(d, restore, gone, arrivals, arrival_owner))
+                cells.append(self._cells(packs[-1]["x" if restore is None else "x_ref"]))
+        self._load_rule(cells, rebalance=restore is None)
+        self._migrate(packs, cells, "x" if restore is None else "x_ref")
+        worst = self._halo_and_load(packs, cells, restore, check_overlaps)
         self.n_redistributions += 1
+        self.skin_check = np.array([0.0, 0.0, float(self.step)])     # (every list was built just now)
         if check_overlaps:
             frac, a, c = max(T.allgather([max(worst)]))
             tol = self.scene.options.overlap_tolerance
             if frac > tol:
                 raise ConfigError("particles.position", f"ids {a} and {c}", f"initial overlap {frac:.3g} of the "
                                   f"smaller radius exceeds overlap_tolerance = {tol}")
+
+    def _owned_now(self, d, restore, gone, arrivals, arrival_owner) -> dict:
+        """Subdomain d's owned pack as the redistribution starts: `gone` dropped, periodic positions
+        wrapped and closed axes checked (or, on a restart, x_ref and the checkpoint's rows), its share of
+        the `arrivals` added."""
+        m = self.model
+        pack = d.backend.owned_pack()
+        xp = array_module(pack["id"])                   # (a GPU subdomain's pack stays on its GPU)
+        if gone is not None:
+            gone_here = xp.asarray(np.asarray(gone, np.int64))
+            pack = take(pack, ~xp.isin(pack["id"], gone_here))
+            if "rows_partner" in pack:
+                keep = ~xp.isin(pack["rows_partner"], gone_here)
+                pack.update({k: v[keep] for k, v in pack.items() if k.startswith("rows_")})
+        if restore is not None:                         # (a restart: rare, through the host)
+            pack = pack_to_host(pack)
+            pack["x_ref"] = d.backend.x_ref[d.backend.owned].copy()
+            pack.update({f"rows_{f}": v for f, v in restore[d.rank].items()})
+        else:
+            wrap_periodic(pack["x"], m.lo, self.length, m.periodic)
+            for ax in np.flatnonzero(~m.periodic):
+                bad = (pack["x"][:, ax] < m.lo[ax]) | (pack["x"][:, ax] > m.hi[ax])
+                if bool(bad.any()):
+                    raise InstabilityError(self.step, to_host(pack["id"][bad]), f"left the domain on axis {'xyz'[ax]}")
+        if arrivals is not None:
+            mine = arrival_owner == d.rank
+            if mine.any():
+                cols = self.backend_class.arrival_columns({k: v[mine] for k, v in arrivals.items()}, pack)
+                pack = concat([pack, arrival_pack(pack, cols)])
+        return pack
+
+    def _load_rule(self, cells, rebalance: bool):
+        """The loads under the current table (allreduced); a new table where the rule says so, from the
+        allreduced per-block histogram (both counted where the cells are: on the GPUs, only the counts
+        come back)."""
+        T, part = self.transport, self.partitioner
+
+        def reduced(count):
+            out = []
+            for d, c in zip(self.doms, cells):
+                with d.backend.on_device():
+                    out.append(to_host(count(c)).astype(np.float64))
+            return T.allreduce(out, "sum")
+        loads = reduced(lambda c: array_module(c).bincount(part.assign(c), minlength=self.n_domains))
+        self.last_loads = loads
+        # (a grid that cannot do better than the threshold is not re-cut until the load has moved)
+        if rebalance and part.needs_rebalance(loads, max(self.rebalance_threshold, 1.05 * self.achieved_imbalance)):
+            counts = reduced(part.block_counts)
+            part.rebalance(counts)
+            self.n_rebalances += 1
+            self.achieved_imbalance = imbalance(part.loads(counts))
+            self.log.append(("rebalance", self.step, imbalance(loads), self.achieved_imbalance))
+
+    def _migrate(self, packs, cells, x_field: str):
+        """Owned particles whose cell belongs to another rank now go there, with their history rows
+        (packs and cells updated in place)."""
+        T, part = self.transport, self.partitioner
+        sends = []
+        for k, d in enumerate(self.doms):
+            with d.backend.on_device():
+                owner = part.assign(cells[k])
+                tg = migration_targets(owner, d.rank)
+                sends.append({q: take(packs[k], idx) for q, idx in tg.items()})
+                packs[k] = take(packs[k], owner == d.rank)
+        recvs = T.exchange(sends)
+        moved = 0
+        for k, d in enumerate(self.doms):
+            with d.backend.on_device():
+                got = [d.backend.adopt(recvs[k][s]) for s in sorted(recvs[k])]
+                moved += sum(len(g["id"]) for g in got)
+                packs[k] = concat([packs[k]] + got)
+                cells[k] = self._cells(packs[k][x_field])
+        sends = recvs = got = None             # (the migrants' copies: host memory is the first start's limit)
+        self.n_migrated += int(T.allreduce([np.array([float(moved)])], "sum")[0])
+
+    def _halo_and_load(self, packs, cells, restore, check_overlaps: bool) -> list:
+        """Particles in cells next to another rank's cells go to that rank as ghosts; each backend loads
+        its owned and ghost rows and the halo pattern is recorded. Returns each subdomain's worst
+        initial overlap where `check_overlaps`."""
+        T, part, m = self.transport, self.partitioner, self.model
+        worst = []
+        sends, send_ids = [], []
+        for k, d in enumerate(self.doms):
+            with d.backend.on_device():
+                tg = halo_targets(cells[k], part.owner_in(array_module(cells[k]), cells=True), m.periodic, d.rank)
+                sends.append({q: take(packs[k], idx, rows=False) for q, idx in tg.items()})
+                send_ids.append({q: packs[k]["id"][idx] for q, idx in tg.items()})
+            cells[k] = None
+        recvs = T.exchange(sends)
+        sends = None
+        for k, d in enumerate(self.doms):
+            b = d.backend
+            with b.on_device():
+                srcs = sorted(recvs[k])
+                ghosts = concat([b.adopt(recvs[k][s]) for s in srcs]) if srcs else None
+                recv_ids = {s: recvs[k][s]["id"] for s in srcs}
+                recvs[k] = None
+                own = {kk: v for kk, v in packs[k].items() if not kk.startswith("rows_")}
+                rows = mirrored_rows({f: packs[k][f"rows_{f}"] for f in ROW_FIELDS if f"rows_{f}" in packs[k]},
+                                     own["id"])
+                packs[k] = None
+                if check_overlaps and not hasattr(b, "max_pair_overlap"):
+                    worst.append(self._worst_overlap(own, ghosts))
+                b.load_local(own, ghosts, rows, x_ref_field=None if restore is None else "x_ref")
+                own = ghosts = None
+                d.send_idx = {q: b.local_index(ids) for q, ids in send_ids[k].items()}
+                d.recv_idx = {s: b.local_index(b.adopt({"id": ids})["id"]) for s, ids in recv_ids.items()}
+                if check_overlaps and hasattr(b, "max_pair_overlap"):   # (from the list just built: no second grid)
+                    worst.append(b.max_pair_overlap())
+        return worst
 
     def _refresh_ghosts(self):
         sends = [{q: d.backend.dynamic_rows(idx) for q, idx in d.send_idx.items()} for d in self.doms]
@@ -448,6 +495,8 @@ class MultiDomainSimulation(Driver):
                 d.backend.set_dynamic_rows(d.recv_idx[s], pack)
 
     def _advance(self, nsteps: int) -> None:
+        if self.backend_class.path_read_every_few_steps:
+            return self._advance_reading_every_few_steps(nsteps)
         lim = (0.5 * self.model.skin) ** 2
         for _ in range(nsteps):
             disp = self.transport.allreduce([np.array([d.backend.max_displacement2()]) for d in self.doms], "max")
@@ -455,12 +504,42 @@ class MultiDomainSimulation(Driver):
                 self._redistribute()
             else:
                 self._refresh_ghosts()
-            for d in self.doms:
-                d.backend.advance(1, self.step)
-            self.step += 1
-            if self.check_ownership:
-                self.verify_ownership()
+            self._step_once()
         for d in self.doms:              # (a GPU subdomain reports a step's errors at the next skin test)
+            d.backend.check_errors()
+
+    def _step_once(self):
+        for d in self.doms:
+            d.backend.advance(1, self.step)
+        self.step += 1
+        if self.check_ownership:
+            self.verify_ownership()
+
+    def _advance_reading_every_few_steps(self, nsteps: int) -> None:
+        """GPU subdomains: the largest path (maximum over the ranks) read every few steps by the one-GPU
+        rule (pydem.skin_check), the ghosts refreshed before every step; between reads nothing waits for
+        the GPUs (the kernels flag a particle past skin/2, so a late read never goes unnoticed)."""
+        m = self.model
+        moving = m.features.moving_walls
+        s, interval = 0, 1
+        while s < nsteps:
+            path = float(self.transport.allreduce([np.array([d.backend.path_length()]) for d in self.doms], "max")[0])
+            prev, since, build = self.skin_check
+            wall = (lambda k: m.walls.travel(build * m.dt, (self.step + k) * m.dt)) if moving else None
+            rebuild, interval = next_check(path, prev, int(since), interval, m.skin, wall)
+            if rebuild:
+                self._redistribute()
+            else:
+                self.skin_check[:2] = path, 0.0
+                self._refresh_ghosts()
+            todo = min(interval, nsteps - s)
+            for q in range(todo):
+                if q:
+                    self._refresh_ghosts()
+                self._step_once()
+            self.skin_check[1] += todo
+            s += todo
+        for d in self.doms:              # (a GPU subdomain reports a step's errors at the next read)
             d.backend.check_errors()
 
     # ---- ownership ---------------------------------------------------------------------------------

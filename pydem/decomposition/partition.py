@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..array_module import array_module
 from ..errors import ConfigError
 from ..hilbert import bits_for, hilbert_keys
 
@@ -84,16 +85,32 @@ class Partitioner:
 
     # ---- mapping ---------------------------------------------------------------------------------
     def block_of(self, cell_coords) -> np.ndarray:
-        return np.asarray(cell_coords, np.int64).reshape(-1, 3) // self.block
+        xp = array_module(cell_coords)
+        return xp.asarray(cell_coords, np.int64).reshape(-1, 3) // self.block
 
     def block_index(self, cell_coords) -> np.ndarray:
-        """Flat block index (C order over nblock) of each cell."""
+        """Flat block index (C order over nblock) of each cell (NumPy or CuPy, as `cell_coords`)."""
         b = self.block_of(cell_coords)
-        return np.ravel_multi_index((b[:, 0], b[:, 1], b[:, 2]), tuple(self.nblock))
+        ny, nz = int(self.nblock[1]), int(self.nblock[2])
+        return (b[:, 0] * ny + b[:, 1]) * nz + b[:, 2]
 
     def assign(self, cell_coords) -> np.ndarray:
-        """Rank owning each cell: (N, 3) integer cell coordinates -> (N,) int32."""
-        return self.owner.ravel()[self.block_index(cell_coords)]
+        """Rank owning each cell: (N, 3) integer cell coordinates -> (N,) int32 (on the GPU for CuPy
+        coordinates: the owner table goes there, once per table)."""
+        return self.owner_in(array_module(cell_coords)).ravel()[self.block_index(cell_coords)]
+
+    def owner_in(self, xp, cells: bool = False):
+        """The owner table (or, with `cells`, the table expanded to cells) in library `xp`; a copy on each
+        GPU (the current one) is kept until the table changes."""
+        table = self.cell_owner() if cells else self.owner
+        if xp is np:
+            return table
+        key = (self.version, id(table), cells, xp.cuda.Device().id)
+        kept = {k: v for k, v in getattr(self, "_device_tables", {}).items() if k[0] == self.version}
+        if key not in kept:
+            kept[key] = xp.asarray(table)
+        self._device_tables = kept
+        return kept[key]
 
     def cell_owner(self) -> np.ndarray:
         """The owner table expanded to cells, shape ncell (cached until the next rebalance; read only: with
@@ -107,7 +124,8 @@ class Partitioner:
 
     def block_counts(self, cell_coords) -> np.ndarray:
         """Particles per block (flat), from the cells of this rank's particles: reduce it to get the load."""
-        return np.bincount(self.block_index(cell_coords), minlength=int(np.prod(self.nblock))).astype(np.int64)
+        idx = self.block_index(cell_coords)
+        return array_module(idx).bincount(idx, minlength=int(np.prod(self.nblock))).astype(np.int64)
 
     def loads(self, counts_per_block) -> np.ndarray:
         """Per-rank load under the current table."""

@@ -14,14 +14,20 @@ item per hosted subdomain and returns one per hosted subdomain.
 
 LocalTransport hosts every subdomain in one process and hands packs over by copy (the model of
 GPUs of one process, where the copy is a peer-to-peer cudaMemcpyPeerAsync on its own stream).
-MPITransport hosts one subdomain per MPI rank (mpi4py, one rank per GPU); packs are staged through
-one contiguous host byte buffer per message (a CUDA-aware MPI could take device buffers instead).
+MPITransport hosts one subdomain per MPI rank (mpi4py, one rank per GPU). Where the MPI library takes
+CUDA device buffers (`cuda_aware`: asked of the library at start, never assumed), a GPU subdomain's packs
+stay on its GPU and go to mpi4py as device arrays (a host header, then one device payload); otherwise
+they are staged through one contiguous host byte buffer per message.
 """
 from __future__ import annotations
 
+import ctypes
 import json
+import os
 
 import numpy as np
+
+from ..array_module import array_module
 
 _OPS = {"sum": np.sum, "max": np.max, "min": np.min}
 
@@ -43,6 +49,10 @@ class Transport:
     def node_rank(self, rank: int) -> int:
         """Subdomain `rank`'s place among the subdomains of its node: here, every one is this process's."""
         return rank
+
+    def describe_buffers(self) -> str:
+        """What the log says of how packs travel."""
+        return "packs handed over in this process (a GPU's stay on the GPUs)"
 
 
 def _handed_over(v):
@@ -108,12 +118,50 @@ def decode(buf: np.ndarray) -> dict:
     return out
 
 
+def cuda_aware(mpi_module, environ=os.environ) -> tuple[bool, str]:
+    """(whether this MPI library takes CUDA device buffers, how that was found). PYDEM_MPI_CUDA_AWARE=0/1
+    overrides; else Open MPI's MPIX_Query_cuda_support(), which says whether the library was built with
+    CUDA and its runtime supports device buffers. Any other library: no (packs staged through the host)."""
+    said = environ.get("PYDEM_MPI_CUDA_AWARE", "").strip()
+    if said in ("0", "1"):
+        return said == "1", f"PYDEM_MPI_CUDA_AWARE={said}"
+    try:        # (a handle on mpi4py's extension resolves the MPI library it is linked with)
+        query = ctypes.CDLL(mpi_module.__file__).MPIX_Query_cuda_support
+    except (OSError, AttributeError):
+        return False, "the MPI library has no MPIX_Query_cuda_support (not Open MPI's CUDA extension)"
+    query.restype = ctypes.c_int
+    ok = bool(query())
+    return ok, f"MPIX_Query_cuda_support() = {int(ok)}"
+
+
+_ALIGN = 16        # payload parts start on this many bytes: a device read of a part must be aligned
+
+
+def _header(pack: dict) -> tuple[bytes, list]:
+    """The JSON header of a two-part message (name, dtype, shape and byte offset of each array; whether
+    the payload is on a device) and the payload's parts as byte views, padded to _ALIGN, in order."""
+    arrays = [(k, array_module(v).ascontiguousarray(v)) for k, v in pack.items()]
+    device = any(array_module(a) is not np for _, a in arrays)
+    meta, parts, pos = [], [], 0
+    for k, a in arrays:
+        xp = array_module(a)
+        meta.append((k, a.dtype.str, list(a.shape), pos))
+        parts.append(a.reshape(-1).view(np.uint8))
+        pad = -a.nbytes % _ALIGN
+        if pad:
+            parts.append(xp.zeros(pad, np.uint8))
+        pos += a.nbytes + pad
+    return json.dumps(dict(device=device, arrays=meta)).encode(), parts
+
+
 class MPITransport(Transport):
-    """One subdomain per MPI rank; point-to-point Isend/Recv of staged host buffers."""
+    """One subdomain per MPI rank; point-to-point Isend/Recv of staged host buffers, or of device
+    buffers where the library takes them (`device_packs`)."""
 
     TAG = 7301
 
-    def __init__(self, comm=None):
+    def __init__(self, comm=None, device_buffers: bool | None = None):
+        """device_buffers: whether GPU packs go to MPI as device arrays (None: ask the library)."""
         from mpi4py import MPI
         self.MPI = MPI
         self.comm = comm if comm is not None else MPI.COMM_WORLD
@@ -121,35 +169,87 @@ class MPITransport(Transport):
         self.ranks = [self.comm.Get_rank()]
         self.bytes_moved = 0
         self.messages = 0
+        if device_buffers is None:
+            device_buffers, self.device_buffers_why = cuda_aware(MPI)
+        else:
+            self.device_buffers_why = "given"
+        self.device_packs = bool(device_buffers)
+
+    def describe_buffers(self) -> str:
+        """What the log says of how packs travel."""
+        how = "device buffers to MPI" if self.device_packs else "packs staged through host memory"
+        return f"{how} ({self.device_buffers_why})"
+
+    def _sources(self, dests, sources):
+        """Ranks that send to this one: the fixed halo pattern when given, else one Alltoall of flags."""
+        if sources is not None:
+            return sorted(int(r) for r in sources[0])
+        flags = np.zeros(self.size, np.int64)
+        for dst in dests:
+            flags[dst] = 1
+        incoming = np.zeros(self.size, np.int64)
+        self.comm.Alltoall(flags, incoming)
+        return [int(r) for r in np.flatnonzero(incoming)]
 
     def exchange(self, sends, sources=None):
-        MPI, comm = self.MPI, self.comm
         (out,) = sends
         me = self.ranks[0]
-        bufs = {dst: encode(pack) for dst, pack in out.items()}
-        if sources is None:                       # who sends to me? one Alltoall of flags
-            flags = np.zeros(self.size, np.int64)
-            for dst in bufs:
-                flags[dst] = 1
-            incoming = np.zeros(self.size, np.int64)
-            comm.Alltoall(flags, incoming)
-            srcs = [int(r) for r in np.flatnonzero(incoming)]
-        else:
-            srcs = sorted(int(r) for r in sources[0])
-        reqs = [comm.Isend(buf, dest=dst, tag=self.TAG) for dst, buf in bufs.items()]
-        got = {}
-        status = MPI.Status()
-        for src in srcs:
-            comm.Probe(source=src, tag=self.TAG, status=status)
-            buf = np.empty(status.Get_count(MPI.BYTE), np.uint8)
-            comm.Recv(buf, source=src, tag=self.TAG)
-            got[src] = decode(buf)
-        MPI.Request.Waitall(reqs)
-        self.bytes_moved += sum(b.nbytes for b in bufs.values())
-        self.messages += len(bufs)
+        srcs = self._sources(out, sources)
+        got = self._exchange_two_part(out, srcs) if self.device_packs else self._exchange_staged(out, srcs)
         if me in got:
             raise RuntimeError(f"rank {me} received from itself")
         return [got]
+
+    def _receive(self, src: int, tag: int, xp=np):
+        """The next message from `src` with `tag`, into a byte buffer of its size (NumPy, or CuPy on the GPU)."""
+        status = self.MPI.Status()
+        self.comm.Probe(source=src, tag=tag, status=status)
+        buf = xp.empty(status.Get_count(self.MPI.BYTE), np.uint8)
+        self.comm.Recv(buf, source=src, tag=tag)
+        return buf
+
+    def _exchange_staged(self, out: dict, srcs: list) -> dict:
+        MPI, comm = self.MPI, self.comm
+        bufs = {dst: encode(pack) for dst, pack in out.items()}
+        reqs = [comm.Isend(buf, dest=dst, tag=self.TAG) for dst, buf in bufs.items()]
+        got = {src: decode(self._receive(src, self.TAG)) for src in srcs}
+        MPI.Request.Waitall(reqs)
+        self.bytes_moved += sum(b.nbytes for b in bufs.values())
+        self.messages += len(bufs)
+        return got
+
+    def _exchange_two_part(self, out: dict, srcs: list) -> dict:
+        """A host header and one payload a message; a payload of device arrays goes as a device buffer
+        (the library reads it through __cuda_array_interface__), after the stream that wrote it is done."""
+        MPI, comm = self.MPI, self.comm
+        heads, payloads = {}, {}
+        for dst, pack in out.items():
+            head, parts = _header(pack)
+            xp = array_module(*parts)
+            heads[dst] = np.frombuffer(head, np.uint8).copy()
+            payloads[dst] = xp.concatenate(parts) if parts else np.zeros(0, np.uint8)
+        if any(array_module(p) is not np for p in payloads.values()):
+            import cupy
+            cupy.cuda.get_current_stream().synchronize()      # (MPI knows no CUDA stream)
+        reqs = [comm.Isend(heads[dst], dest=dst, tag=self.TAG) for dst in out]
+        reqs += [comm.Isend(payloads[dst], dest=dst, tag=self.TAG + 1) for dst in out]
+        got = {}
+        for src in srcs:
+            meta = json.loads(bytes(self._receive(src, self.TAG)).decode())
+            xp = np
+            if meta["device"]:
+                import cupy as xp
+            buf = self._receive(src, self.TAG + 1, xp)
+            got[src] = {}
+            for k, dt, shape, pos in meta["arrays"]:
+                dt = np.dtype(dt)
+                size = int(np.prod(shape)) * dt.itemsize
+                # (a copy of its own: the kernels' vector loads need more alignment than _ALIGN gives)
+                got[src][k] = buf[pos:pos + size].view(dt).reshape(shape).copy()
+        MPI.Request.Waitall(reqs)
+        self.bytes_moved += sum(int(h.nbytes + p.nbytes) for h, p in zip(heads.values(), payloads.values()))
+        self.messages += 2 * len(out)
+        return got
 
     def allreduce(self, values, op="sum"):
         MPI = self.MPI
