@@ -120,15 +120,16 @@ def decode(buf: np.ndarray) -> dict:
 
 def cuda_aware(mpi_module, environ=os.environ) -> tuple[bool, str]:
     """(whether this MPI library takes CUDA device buffers, how that was found). PYDEM_MPI_CUDA_AWARE=0/1
-    overrides; else Open MPI's MPIX_Query_cuda_support(), which says whether the library was built with
-    CUDA and its runtime supports device buffers. Any other library: no (packs staged through the host)."""
+    overrides; else MPIX_Query_cuda_support() (Open MPI's CUDA extension, also in recent MPICH), which
+    says whether the library was built with CUDA and its runtime supports device buffers. A library
+    without it: no (packs staged through the host)."""
     said = environ.get("PYDEM_MPI_CUDA_AWARE", "").strip()
     if said in ("0", "1"):
         return said == "1", f"PYDEM_MPI_CUDA_AWARE={said}"
     try:        # (a handle on mpi4py's extension resolves the MPI library it is linked with)
         query = ctypes.CDLL(mpi_module.__file__).MPIX_Query_cuda_support
     except (OSError, AttributeError):
-        return False, "the MPI library has no MPIX_Query_cuda_support (not Open MPI's CUDA extension)"
+        return False, "the MPI library has no MPIX_Query_cuda_support"
     query.restype = ctypes.c_int
     ok = bool(query())
     return ok, f"MPIX_Query_cuda_support() = {int(ok)}"
