@@ -169,3 +169,22 @@ def test_pack_encoding_roundtrip(rng):
     assert out.keys() == pack.keys()
     for k in pack:
         assert out[k].dtype == pack[k].dtype and np.array_equal(out[k], pack[k])
+
+
+def test_whether_mpi_takes_device_buffers_is_asked_not_assumed():
+    """cuda_aware(): PYDEM_MPI_CUDA_AWARE=0/1 decides; else the library's MPIX_Query_cuda_support() answers
+    (a stand-in library that has it, one that has not: no)."""
+    import types
+    from pydem.decomposition.transport import cuda_aware
+    assert cuda_aware(None, {"PYDEM_MPI_CUDA_AWARE": "1"}) == (True, "PYDEM_MPI_CUDA_AWARE=1")
+    assert cuda_aware(None, {"PYDEM_MPI_CUDA_AWARE": "0"})[0] is False
+    # a library without the query (libm): no, and the log line says why
+    import ctypes.util
+    libm = ctypes.util.find_library("m")
+    if libm is None:
+        pytest.skip("no libm to stand in for an MPI library")
+    ok, why = cuda_aware(types.SimpleNamespace(__file__=libm), {})
+    assert ok is False and "no MPIX_Query_cuda_support" in why
+    mpi = pytest.importorskip("mpi4py.MPI")
+    ok, why = cuda_aware(mpi, {})                  # (this machine's MPI is asked, and the answer named)
+    assert why in (f"MPIX_Query_cuda_support() = {int(ok)}", "the MPI library has no MPIX_Query_cuda_support")
