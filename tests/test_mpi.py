@@ -70,6 +70,35 @@ def test_ranks_making_their_own_share_of_a_scene_file_match_one_process(tmp_path
     assert rep["table_as_one_process"] and rep["rebalances_at_start"] == 0     # (from the allreduced counts)
 
 
+@pytest.mark.parametrize("ranks", [2, 3])
+def test_elastic_plastic_rolling_under_mpiexec_gives_the_bits_of_one_process(tmp_path, ranks):
+    """The elastic-plastic rolling spring (history carried like xi, 6-wide, its mirror -M on a ghost's side)
+    over MPI ranks: a touching 6^3 lattice (periodic in x) thrown at the floor with rolling resistance,
+    400 steps, ends with the one-process NumPy run's positions, velocities, spins, contact pairs, xi and
+    rolling torques, bit for bit (~570 pairs and 144 wall contacts with loaded rolling springs)."""
+    exe = _mpiexec()
+    scene = tmp_path / "rolling.toml"
+    a = 0.000995
+    scene.write_text("\n".join([
+        'name = "rolling-pack"', "gravity = [0.0, 0.0, -9.81]", "[domain]", "lo = [0.0, 0.0, 0.0]",
+        f"hi = [{6 * a}, {6 * a}, {6 * a}]", "box_walls = true", "periodic = [true, false, false]",
+        "[[materials]]", "density = 2500.0", "k = 1000.0", "restitution = 0.5", "kt = 285.7", "mu = 0.5",
+        "rolling_friction = 0.2", "[[particles]]", 'generator = "lattice"', "counts = [6, 6, 6]",
+        f"spacing = {a}", "origin = [0.0, 0.0, 0.0]", "radius = 0.0005", "velocity = [0.3, 0.0, -0.3]",
+        "[time]", "dt = 2e-6", "steps = 400", "[output]", "every = 400",
+        "[run]", 'rolling_model = "elastic_plastic"', "rolling_damping = 0.3"]) + "\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    cmd = [exe, "-n", str(ranks), sys.executable, "-m", "pydem.bench.mpi_check", "--steps", "400",
+           "--scene-file", str(scene)]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env, cwd=ROOT)
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no report (rc {res.returncode}):\n{res.stdout}\n{res.stderr[-3000:]}"
+    rep = json.loads(lines[-1])
+    assert res.returncode == 0 and rep["ok"], rep
+    assert rep["bit_identical"] and rep["contacts_equal"] and rep["migrated"] > 0, rep
+    assert rep["rolling_torques"] > 0, rep          # (springs loaded: the comparison saw some)
+
+
 def test_an_overlap_between_two_ranks_shares_is_refused_as_on_one_process(tmp_path, monkeypatch):
     """The initial overlap rule over pairs split between shares (checked after the first
     redistribution): every rank stops with the one-process ConfigError, the same pair named."""

@@ -100,7 +100,9 @@ def main(argv=None):
                                      for k in ("id", "position", "velocity", "angular_velocity"))).hexdigest()
     print(json.dumps(dict(ranks=comm.Get_size(), steps=args.steps, backend=args.backend, rel_position_error=err, contacts_equal=same,
                           bit_identical=bool(identical), state_digest=digest, buffers=md.transport.describe_buffers(),
-                          n_contacts=int(len(c["i"])), xi_error=xi_err, ok=bool(ok), **stats, **extra)))
+                          n_contacts=int(len(c["i"])), xi_error=xi_err, ok=bool(ok),
+                          rolling_torques=int(np.count_nonzero(np.any(c["roll"] != 0, axis=1))) if "roll" in c else 0,
+                          **stats, **extra)))
     sys.stdout.flush()
     return 0 if ok else 1
 
