@@ -382,6 +382,9 @@ def get_elapsed_time(start, end):
 def _runtime():
     rt = types.ModuleType("cupy.cuda.runtime")
     rt.getDeviceCount = lambda: DEVICES
+    # stand-in GPUs reach each other peer to peer, except where PYDEM_FAKE_CUPY_NO_PEER lists a pair "a-b"
+    no_peer = {tuple(sorted(map(int, q.split("-")))) for q in os.environ.get("PYDEM_FAKE_CUPY_NO_PEER", "").split(",") if q}
+    rt.deviceCanAccessPeer = lambda a, b: int(tuple(sorted((a, b))) not in no_peer)
     rt.memGetInfo = lambda: (16 << 30, 16 << 30)
     rt.getDeviceProperties = lambda d: {"name": b"CPU emulation (tests/fake_cupy.py)", "major": 9, "minor": 0}
     return rt

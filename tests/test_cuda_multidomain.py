@@ -62,16 +62,25 @@ def test_dense_frictional_on_cuda_subdomains_matches_single_domain(gpu, n, part)
     assert sum(st["owned"]) == md.n and min(st["ghosts"]) > 0 and min(st["owned"]) > 0
 
 
-def test_subdomains_on_two_gpus(gpu):
+def test_subdomains_on_two_gpus(gpu, capsys, monkeypatch):
     """Subdomains of one process on two GPUs (subdomain k on GPU k mod 2): the ghost packs cross
-    devices and the run matches the one-GPU run and the reference. CI runs it on two stand-in devices,
-    whose launches refuse an array of another device."""
+    devices and the run matches the one-GPU run and the reference; each subdomain's log line says
+    which GPUs it reads peer to peer (and, where peer access is missing, that copies go through host
+    memory). CI runs it on two stand-in devices, whose launches refuse an array of another device."""
     import cupy as cp
+    from pydem.decomposition.cuda_subdomain import _peer_note
     if cp.cuda.runtime.getDeviceCount() < 2:
         pytest.skip("needs two GPUs (CI: the stand-in with PYDEM_FAKE_CUPY_DEVICES=2)")
     scene = dense_frictional()
     md = MultiDomainSimulation(scene, 3, partitioner="slice", backend="cuda", check_ownership=True)
     assert [d.backend.device_id for d in md.doms] == [0, 1, 0]
+    log = capsys.readouterr().out
+    can = bool(cp.cuda.runtime.deviceCanAccessPeer(0, 1))
+    assert ("GPU 0 of 2" in log) and (("peer to peer with GPUs [1]" in log) == can)
+    monkeypatch.setattr(cp.cuda.runtime, "deviceCanAccessPeer", lambda a, b: 0)
+    assert _peer_note(cp, 0, 2, False) == "; through host memory from GPUs [1]"
+    assert _peer_note(cp, 0, 2, True) == ""          # (one subdomain a process: nothing to say)
+    monkeypatch.undo()
     md.run(100)
     one = Simulation(scene, backend="cuda")
     one.run(100)

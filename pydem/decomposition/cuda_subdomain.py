@@ -61,8 +61,21 @@ def device_for(rank: int, transport) -> int:
     several_processes = transport.size > len(transport.ranks)
     device, why = choose_gpu(os.environ if several_processes else {}, count, on_node)
     print(f"pydem: rank {rank} on {socket.gethostname()}: GPU {device} of {count} ({why}); "
-          f"{transport.describe_buffers()}", flush=True)
+          f"{transport.describe_buffers()}{_peer_note(cp, device, count, several_processes)}", flush=True)
     return device
+
+
+def _peer_note(cp, device: int, count: int, several_processes: bool) -> str:
+    """Which other GPUs of this process this one reads peer to peer; copies from the others go through
+    host memory (the CUDA driver stages them). Nothing to say for one GPU or one subdomain a process."""
+    if several_processes or count < 2:
+        return ""
+    others = [g for g in range(count) if g != device]
+    staged = [g for g in others if not cp.cuda.runtime.deviceCanAccessPeer(device, g)]
+    peers = [g for g in others if g not in staged]
+    parts = ([f"peer to peer with GPUs {peers}"] if peers else []) + \
+        ([f"through host memory from GPUs {staged}"] if staged else [])
+    return "; " + ", ".join(parts)
 
 
 def _placement(rank: int, transport) -> dict:
