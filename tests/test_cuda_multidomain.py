@@ -328,6 +328,12 @@ def test_subdomains_read_the_gpu_where_one_gpu_does(gpu, monkeypatch):
         assert md.n_redistributions == one.backend.n_rebuilds
         if n == 1:
             same_bits(one, md)
+        else:
+            # not bit for bit: a subdomain's rows (owned, then ghosts) sort into another order than one
+            # GPU's, so a particle's list holds its partners in another order and the float sums differ
+            # in the last bits (6e-14 m at 600 steps, float64)
+            a, b = one.state(), md.state()
+            assert np.array_equal(a["id"], b["id"]) and rel(b["position"], a["position"]) < 1e-12
 
 
 @pytest.mark.parametrize("friction", [True, False])
