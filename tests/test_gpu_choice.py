@@ -45,17 +45,22 @@ def test_an_mpi_rank_follows_its_launcher_and_the_log_says_so(monkeypatch, capsy
     import sys
     import types
     from pydem.decomposition.cuda_subdomain import device_for
-    runtime = types.SimpleNamespace(getDeviceCount=lambda: 4)
+    runtime = types.SimpleNamespace(getDeviceCount=lambda: 4, deviceCanAccessPeer=lambda a, b: int(b != 3))
     monkeypatch.setitem(sys.modules, "cupy", types.SimpleNamespace(cuda=types.SimpleNamespace(runtime=runtime)))
     monkeypatch.setenv("SLURM_LOCALID", "2")
-    mpi_rank = types.SimpleNamespace(size=8, ranks=[5], node_rank=lambda r: 1)
+    mpi_rank = types.SimpleNamespace(size=8, ranks=[5], node_rank=lambda r: 1,
+                                     describe_buffers=lambda: "packs staged through host memory (asked)")
     assert device_for(5, mpi_rank) == 2
     line = capsys.readouterr().out.strip().splitlines()[-1]
-    assert line.startswith("pydem: rank 5 on ") and line.endswith(": GPU 2 of 4 (SLURM_LOCALID=2)"), line
-    one_process = types.SimpleNamespace(size=3, ranks=[0, 1, 2], node_rank=lambda r: r)
+    assert line.startswith("pydem: rank 5 on ") and \
+        line.endswith(": GPU 2 of 4 (SLURM_LOCALID=2); packs staged through host memory (asked)"), line
+    one_process = types.SimpleNamespace(size=3, ranks=[0, 1, 2], node_rank=lambda r: r,
+                                        describe_buffers=lambda: "packs handed over in this process")
     assert [device_for(r, one_process) for r in range(3)] == [0, 1, 2]
-    log = capsys.readouterr().out
-    assert "GPU 2 of 4 (no launcher local-rank variable" in log.splitlines()[-1], log
+    last = capsys.readouterr().out.splitlines()[-1]
+    assert "GPU 2 of 4 (no launcher local-rank variable" in last, last
+    # (GPUs of one process: its peers, and the GPU this stand-in runtime gives no peer access to)
+    assert last.endswith("; peer to peer with GPUs [0, 1], through host memory from GPUs [3]"), last
 
 
 def test_a_one_process_gpu_run_says_which_gpu(monkeypatch, capsys):
