@@ -104,6 +104,39 @@ class ndarray(np.ndarray):
     def get(self, stream=None, order="C", out=None, blocking=True):
         return asnumpy(self, stream, order, out, blocking)
 
+    # CuPy refuses a host array beside a device array in arithmetic, comparisons and NumPy functions
+    # (TypeError: Unsupported type <class 'numpy.ndarray'>): so does the stand-in, so that code that
+    # would mix them on a GPU fails here too (NumPy scalars and 0-d arrays pass, as in CuPy)
+    def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
+        _refuse_host(ufunc.__name__, inputs + tuple(kwargs.get("out", ())))
+        args = [np.asarray(x).view(np.ndarray) if isinstance(x, ndarray) else x for x in inputs]
+        if "out" in kwargs:
+            kwargs["out"] = tuple(np.asarray(x).view(np.ndarray) if isinstance(x, ndarray) else x
+                                  for x in kwargs["out"])
+        out = getattr(ufunc, method)(*args, **kwargs)
+        if isinstance(out, tuple):
+            return tuple(_dev(o) if isinstance(o, np.ndarray) else o for o in out)
+        return _dev(out) if isinstance(out, np.ndarray) and out.ndim else out
+
+    def __array_function__(self, func, types, args, kwargs):
+        _refuse_host(func.__name__, args, kwargs.values())
+        return super().__array_function__(func, types, args, kwargs)
+
+
+def _host_arrays(items):
+    for x in items:
+        if isinstance(x, (list, tuple)):
+            yield from _host_arrays(x)
+        elif isinstance(x, np.ndarray) and not isinstance(x, ndarray) and x.ndim:
+            yield x
+
+
+def _refuse_host(name, *groups):
+    for g in groups:
+        for x in _host_arrays(g):
+            raise TypeError(f"{name}: a host array {x.shape} {x.dtype} beside a device array "
+                            "(CuPy refuses this: move it with cupy.asarray first)")
+
 
 def _dev(a) -> ndarray:
     return np.asarray(a).view(ndarray)
