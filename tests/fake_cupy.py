@@ -108,15 +108,23 @@ class ndarray(np.ndarray):
     # (TypeError: Unsupported type <class 'numpy.ndarray'>): so does the stand-in, so that code that
     # would mix them on a GPU fails here too (NumPy scalars and 0-d arrays pass, as in CuPy)
     def __array_ufunc__(self, ufunc, method, *inputs, **kwargs):
-        _refuse_host(ufunc.__name__, inputs + tuple(kwargs.get("out", ())))
-        args = [np.asarray(x).view(np.ndarray) if isinstance(x, ndarray) else x for x in inputs]
-        if "out" in kwargs:
-            kwargs["out"] = tuple(np.asarray(x).view(np.ndarray) if isinstance(x, ndarray) else x
-                                  for x in kwargs["out"])
-        out = getattr(ufunc, method)(*args, **kwargs)
-        if isinstance(out, tuple):
-            return tuple(_dev(o) if isinstance(o, np.ndarray) else o for o in out)
-        return _dev(out) if isinstance(out, np.ndarray) and out.ndim else out
+        outs = kwargs.get("out") or ()
+        _refuse_host(ufunc.__name__, inputs + tuple(outs))
+        base = lambda x: np.asarray(x).view(np.ndarray) if isinstance(x, ndarray) else x
+        if outs:
+            kwargs["out"] = tuple(base(x) for x in outs)
+        out = getattr(ufunc, method)(*[base(x) for x in inputs], **kwargs)
+        if outs:                                   # (written in place: the caller's device arrays)
+            return outs[0] if len(outs) == 1 else tuple(outs)
+
+        def on_device(o):
+            """A result on this array's device, 0-d ones too (CuPy's reductions give 0-d device arrays)."""
+            if not isinstance(o, (np.ndarray, np.generic)):
+                return o
+            r = np.asarray(o).view(ndarray)
+            r._device_id = self._device_id
+            return r
+        return tuple(on_device(o) for o in out) if isinstance(out, tuple) else on_device(out)
 
     def __array_function__(self, func, types, args, kwargs):
         _refuse_host(func.__name__, args, kwargs.values())
