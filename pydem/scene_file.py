@@ -395,7 +395,10 @@ class _GroupChunks:
 
     def __init__(self, make, ids=None):
         self.make, self.ids = make, ids
-        self.gives_ids = ids is not None
+
+    @property
+    def gives_ids(self) -> bool:
+        return self.ids is not None
 
     def __call__(self, c):
         return self.make(c)

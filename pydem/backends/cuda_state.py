@@ -186,13 +186,13 @@ class CudaStateIO:
         return float(next(f for f in self.flags if f.startswith(flag))[len(flag):])
 
     def _rows(self, on_device: bool = False):
-        """(id, partner, xi) of every live contact, each particle's own copy (device arrays `on_device`:
-        friction only, whose history lives in the list)."""
+        """(id, partner, xi) of every live contact, each particle's own copy (device arrays `on_device`,
+        for a redistribution to carry: none for a frictionless list, which is rebuilt whole)."""
         xp = self.cp if on_device else np
         here = (lambda a: a) if on_device else (lambda a: a.get())
         ids = here(self.ids).astype(np.int64)
         S = self.slots
-        if not self._stepped or self.n == 0:
+        if not self._stepped or self.n == 0 or (on_device and not self.f.friction):
             return ids, xp.zeros(0, np.int64), xp.zeros(0, np.int64), xp.zeros((0, 3))
         if self.f.friction:
             cnt = here(self.hcount).astype(np.int64)
@@ -204,8 +204,6 @@ class CudaStateIO:
             rpart = xp.where(wall, -1 - wall_of_code(code), ids[xp.where(wall, 0, code)])
             rxi = here(self.hxi)[:, s_idx, p_idx].T.astype(np.float64)   # (xi, then the rolling torque)
             return ids, ids[p_idx], rpart, rxi
-        if on_device:
-            raise ValueError("a frictionless build keeps no contact history on the device")
         L = S + self.f.walls
         xbuf = self.X[1 - self.cur] if self._stepped == "prev" else self.X[self.cur]
         rid, rpart = [], []

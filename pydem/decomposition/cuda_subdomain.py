@@ -288,13 +288,8 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
             return pack_to_host(pack) if self.host_packs else pack
 
     def _owned_rows_here(self) -> dict:
-        """history_rows() of the owned particles, on the device."""
+        """history_rows() of the owned particles, on the device (none for a frictionless build)."""
         cp = self.cp
-        if not self.f.friction:
-            rows = dict(id=cp.zeros(0, np.int64), partner=cp.zeros(0, np.int64), xi=cp.zeros((0, 3)))
-            if self.hist_width > 3:
-                rows["roll"] = cp.zeros((0, 3))
-            return rows
         rows = self.history_rows(on_device=True)
         if self._owned_dev is None:
             return rows
@@ -304,7 +299,7 @@ class CudaSubdomainBackend(CudaBackend, SubdomainBackend):
     def adopt(self, pack: dict) -> dict:
         """A pack from another subdomain on this GPU (copied across from another GPU); a host pack (MPI
         staging, a restart's) stays on the host."""
-        if self.host_packs or array_module(*pack.values()) is np:
+        if array_module(*pack.values()) is np:
             return pack
         with self.on_device():
             return {k: self._here(v) for k, v in pack.items()}

@@ -469,10 +469,10 @@ class MultiDomainSimulation(Driver):
         for k, d in enumerate(self.doms):
             b = d.backend
             with b.on_device():
-                srcs = sorted(recvs[k])
-                ghosts = concat([b.adopt(recvs[k][s]) for s in srcs]) if srcs else None
-                recv_ids = {s: recvs[k][s]["id"] for s in srcs}
-                recvs[k] = None
+                got = {s: b.adopt(recvs[k][s]) for s in sorted(recvs[k])}       # (each copied across once)
+                ghosts = concat(list(got.values())) if got else None
+                recv_ids = {s: g["id"] for s, g in got.items()}
+                recvs[k] = got = None
                 own = {kk: v for kk, v in packs[k].items() if not kk.startswith("rows_")}
                 rows = mirrored_rows({f: packs[k][f"rows_{f}"] for f in ROW_FIELDS if f"rows_{f}" in packs[k]},
                                      own["id"])
@@ -482,7 +482,7 @@ class MultiDomainSimulation(Driver):
                 b.load_local(own, ghosts, rows, x_ref_field=None if restore is None else "x_ref")
                 own = ghosts = None
                 d.send_idx = {q: b.local_index(ids) for q, ids in send_ids[k].items()}
-                d.recv_idx = {s: b.local_index(b.adopt({"id": ids})["id"]) for s, ids in recv_ids.items()}
+                d.recv_idx = {s: b.local_index(ids) for s, ids in recv_ids.items()}
                 if check_overlaps and hasattr(b, "max_pair_overlap"):   # (from the list just built: no second grid)
                     worst.append(b.max_pair_overlap())
         return worst

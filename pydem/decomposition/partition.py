@@ -105,7 +105,7 @@ class Partitioner:
         table = self.cell_owner() if cells else self.owner
         if xp is np:
             return table
-        key = (self.version, id(table), cells, xp.cuda.Device().id)
+        key = (self.version, cells, xp.cuda.Device().id)
         kept = {k: v for k, v in getattr(self, "_device_tables", {}).items() if k[0] == self.version}
         if key not in kept:
             kept[key] = xp.asarray(table)
